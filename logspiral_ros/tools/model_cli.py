@@ -1,0 +1,156 @@
+"""``model``: offline tools on the gripper model (no ROS graph).
+
+    model design [--params FILE] [--json]
+    model fk --deg A [A ...] [--method geometric|dh|pinocchio] [--params FILE] [--json]
+    model urdf [--params FILE] [-o PATH]
+    model plot-fk --deg 10 20 30 [-o out.png]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+from logspiral_ros.model.design import Design, DesignError, load_design
+from logspiral_ros.model.kinematics import METHODS, fk, segment_outlines
+from logspiral_ros.model.urdf import URDF_PATH, write_urdf
+
+
+class UsageError(Exception):
+    """Bad command-line input: printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line instead of usage + message
+        raise UsageError(f'{self.prog}: {message}')
+
+
+def design_table(design: Design) -> dict:
+    return {
+        'a_m': design.a, 'a_central_m': design.a_central, 'b': design.b,
+        'taper_deg': math.degrees(design.taper),
+        'total_mass_kg': design.total_mass, 'total_length_m': design.total_length,
+        'segments': [
+            {'index': i + 1, 'length_m': float(design.length[i]),
+             'width_m': float(design.width[i]), 'sigma_m': float(design.sigma[i]),
+             'mass_kg': float(design.mass[i]),
+             'joint_limit_deg': [math.degrees(design.lower[i]), math.degrees(design.upper[i])],
+             'stiffness_nm_per_rad': float(design.stiffness[i]),
+             'cable_moment_arm_m': float(design.cable_offset[i])}
+            for i in range(design.n)],
+    }
+
+
+def _cmd_design(args: argparse.Namespace) -> None:
+    table = design_table(load_design(args.params))
+    if args.json:
+        print(json.dumps(table, indent=2))
+        return
+    print(f"log spiral: a = {table['a_m']:.6f} m, a1 = {table['a_central_m']:.6f} m, "
+          f"b = {table['b']:.5f}, taper = {table['taper_deg']:.3f} deg")
+    print(f"total: mass = {table['total_mass_kg'] * 1e3:.2f} g (segments only), "
+          f"length = {table['total_length_m'] * 1e3:.2f} mm")
+    print(f"{'seg':>3} {'length mm':>10} {'width mm':>9} {'layer mm':>9} {'mass g':>8} "
+          f"{'limit deg':>13} {'k N*m/rad':>11} {'arm mm':>7}")
+    for s in table['segments']:
+        low, high = s['joint_limit_deg']
+        print(f"{s['index']:>3} {s['length_m'] * 1e3:>10.3f} {s['width_m'] * 1e3:>9.3f} "
+              f"{s['sigma_m'] * 1e3:>9.3f} {s['mass_kg'] * 1e3:>8.3f} "
+              f"{low:>6.1f}..{high:<5.1f} {s['stiffness_nm_per_rad']:>11.3e} "
+              f"{s['cable_moment_arm_m'] * 1e3:>7.3f}")
+
+
+def joint_angles(design: Design, degrees: list[float], strict: bool = True) -> np.ndarray:
+    """One angle for every joint or one per joint, degrees -> rad, checked against limits."""
+    if len(degrees) not in (1, design.n):
+        raise UsageError(f'--deg: give 1 angle or {design.n} angles, got {len(degrees)}')
+    if not all(math.isfinite(a) for a in degrees):
+        raise UsageError('--deg: angles must be finite numbers')
+    q = np.radians(np.broadcast_to(np.asarray(degrees, dtype=float), (design.n,)))
+    if strict and (np.any(q < design.lower - 1e-12) or np.any(q > design.upper + 1e-12)):
+        raise UsageError(
+            f'--deg: every angle must be within the joint limits '
+            f'[{math.degrees(design.lower.min()):g}, {math.degrees(design.upper.max()):g}] deg')
+    return q
+
+
+def _cmd_fk(args: argparse.Namespace) -> None:
+    design = load_design(args.params)
+    points = fk(design, joint_angles(design, args.deg), args.method)
+    if args.json:
+        print(json.dumps({'method': args.method, 'points': points.tolist(),
+                          'tip': points[-1].tolist()}))
+        return
+    for i, (x, y) in enumerate(points):
+        label = f'joint_{i + 1}' if i < design.n else 'tip'
+        print(f'{label:>9}: x = {x:+.6f} m, y = {y:+.6f} m')
+
+
+def _cmd_urdf(args: argparse.Namespace) -> None:
+    path = write_urdf(load_design(args.params), args.output)
+    print(f'wrote {path}')
+
+
+def _cmd_plot_fk(args: argparse.Namespace) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    design = load_design(args.params)
+    configs = [joint_angles(design, [angle]) for angle in args.deg]
+    fig, axes = plt.subplots(1, len(configs), figsize=(4.5 * len(configs), 4.8), squeeze=False)
+    for ax, angle, q in zip(axes[0], args.deg, configs):
+        for poly in segment_outlines(design, q):
+            ax.fill(poly[:, 0] * 1e3, poly[:, 1] * 1e3, facecolor='tab:blue', alpha=0.45,
+                    edgecolor='navy')
+        points = fk(design, q) * 1e3
+        ax.plot(points[:, 0], points[:, 1], '.-', color='k', lw=0.8, label='joints')
+        ax.plot(*points[-1], 'o', color='tab:red', label='tip')
+        ax.set(aspect='equal', xlabel='x (mm)', ylabel='y (mm)',
+               title=f'{angle:g} deg per joint')
+        ax.grid(True, alpha=0.3)
+    axes[0][0].legend(loc='lower right')
+    fig.suptitle('Gripper configurations, segment outlines in the base frame')
+    fig.savefig(args.output, dpi=120, bbox_inches='tight')
+    print(f'wrote {args.output}')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog='model', description='Offline tools on the gripper model.')
+    sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
+
+    def add(name: str, func, help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.add_argument('--params', help='parameter YAML (default: config/gripper.yaml)')
+        p.set_defaults(func=func)
+        return p
+
+    p = add('design', _cmd_design, 'derived design table')
+    p.add_argument('--json', action='store_true')
+    p = add('fk', _cmd_fk, 'forward kinematics: every joint origin and the tip (m)')
+    p.add_argument('--deg', type=float, nargs='+', required=True,
+                   help='one angle for all joints or one per joint (degrees)')
+    p.add_argument('--method', choices=METHODS, default='geometric')
+    p.add_argument('--json', action='store_true')
+    p = add('urdf', _cmd_urdf, 'write the URDF generated from the design')
+    p.add_argument('-o', '--output', default=str(URDF_PATH))
+    p = add('plot-fk', _cmd_plot_fk, 'draw configurations as segment outlines')
+    p.add_argument('--deg', type=float, nargs='+', default=[10.0, 20.0, 30.0])
+    p.add_argument('-o', '--output', default='fk.png')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        args.func(args)
+    except (UsageError, DesignError) as err:
+        print(f'model: error: {err}', file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
