@@ -4,6 +4,8 @@
     model fk --deg A [A ...] [--method geometric|dh|pinocchio] [--params FILE] [--json]
     model urdf [--params FILE] [-o PATH]
     model plot-fk --deg 10 20 30 [-o out.png]
+    model workspace --taper-deg 5 10 15 20 [-o plot.png] [--json]
+    model layer --thickness-pct 2 5 10 15 [--json]
 """
 from __future__ import annotations
 
@@ -117,6 +119,62 @@ def _cmd_plot_fk(args: argparse.Namespace) -> None:
     print(f'wrote {args.output}')
 
 
+def _check_values(option: str, values: list[float], low: float, high: float) -> None:
+    if not all(math.isfinite(v) and low < v < high for v in values):
+        raise UsageError(f'{option}: every value must be in ({low:g}, {high:g}), got {values}')
+
+
+def _cmd_workspace(args: argparse.Namespace) -> None:
+    from logspiral_ros.model.design import load_params
+    from logspiral_ros.model.studies import plot_workspaces, workspace_study
+    _check_values('--taper-deg', args.taper_deg, 0.0, 45.0)
+    if not 10 <= args.resolution <= 1000:
+        raise UsageError(f'--resolution: must be in [10, 1000] cells per chain length, '
+                         f'got {args.resolution}')
+    results = workspace_study(load_params(args.params), args.taper_deg, args.resolution)
+    rows = [{'taper_deg': r.taper_deg, 'scale': r.scale, 'total_length_m': r.total_length,
+             'area_m2': r.area, 'area_per_length2': r.area / r.total_length ** 2}
+            for r in results]
+    if args.output:
+        plot_workspaces(results, args.output)
+    if args.json:
+        print(json.dumps({'held_fixed': ['dtheta', 'base_width', 'half_depth', 'n_segments',
+                                         'all ratios'], 'workspaces': rows}, indent=2))
+        return
+    print('taper changes the scale (dtheta, base width, depth, segment count, ratios fixed)')
+    print(f"{'taper deg':>9} {'scale':>7} {'length mm':>10} {'area cm^2':>10} {'area/L^2':>9}")
+    for r in rows:
+        print(f"{r['taper_deg']:>9g} {r['scale']:>7.4f} {r['total_length_m'] * 1e3:>10.1f} "
+              f"{r['area_m2'] * 1e4:>10.1f} {r['area_per_length2']:>9.3f}")
+    if args.output:
+        print(f'wrote {args.output}')
+
+
+def _cmd_layer(args: argparse.Namespace) -> None:
+    from logspiral_ros.model.design import load_params
+    from logspiral_ros.model.statics import StaticsError
+    from logspiral_ros.model.studies import layer_study
+    _check_values('--thickness-pct', args.thickness_pct, 0.0, 50.0)
+    try:
+        results = layer_study(load_params(args.params), args.thickness_pct)
+    except StaticsError as err:   # a solver failure is reported, never a wrong table
+        raise UsageError(f'layer: {err}') from None
+    if args.json:
+        print(json.dumps({'layers': [
+            {'thickness_pct': r.thickness_pct, 'full_curl_tension_n': r.full_curl_tension,
+             'motor_torque_nm': r.motor_torque, 'within_motor_limit': r.within_motor_limit,
+             'self_collision': r.collides, 'folded_joints': r.folded_joints,
+             'max_sag_deg': r.max_sag_deg} for r in results]}, indent=2))
+        return
+    print('collision: curl side down, cable slack: joints folded shut by self-weight')
+    print(f"{'layer %':>7} {'T full N':>9} {'torque N*m':>11} {'<= 1.2':>7} "
+          f"{'sag deg':>8} {'collides':>8}  folded joints")
+    for r in results:
+        print(f"{r.thickness_pct:>7g} {r.full_curl_tension:>9.2f} {r.motor_torque:>11.3f} "
+              f"{'yes' if r.within_motor_limit else 'NO':>7} {r.max_sag_deg:>8.1f} "
+              f"{'YES' if r.collides else 'no':>8}  {r.folded_joints or '-'}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog='model', description='Offline tools on the gripper model.')
     sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
@@ -139,6 +197,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = add('plot-fk', _cmd_plot_fk, 'draw configurations as segment outlines')
     p.add_argument('--deg', type=float, nargs='+', default=[10.0, 20.0, 30.0])
     p.add_argument('-o', '--output', default='fk.png')
+    p = add('workspace', _cmd_workspace, 'reachable tip area per taper angle')
+    p.add_argument('--taper-deg', type=float, nargs='+', default=[5.0, 10.0, 15.0, 20.0])
+    p.add_argument('-o', '--output', help='plot file (PNG)')
+    p.add_argument('--resolution', type=int, default=150,
+                   help='grid cells per chain length (default 150: area within 0.1 %%)')
+    p.add_argument('--json', action='store_true')
+    p = add('layer', _cmd_layer, 'middle-layer thickness: self-collision and curl tension')
+    p.add_argument('--thickness-pct', type=float, nargs='+', default=[2.0, 5.0, 10.0, 15.0])
+    p.add_argument('--json', action='store_true')
     return parser
 
 

@@ -1,0 +1,105 @@
+"""Benchmark: dynamics terms, one quasi-static solve, the plant's real-time factor.
+
+    .venv/bin/python bench/bench_dynamics.py [--seconds 5]
+
+All rows are measured in the same run, so their ratios are meaningful on this machine.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from logspiral_ros.model.design import load_design  # noqa: E402
+from logspiral_ros.model.dynamics import Dynamics  # noqa: E402
+from logspiral_ros.model.statics import QuasiStatic  # noqa: E402
+from logspiral_ros.sim.plant import Cylinder, GripperPlant  # noqa: E402
+
+
+def per_call(func, repeat: int = 2000) -> float:
+    """Best of 5 runs of `repeat` calls: seconds per call."""
+    best = float('inf')
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(repeat):
+            func()
+        best = min(best, (time.perf_counter() - start) / repeat)
+    return best
+
+
+def solve_times(solver: QuasiStatic, warm: bool, count: int = 300
+                ) -> tuple[float, float, float]:
+    """Median and max wall seconds, and max CPU (thread) seconds, per solve_displacement
+    along a curl/uncurl sweep (CPU time separates the solver from scheduling delays)."""
+    xs = solver.max_displacement * (0.5 + 0.45 * np.sin(np.linspace(0, 6 * np.pi, count)))
+    wall, cpu = [], []
+    for x in xs:
+        start, start_cpu = time.perf_counter(), time.thread_time()
+        solver.solve_displacement(float(x), warm_start=warm)
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.thread_time() - start_cpu)
+    return float(np.median(wall)), float(np.max(wall)), float(np.max(cpu))
+
+
+def real_time_factor(plant: GripperPlant, seconds: float, torque: float
+                     ) -> tuple[float, float, float]:
+    """Simulated seconds per wall second and per CPU second at a 1 kHz step, and linear
+    solves per step."""
+    plant.reset()
+    solves0, steps = plant.solves, round(seconds / 1e-3)
+    start, start_cpu = time.perf_counter(), time.thread_time()
+    for _ in range(steps):
+        plant.step(1e-3, torque)
+    wall, cpu = time.perf_counter() - start, time.thread_time() - start_cpu
+    return seconds / wall, seconds / cpu, (plant.solves - solves0) / steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--seconds', type=float, default=5.0, help='simulated time per case')
+    args = parser.parse_args()
+    design = load_design()
+    dyn = Dynamics(design)
+    rng = np.random.default_rng(0)
+    q = rng.uniform(0, 0.5, design.n)
+    qd, qdd = rng.normal(size=design.n), rng.normal(size=design.n)
+    rows = [
+        ('D(q)  mass matrix (crba)', per_call(lambda: dyn.mass_matrix(q)), 'us'),
+        ('C(q, qd) matrix', per_call(lambda: dyn.coriolis(q, qd)), 'us'),
+        ('G(q)', per_call(lambda: dyn.gravity(q)), 'us'),
+        ('C qd + G (nle)', per_call(lambda: dyn.nonlinear(q, qd)), 'us'),
+        ('inverse dynamics incl. K, b', per_call(lambda: dyn.inverse(q, qd, qdd)), 'us'),
+        ('forward dynamics (aba) incl. K, b', per_call(lambda: dyn.forward(q, qd, qdd)), 'us'),
+    ]
+    warm = solve_times(QuasiStatic(design), warm=True)
+    cold = solve_times(QuasiStatic(design), warm=False)
+    rows += [('quasi-static solve, warm (median)', warm[0], 'us'),
+             ('quasi-static solve, warm (max wall)', warm[1], 'us'),
+             ('quasi-static solve, warm (max CPU)', warm[2], 'us'),
+             ('quasi-static solve, cold (median)', cold[0], 'us'),
+             ('quasi-static solve, cold (max wall)', cold[1], 'us'),
+             ('quasi-static solve, cold (max CPU)', cold[2], 'us')]
+    plant = GripperPlant(design)
+    cases = [('plant RTF, 1 kHz, partial curl (3 N)', plant, 3.0 * 0.025),
+             ('plant RTF, 1 kHz, full curl (1.2 N*m)', plant, 1.2),
+             ('plant RTF, 1 kHz, 40 mm cylinder', GripperPlant(
+                 design, obstacle=Cylinder((0.17, 0.045), 0.04)), 0.4)]
+    print(f'# {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}, '
+          f'{args.seconds:g} s simulated per plant case')
+    print(f"{'quantity':<42} {'value':>12}")
+    for name, seconds, _ in rows:
+        print(f'{name:<42} {seconds * 1e6:>9.1f} us')
+    for name, sim, torque in cases:
+        rtf, rtf_cpu, solves = real_time_factor(sim, args.seconds, torque)
+        print(f'{name:<42} {rtf:>11.1f}x   (per CPU second {rtf_cpu:.1f}x, '
+              f'{solves:.2f} solves/step)')
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,468 @@
+"""Time-stepping simulator of the gripper: 18-DOF chain + cable + GM6020 shaft.
+
+Generalised coordinates z = (q_1..q_N, theta): joint angles and the motor shaft angle
+(positive = winding cable in, cable displacement r*theta). Forces:
+
+- chain: -C qd - G - K q - B qd (model.dynamics), joint-limit contacts, obstacle contact;
+- cable: a stiff unilateral spring between the drum and the chain. Stretch
+  e = r theta - (L0 - L(q)); T = max(0, k_c e + c_c de/dt) while e > 0, else 0 (slack: no
+  push). Generalised force (G_c T, -r T);
+- motor: the commanded torque clamped to +-continuous torque and to the back-EMF envelope
+  Kt (+-V - Ke w)/R, which makes the no-load speed (320 rpm) a hard ceiling.
+
+Integration: linearly implicit Euler on every substep,
+(M + h D + h^2 K) v+ = M v + h f(z, v) + h D v, z+ = z + h v+, with D and K the damping and
+stiffness Jacobians of all the stiff forces (cable, contacts, hinges, EMF braking). The
+unilateral elements (joint stops, cable, obstacle) and the motor's torque-speed branch are
+decided at the END of the step (active-set iteration of the piecewise-linear step), so a
+contact that closes inside a step gets its impulse in that step instead of chattering.
+Unconditionally stable for the stiff linear parts; its fixed points are the exact
+equilibria of the force model (the statics test relies on that). One substep per 1 ms.
+Contacts are frictionless; the drum has no friction unless motor_viscous is set.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import yaml
+from scipy.linalg.lapack import dgesv as _gesv
+
+from logspiral_ros.model.cable import Cable
+from logspiral_ros.model.design import PACKAGE_ROOT, Design, DesignParams, derive
+from logspiral_ros.model.dynamics import Dynamics
+from logspiral_ros.model.kinematics import geometric_fk
+from logspiral_ros.model.motor import GM6020, MotorSpec
+from logspiral_ros.model.segment import outline
+
+
+@dataclasses.dataclass(frozen=True)
+class Cylinder:
+    """A fixed cylindrical object, axis along z: center (x, y) in the base frame (m)."""
+
+    center: tuple[float, float]
+    diameter: float
+
+    def __post_init__(self) -> None:
+        if not (len(self.center) == 2 and all(math.isfinite(c) for c in self.center)):
+            raise ValueError(f'center: must be two finite numbers (m), got {self.center!r}')
+        if not (math.isfinite(self.diameter) and 0.0 < self.diameter <= 1.0):
+            raise ValueError(f'diameter: must be in (0, 1] m, got {self.diameter!r}')
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantState:
+    time: float                  # s
+    motor_angle: float           # rad, positive = cable pulled in
+    motor_velocity: float        # rad/s
+    motor_torque: float          # N m actually applied (after the GM6020 clamp)
+    q: np.ndarray                # joint angles (rad)
+    qd: np.ndarray               # joint velocities (rad/s)
+    tension: float               # cable tension (N)
+    cable_stretch: float         # m; <= 0 means slack
+    contact_forces: np.ndarray   # joint-limit contact torque per joint (N m; + back, - curl)
+    obstacle_forces: np.ndarray  # normal force of the obstacle on each segment (N)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantOptions:
+    cable_stiffness: float = 2.0e4        # N/m: braided line, ~0.3 m free length (stated)
+    cable_damping_ratio: float = 0.5      # of the drum-on-cable mode (J_m/r^2 on k_c)
+    face_stiffness: float = 1.0e9         # N/m: numerical stiffness of touching faces
+    contact_damping_ratio: float = 1.0
+    obstacle_stiffness: float = 2.0e4     # N/m per segment contact
+    obstacle_damping: float = 5.0         # N s/m
+    max_substep: float = 1.0e-3           # s
+    motor_viscous: float = 0.0            # N m s/rad bearing friction (none stated)
+    supply_voltage: float | None = None   # V; None = the motor's rated voltage
+
+
+# YAML key (config/sim.yaml, unit in the name) -> PlantOptions field
+_YAML_OPTIONS = {
+    'cable_stiffness_n_per_m': 'cable_stiffness',
+    'cable_damping_ratio': 'cable_damping_ratio',
+    'face_stiffness_n_per_m': 'face_stiffness',
+    'contact_damping_ratio': 'contact_damping_ratio',
+    'obstacle_stiffness_n_per_m': 'obstacle_stiffness',
+    'obstacle_damping_n_s_per_m': 'obstacle_damping',
+    'max_substep_s': 'max_substep',
+    'motor_viscous_nm_s_per_rad': 'motor_viscous',
+    'supply_voltage_v': 'supply_voltage',
+}
+
+
+def plant_options_from_dict(values: dict) -> dict:
+    """GripperPlant keyword options from the ``plant:`` mapping of config/sim.yaml."""
+    out = {}
+    for key, value in values.items():
+        if key not in _YAML_OPTIONS:
+            raise ValueError(f'plant.{key}: unknown option; allowed: '
+                             + ', '.join(sorted(_YAML_OPTIONS)))
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value) or value < 0:
+            raise ValueError(f'plant.{key}: must be a finite number >= 0, got {value!r}')
+        out[_YAML_OPTIONS[key]] = float(value)
+    return out
+
+
+def load_plant_options(path: str | Path | None = None) -> dict:
+    """Read ``plant:`` from the first node section of a parameter file (default
+    config/sim.yaml in the source tree)."""
+    path = Path(path) if path is not None else PACKAGE_ROOT / 'config' / 'sim.yaml'
+    document = yaml.safe_load(path.read_text()) or {}
+    for section in document.values():
+        values = (section or {}).get('ros__parameters', {}).get('plant')
+        if isinstance(values, dict):
+            return plant_options_from_dict(values)
+    raise ValueError(f'params file {path}: no <node>: ros__parameters: plant: section')
+
+
+@dataclasses.dataclass(frozen=True)
+class _Elements:
+    """Penalty elements of one substep: joint stops (one per joint, the nearer side),
+    the cable (J = d stretch / dz) and the obstacle rows."""
+
+    limit_p0: np.ndarray
+    limit_side: np.ndarray      # +1: curl stop (upper), -1: back stop (lower)
+    cable_p0: float
+    cable_jac: np.ndarray
+    obstacle: '_Rows | None'
+
+
+@dataclasses.dataclass(frozen=True)
+class _Rows:
+    """Penalty elements of one kind: penetration p0 (> 0 = touching), J = dp/dz, k, c."""
+
+    name: str
+    p0: np.ndarray
+    jac: np.ndarray
+    k: np.ndarray
+    c: np.ndarray
+
+
+class GripperPlant:
+    """``step(dt, motor_torque) -> PlantState``; the GM6020 emulator drives this."""
+
+    max_active_set_iterations = 60   # contacts can propagate one joint per pass
+
+    def __init__(self, design: Design, motor: MotorSpec = GM6020,
+                 obstacle: Cylinder | None = None, **opts: float) -> None:
+        self.design = design
+        self.motor = motor
+        self.obstacle = obstacle
+        self.options = PlantOptions(**opts)
+        if not self.options.max_substep > 0.0:
+            raise ValueError(f'max_substep: must be > 0 s, got {self.options.max_substep!r}')
+        self.dynamics = Dynamics(design)
+        self.model, self.data = self.dynamics.model, self.dynamics.data
+        self.cable = Cable(design)
+        self.n = design.n
+        self.r = design.params.pulley_radius
+        self.lower, self.upper = np.asarray(design.lower), np.asarray(design.upper)
+        self._setup_constants()
+        self.reset()
+
+    def _setup_constants(self) -> None:
+        o, n = self.options, self.n
+        mass0 = self.dynamics.mass_matrix(np.zeros(n))
+        self.limit_stiffness = o.face_stiffness * (0.5 * self.design.width) ** 2
+        self.limit_damping = 2 * o.contact_damping_ratio * np.sqrt(
+            self.limit_stiffness * np.diag(mass0))
+        drum_mass = self.motor.rotor_inertia / self.r ** 2
+        self.cable_damping = 2 * o.cable_damping_ratio * math.sqrt(o.cable_stiffness * drum_mass)
+        voltage = o.supply_voltage if o.supply_voltage is not None else self.motor.rated_voltage
+        self.emf_gain = self.motor.torque_constant / self.motor.winding_resistance
+        self.emf_torque = self.emf_gain * voltage                       # N m at w = 0
+        self.emf_slope = self.emf_gain * self.motor.back_emf_constant   # N m s/rad
+        self._mass = np.zeros((n + 1, n + 1))
+        self._mass[n, n] = self.motor.rotor_inertia
+        self._base_damping = np.zeros((n + 1, n + 1))
+        self._base_damping[:n, :n] = self.dynamics.damping_matrix
+        self._base_damping[n, n] = o.motor_viscous
+        self._diag = np.diag_indices(n)
+        self._base_stiffness = np.zeros((n + 1, n + 1))
+        self._base_stiffness[:n, :n] = np.diag(self.dynamics.stiffness)
+
+    # --- state -------------------------------------------------------------------------------
+    def reset(self, q: np.ndarray | None = None, qd: np.ndarray | None = None,
+              motor_angle: float | None = None, motor_velocity: float = 0.0,
+              time: float = 0.0) -> PlantState:
+        """Start at rest (by default straight). motor_angle None = cable just taut at q."""
+        self.q = np.zeros(self.n) if q is None else np.array(q, dtype=float)
+        self.qd = np.zeros(self.n) if qd is None else np.array(qd, dtype=float)
+        if self.q.shape != (self.n,) or self.qd.shape != (self.n,):
+            raise ValueError(f'q, qd: must have {self.n} entries')
+        self.theta = self.cable.displacement(self.q) / self.r if motor_angle is None \
+            else float(motor_angle)
+        self.omega = float(motor_velocity)
+        self.time = float(time)
+        self._applied = 0.0
+        self._limit_forces = np.zeros(self.n)
+        self._obstacle_forces = np.zeros(self.n)
+        self._active_limits = np.zeros(self.n, dtype=bool)
+        self._active_side = np.ones(self.n)
+        self._active_cable = False
+        self.solves = 0          # linear solves so far (diagnostics, benchmark)
+        return self.state
+
+    @property
+    def state(self) -> PlantState:
+        tension, stretch, _ = self._cable_tension(self.q, self.qd, self.theta, self.omega)
+        return PlantState(time=self.time, motor_angle=self.theta, motor_velocity=self.omega,
+                          motor_torque=self._applied, q=self.q.copy(), qd=self.qd.copy(),
+                          tension=tension, cable_stretch=stretch,
+                          contact_forces=self._limit_forces.copy(),
+                          obstacle_forces=self._obstacle_forces.copy())
+
+    # --- forces ------------------------------------------------------------------------------
+    def _cable_tension(self, q, qd, theta, omega) -> tuple[float, float, bool]:
+        length, arms, _ = self.cable.geometry(q)
+        stretch = self.r * theta - (self.cable.rest_length - length)
+        if stretch <= 0.0:
+            return 0.0, stretch, False
+        rate = self.r * omega - arms @ qd
+        tension = self.options.cable_stiffness * stretch + self.cable_damping * rate
+        return max(tension, 0.0), stretch, tension > 0.0
+
+    def motor_torque_limits(self, omega: float) -> tuple[float, float]:
+        """Torque the GM6020 can deliver at speed omega: continuous clamp and EMF envelope."""
+        cont = self.motor.continuous_torque
+        high = min(cont, self.emf_torque - self.emf_slope * omega)
+        low = max(-cont, -self.emf_torque - self.emf_slope * omega)
+        return low, high
+
+    def _motor_torque(self, command: float, omega: float, branch_omega: float
+                      ) -> tuple[float, float]:
+        """Applied torque at omega and its d/domega, on the torque-speed branch (command,
+        continuous clamp or EMF line) that holds at branch_omega: piecewise linear."""
+        low, high = self.motor_torque_limits(branch_omega)
+        cont = self.motor.continuous_torque
+        if command >= high:
+            return (self.emf_torque - self.emf_slope * omega, -self.emf_slope) \
+                if high < cont else (cont, 0.0)
+        if command <= low:
+            return (-self.emf_torque - self.emf_slope * omega, -self.emf_slope) \
+                if low > -cont else (-cont, 0.0)
+        return command, 0.0
+
+    # --- integration -------------------------------------------------------------------------
+    def step(self, dt: float, motor_torque: float) -> PlantState:
+        """Advance dt seconds with a constant commanded motor torque (N m)."""
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f'dt: must be a finite number > 0 s, got {dt!r}')
+        if not math.isfinite(motor_torque):
+            raise ValueError(f'motor_torque: must be finite (N m), got {motor_torque!r}')
+        substeps = max(1, math.ceil(dt / self.options.max_substep - 1e-9))
+        h = dt / substeps
+        for _ in range(substeps):
+            self._substep(h, float(motor_torque))
+        self.time += dt
+        return self.state
+
+    def _substep(self, h: float, command: float) -> None:
+        n, q, qd = self.n, self.q, self.qd
+        mass = self._mass
+        mass[:n, :n] = self.dynamics.mass_matrix(q)
+        velocity = np.append(qd, self.omega)
+        force = np.empty(n + 1)
+        force[:n] = -pin.nonLinearEffects(self.model, self.data, q, qd) \
+            - self.dynamics.stiffness * q - self.dynamics.damping_matrix @ qd
+        stiffness = self._base_stiffness.copy()
+        elements = self._elements(q, qd, stiffness)
+        branch_omega = self.omega
+        for _ in range(3):   # the torque-speed branch must hold at the end of the step
+            torque, slope = self._motor_torque(command, self.omega, branch_omega)
+            force[n] = torque - self.options.motor_viscous * self.omega
+            damping = self._base_damping.copy()
+            damping[n, n] -= slope
+            system = mass + h * damping + h * h * stiffness
+            rhs = mass @ velocity + h * force + h * (damping @ velocity)
+            new_velocity = self._solve_unilateral(system, rhs, elements, h)
+            omega = float(new_velocity[n])
+            if self._motor_torque(command, omega, omega)[1] == slope:
+                break
+            branch_omega = omega
+        self._applied = torque + slope * (omega - self.omega)   # torque at the new speed
+        self.qd = new_velocity[:n]
+        self.omega = omega
+        self.q = q + h * self.qd
+        self.theta += h * self.omega
+
+    def _elements(self, q, qd, stiffness) -> _Elements:
+        """The penalty elements at the start of the step (penetration p0 > 0 = touching)."""
+        n = self.n
+        over, under = q - self.upper, self.lower - q
+        side = np.where(over > under, 1.0, -1.0)   # the nearer stop of each joint
+        length, arms, slopes = self.cable.geometry(q)
+        stretch = self.r * self.theta - (self.cable.rest_length - length)
+        if stretch > 0.0:
+            # the moment arm grows with q: geometric stiffness -T dG_c/dq (destabilising)
+            tension = max(self.options.cable_stiffness * stretch + self.cable_damping
+                          * (self.r * self.omega - arms @ qd), 0.0)
+            stiffness[self._diag] -= tension * slopes
+        obstacle = None
+        if self.obstacle is not None:
+            obstacle = _obstacle_rows(self.design, self.obstacle, q, self.options)
+        return _Elements(limit_p0=np.maximum(over, under), limit_side=side,
+                         cable_p0=stretch, cable_jac=np.append(-arms, self.r),
+                         obstacle=obstacle)
+
+    def _solve_unilateral(self, system, rhs, el: _Elements, h: float) -> np.ndarray:
+        """Implicit Euler with the active set decided at the end of the step.
+
+        A penalty element pushes with lambda = k (p0 + h J v+) + c J v+ when that is
+        positive; the active set is iterated until it is consistent with v+ (the step is a
+        piecewise-linear system), so contacts that open or close inside the step get the
+        right impulse instead of chattering between steps.
+        """
+        n, o = self.n, self.options
+        k_l, c_l = self.limit_stiffness, self.limit_damping
+        k_c, c_c = o.cable_stiffness, self.cable_damping
+        # warm start: last step's active set (a contact is mostly still closed)
+        on_l = (el.limit_p0 > 0.0) | (self._active_limits & (el.limit_side == self._active_side))
+        on_c = el.cable_p0 > 0.0 or self._active_cable
+        on_o = el.obstacle.p0 > 0.0 if el.obstacle is not None else None
+        for _ in range(self.max_active_set_iterations):
+            self.solves += 1
+            lhs, right = system.copy(), rhs.copy()
+            idx = np.flatnonzero(on_l)
+            lhs[idx, idx] += h * (h * k_l[idx] + c_l[idx])
+            right[idx] -= h * k_l[idx] * el.limit_p0[idx] * el.limit_side[idx]
+            if on_c:
+                lhs += (h * (h * k_c + c_c)) * np.outer(el.cable_jac, el.cable_jac)
+                right -= (h * k_c * el.cable_p0) * el.cable_jac
+            if on_o is not None and on_o.any():
+                _add_rows(lhs, right, el.obstacle, on_o, h)
+            velocity = _solve(lhs, right)
+            rate_l = el.limit_side * velocity[:n]
+            force_l = k_l * (el.limit_p0 + h * rate_l) + c_l * rate_l
+            rate_c = el.cable_jac @ velocity
+            force_c = k_c * (el.cable_p0 + h * rate_c) + c_c * rate_c
+            new_l, new_c = force_l > 0.0, bool(force_c > 0.0)
+            new_o, force_o = on_o, None
+            if on_o is not None:
+                rate_o = el.obstacle.jac @ velocity
+                force_o = el.obstacle.k * (el.obstacle.p0 + h * rate_o) + el.obstacle.c * rate_o
+                new_o = force_o > 0.0
+            same = new_c == on_c and np.array_equal(new_l, on_l) \
+                and (on_o is None or np.array_equal(new_o, on_o))
+            on_l, on_c, on_o = new_l, new_c, new_o
+            if same:
+                break
+        self._limit_forces = -el.limit_side * np.where(on_l, force_l, 0.0)
+        self._active_limits, self._active_side, self._active_cable = on_l, el.limit_side, on_c
+        if force_o is not None:
+            self._obstacle_forces = np.where(on_o, force_o, 0.0)
+        return velocity
+
+    # --- diagnostics -------------------------------------------------------------------------
+    def energy(self) -> float:
+        """Mechanical energy incl. motor rotor, cable spring and contact springs (J)."""
+        dyn, q = self.dynamics, self.q
+        total = dyn.energy(q, self.qd) + 0.5 * self.motor.rotor_inertia * self.omega ** 2
+        stretch = self.r * self.theta - self.cable.displacement(q)
+        total += 0.5 * self.options.cable_stiffness * max(stretch, 0.0) ** 2
+        over = np.maximum(q - self.upper, 0.0) + np.maximum(self.lower - q, 0.0)
+        return float(total + 0.5 * np.dot(self.limit_stiffness * over, over))
+
+
+def _point_jacobians(origins: np.ndarray, points: np.ndarray,
+                     segments: np.ndarray) -> np.ndarray:
+    """d point / d q_k for one point on each listed segment j (M, 2, N):
+    e_z x (p - o_k) for k <= j, else 0."""
+    n = origins.shape[0] - 1
+    rel = points[:, None, :] - origins[None, :n, :]            # (m, k, 2)
+    jac = np.stack([-rel[..., 1], rel[..., 0]], axis=1)        # (m, 2, k)
+    return jac * (np.arange(n)[None, :] <= segments[:, None])[:, None, :]
+
+
+@functools.lru_cache(maxsize=8)
+def _local_outlines(params: DesignParams) -> np.ndarray:
+    design = derive(params)
+    return np.array([outline(design, i) for i in range(design.n)])
+
+
+@functools.lru_cache(maxsize=8)
+def _outline_reach(params: DesignParams) -> np.ndarray:
+    """Largest distance of each outline from its segment origin (broad phase)."""
+    return np.max(np.linalg.norm(_local_outlines(params), axis=-1), axis=1)
+
+
+def _placed_outlines(design: Design, q: np.ndarray,
+                     origins: np.ndarray | None = None) -> np.ndarray:
+    """Vectorised kinematics.segment_outlines: (N, V, 2) in the base frame."""
+    origins = geometric_fk(design, q)[:-1] if origins is None else origins[:-1]
+    angles = np.cumsum(q)
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    local = _local_outlines(design.params)
+    x, y = local[..., 0], local[..., 1]
+    return np.stack([c * x - s * y, s * x + c * y], axis=-1) + origins[:, None, :]
+
+
+def _polygon_contacts(polys: np.ndarray, center: np.ndarray, radius: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depth, normal and closest point of a circle against convex CCW polygons (M, V, 2)."""
+    a, b = polys, np.roll(polys, -1, axis=1)
+    edge = b - a
+    t = np.clip(np.einsum('nvi,nvi->nv', center - a, edge)
+                / np.einsum('nvi,nvi->nv', edge, edge), 0.0, 1.0)
+    closest = a + t[..., None] * edge
+    dist = np.linalg.norm(center - closest, axis=-1)
+    inside = np.all(edge[..., 0] * (center[1] - a[..., 1])
+                    - edge[..., 1] * (center[0] - a[..., 0]) > 0.0, axis=1)
+    k = np.argmin(dist, axis=1)
+    rows = np.arange(polys.shape[0])
+    point, d = closest[rows, k], dist[rows, k]
+    outward = np.stack([edge[rows, k, 1], -edge[rows, k, 0]], axis=-1)
+    outward /= np.linalg.norm(outward, axis=-1, keepdims=True)
+    away = (center - point) / np.maximum(d, 1e-15)[:, None]
+    normal = np.where(inside[:, None], outward, away)
+    return radius - np.where(inside, -d, d), normal, point
+
+
+def segment_contacts(design: Design, obstacle: Cylinder, q: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Penetration depth (m, > 0 = overlapping), unit normal n (towards the cylinder's
+    center from the segment's closest boundary point; the segment is pushed along -n) and
+    contact point of the cylinder against every segment outline."""
+    return _polygon_contacts(_placed_outlines(design, q), np.asarray(obstacle.center, float),
+                             0.5 * obstacle.diameter)
+
+
+def _obstacle_rows(design: Design, obstacle: Cylinder, q: np.ndarray,
+                   options: PlantOptions, margin: float = 5e-3) -> _Rows:
+    """Penalty rows of the obstacle; the narrow phase only for segments within reach."""
+    ones = np.ones(design.n)
+    jac = np.zeros((design.n, design.n + 1))
+    origins = geometric_fk(design, q)
+    center = np.asarray(obstacle.center, dtype=float)
+    depth = -(np.linalg.norm(origins[:-1] - center, axis=1)
+              - _outline_reach(design.params) - 0.5 * obstacle.diameter)
+    near = np.flatnonzero(depth > -margin)
+    if near.size:
+        polys = _placed_outlines(design, q, origins)[near]
+        depth[near], normal, point = _polygon_contacts(polys, center, 0.5 * obstacle.diameter)
+        jac[near, :design.n] = np.einsum('ji,jik->jk', normal,
+                                         _point_jacobians(origins, point, near))
+    return _Rows('obstacle', depth, jac, options.obstacle_stiffness * ones,
+                 options.obstacle_damping * ones)
+
+
+def _solve(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """LAPACK gesv without numpy's per-call checks (a third of the step time otherwise)."""
+    _, _, x, info = _gesv(lhs, rhs, overwrite_a=True, overwrite_b=False)
+    if info != 0:
+        raise np.linalg.LinAlgError(f'plant step: singular implicit system (info {info})')
+    return x
+
+
+def _add_rows(lhs: np.ndarray, right: np.ndarray, rows: _Rows, on: np.ndarray,
+              h: float) -> None:
+    """Add the active penalty rows to the implicit system."""
+    jac = rows.jac[on]
+    lhs += h * (jac.T * (h * rows.k[on] + rows.c[on])) @ jac
+    right -= h * jac.T @ (rows.k[on] * rows.p0[on])

@@ -1,0 +1,148 @@
+"""Simulated plant: statics, release, damping, slack cable, motor limits, obstacle."""
+import math
+
+import numpy as np
+import pytest
+
+from logspiral_ros.model.cable import Cable
+from logspiral_ros.model.design import load_design
+from logspiral_ros.model.motor import GM6020
+from logspiral_ros.model.statics import QuasiStatic
+from logspiral_ros.sim.plant import (Cylinder, GripperPlant, PlantOptions, PlantState,
+                                     load_plant_options, plant_options_from_dict,
+                                     segment_contacts)
+
+DESIGN = load_design()
+R = DESIGN.params.pulley_radius
+DT = 1e-3          # the control rate the emulator drives the plant at
+
+
+def _run(plant, seconds, torque, observe=None):
+    state = plant.state
+    for _ in range(round(seconds / DT)):
+        state = plant.step(DT, torque)
+        if observe is not None:
+            observe(state)
+    return state
+
+
+@pytest.mark.parametrize('tension', [3.0, 10.0])
+def test_constant_tension_settles_on_the_quasi_static_equilibrium(tension):
+    plant = GripperPlant(DESIGN)
+    state = _run(plant, 5.0, tension * R)      # motor at rest: r T = motor torque
+    expected = QuasiStatic(DESIGN).solve_tension(tension, warm_start=False)
+    assert isinstance(state, PlantState)
+    assert state.tension == pytest.approx(tension, rel=1e-4)
+    np.testing.assert_allclose(state.q, expected.q, atol=1e-4)
+    stretch = tension / plant.options.cable_stiffness          # the cable spring
+    assert state.motor_angle * R == pytest.approx(expected.displacement + stretch, abs=1e-6)
+
+
+def test_releasing_the_cable_uncurls_to_straight_and_energy_only_decreases():
+    expected = QuasiStatic(DESIGN).solve_tension(6.0)
+    plant = GripperPlant(DESIGN)
+    plant.reset(q=expected.q, motor_angle=expected.displacement / R)
+    energies, tensions = [plant.energy()], []
+
+    def observe(state):
+        energies.append(plant.energy())
+        tensions.append(state.tension)
+    state = _run(plant, 3.0, 0.0, observe)
+    assert np.max(np.abs(state.q)) < 1e-3
+    assert np.all(np.diff(energies) <= 1e-12 * energies[0])
+    assert energies[-1] < energies[0]
+    assert min(tensions) >= 0.0
+
+
+def test_unforced_chain_with_slack_cable_loses_energy_monotonically():
+    plant = GripperPlant(DESIGN)
+    plant.reset(q=np.full(DESIGN.n, 0.3), motor_angle=-1.0)   # cable far from taut
+    energies = [plant.energy()]
+    state = _run(plant, 2.0, 0.0, lambda s: energies.append(plant.energy()))
+    assert np.all(np.diff(energies) <= 1e-12 * energies[0])
+    assert state.tension == 0.0 and state.motor_angle == pytest.approx(-1.0)
+    assert np.max(np.abs(state.q)) < 1e-3
+
+
+def test_slack_cable_never_pushes():
+    plant = GripperPlant(DESIGN)
+    plant.reset(motor_angle=-0.5)            # unwound: slack
+    state = _run(plant, 0.3, -0.5)           # drive it further out
+    assert state.tension == 0.0 and state.cable_stretch < 0.0
+    assert np.max(np.abs(state.q)) < 1e-4    # the chain did not move
+    assert state.motor_velocity < 0.0
+
+
+def test_motor_torque_and_speed_limits():
+    plant = GripperPlant(DESIGN)
+    plant.reset(motor_angle=-200.0)          # lots of slack: free spin under full command
+    peak = []
+    state = _run(plant, 1.0, 10.0, lambda s: peak.append((s.motor_torque, s.motor_velocity)))
+    torques, speeds = np.array(peak).T
+    assert np.max(np.abs(torques)) <= GM6020.continuous_torque + 1e-12
+    assert torques[0] == pytest.approx(GM6020.continuous_torque)
+    assert np.max(speeds) <= GM6020.no_load_speed * (1 + 1e-9)
+    assert state.motor_velocity == pytest.approx(320 * 2 * math.pi / 60, rel=1e-3)
+
+
+def test_full_curl_and_release_cycle_is_stable_at_1_khz():
+    plant = GripperPlant(DESIGN)
+    lo, hi, worst = DESIGN.lower, DESIGN.upper, [0.0]
+
+    def observe(state):
+        assert np.all(np.isfinite(state.q)) and np.isfinite(state.motor_velocity)
+        worst[0] = max(worst[0], np.max(state.q - hi), np.max(lo - state.q))
+    state = _run(plant, 1.5, GM6020.continuous_torque, observe)
+    np.testing.assert_allclose(state.q, hi, atol=1e-4)       # fully curled
+    _run(plant, 1.5, -0.05, observe)
+    assert worst[0] < 5e-3                                   # stiff stops: < 0.3 deg overlap
+    assert np.max(np.abs(plant.state.q)) < 1e-3
+
+
+def test_step_rejects_bad_arguments():
+    plant = GripperPlant(DESIGN)
+    with pytest.raises(ValueError, match='dt'):
+        plant.step(0.0, 0.1)
+    with pytest.raises(ValueError, match='motor_torque'):
+        plant.step(1e-3, float('nan'))
+    with pytest.raises(ValueError, match='diameter'):
+        Cylinder((0.1, 0.05), -1.0)
+
+
+def test_cylinder_stays_outside_the_segments():
+    # a 40 mm object on the curl side, where the curling tip reaches it
+    cylinder = Cylinder(center=(0.17, 0.045), diameter=0.04)
+    plant = GripperPlant(DESIGN, obstacle=cylinder)
+    depths, touched = [], np.zeros(DESIGN.n, dtype=bool)
+
+    def observe(state):
+        depths.append(segment_contacts(DESIGN, cylinder, state.q)[0].max())
+        touched[:] |= state.obstacle_forces > 0.0
+    state = _run(plant, 2.0, 0.4, observe)
+    assert touched.any()                                     # it did grasp
+    assert max(depths) < 1e-3                                # penetration below 1 mm
+    free = QuasiStatic(DESIGN).solve_tension(state.tension)
+    assert Cable(DESIGN).displacement(state.q) < free.displacement   # the object blocks
+
+
+def test_sim_yaml_matches_the_defaults_and_bad_keys_are_named():
+    options = load_plant_options()
+    assert PlantOptions(**options) == PlantOptions(supply_voltage=GM6020.rated_voltage)
+    assert GripperPlant(DESIGN, **options).options.cable_stiffness == 2.0e4
+    with pytest.raises(ValueError, match='plant.cable_stiffness_nm'):
+        plant_options_from_dict({'cable_stiffness_nm': 1.0})
+    with pytest.raises(ValueError, match='plant.max_substep_s'):
+        plant_options_from_dict({'max_substep_s': -1.0})
+
+
+def test_bang_bang_torque_every_millisecond_stays_stable():
+    """A switching controller's worst case: the torque sign flips at random each step."""
+    plant = GripperPlant(DESIGN)
+    rng = np.random.default_rng(2)
+    worst = 0.0
+    for torque in rng.choice([-1.2, 0.0, 0.6, 1.2], size=1500):
+        state = plant.step(DT, float(torque))
+        assert np.all(np.isfinite(state.q)) and state.tension >= 0.0
+        worst = max(worst, np.max(state.q - DESIGN.upper), np.max(DESIGN.lower - state.q))
+        assert abs(state.motor_velocity) <= GM6020.no_load_speed * (1 + 1e-9)
+    assert worst < 5e-3
