@@ -1,0 +1,19 @@
+# gm6020_driver on the emulated GM6020 (in-process python-can virtual bus + gripper plant).
+/**/gm6020_driver:   # any namespace
+  ros__parameters:
+    interface: sim
+    channel: gm6020_sim
+    motor:
+      ids: [1]
+      names: [gm6020]
+      directions: [1]
+      zero_offsets_rad: [0.0]
+    control_mode: current
+    effort_limit_nm: 1.2
+    command_timeout_s: 0.1
+    feedback_timeout_s: 0.1
+    publish_rate_hz: 1000.0
+    sim:
+      start_enabled: true
+      load: inertia               # gripper (config/gripper.yaml via load_design) | inertia
+      joint_states_rate_hz: 100.0 # load gripper: sim/joint_states = the plant's true joints

@@ -1,0 +1,177 @@
+"""The python-can bus owner: one receive thread, kernel filters, error-frame accounting,
+and a send that never raises and never queues anything of its own.
+
+The receive thread also runs the driver's periodic tick, so the safety rules keep
+acting when no frame arrives and do not depend on the ROS executor.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import errno
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterable
+
+import can
+
+from logspiral_ros.hardware import gm6020
+
+LOG = logging.getLogger(__name__)
+
+# linux/can/error.h: error class bits in the CAN ID of an error frame
+CAN_ERR_TX_TIMEOUT = 0x001
+CAN_ERR_CRTL = 0x004
+CAN_ERR_ACK = 0x020
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_BUSERROR = 0x080
+CAN_ERR_RESTARTED = 0x100
+CAN_ERR_CRTL_RX_PASSIVE = 0x10    # data[1] bits of CAN_ERR_CRTL
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
+
+
+class SendResult(enum.Enum):
+    OK = 'ok'
+    FULL = 'full'        # ENOBUFS / "Transmit buffer full": the frame was dropped
+    ERROR = 'error'      # any other send failure: the frame was dropped
+
+
+@dataclasses.dataclass(frozen=True)
+class ErrorFrame:
+    bus_off: bool
+    restarted: bool
+    passive: bool
+    classes: int
+
+
+def classify_error_frame(msg: can.Message) -> ErrorFrame:
+    classes = msg.arbitration_id
+    ctrl = msg.data[1] if (classes & CAN_ERR_CRTL) and len(msg.data) > 1 else 0
+    return ErrorFrame(
+        bus_off=bool(classes & CAN_ERR_BUSOFF), restarted=bool(classes & CAN_ERR_RESTARTED),
+        passive=bool(ctrl & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE)),
+        classes=classes)
+
+
+@dataclasses.dataclass
+class BusStats:
+    rx_frames: int = 0
+    tx_frames: int = 0
+    tx_full: int = 0
+    tx_errors: int = 0
+    rx_errors: int = 0
+    error_frames: int = 0
+    bus_off_events: int = 0
+    restarted_events: int = 0
+    error_passive_events: int = 0
+    callback_errors: int = 0
+    last_error: str = ''
+
+
+def feedback_filters(motor_ids: Iterable[int]) -> list[dict]:
+    """Exact-match kernel filters for the motors' feedback IDs (error frames bypass them)."""
+    return [{'can_id': gm6020.feedback_id(m), 'can_mask': 0x7FF, 'extended': False}
+            for m in motor_ids]
+
+
+def open_bus(interface: str, channel: str, bitrate: int, motor_ids: Iterable[int]) -> can.BusABC:
+    """``can.Bus`` with the feedback filters; raises can.CanError/OSError if it cannot open."""
+    return can.Bus(interface=interface, channel=channel, bitrate=bitrate,
+                   can_filters=feedback_filters(motor_ids), receive_own_messages=False)
+
+
+def is_buffer_full(err: can.CanError) -> bool:
+    return getattr(err, 'error_code', None) == errno.ENOBUFS or 'buffer full' in str(err).lower()
+
+
+class CanBus:
+    """Owns ``bus``: the receive thread calls ``on_frame(msg, now)`` for data frames,
+    ``on_error(ErrorFrame, now)`` for error frames and ``on_tick(now)`` every
+    ``tick_period``; ``now`` is ``time.monotonic()``. Callbacks must not block."""
+
+    def __init__(self, bus: can.BusABC, on_frame: Callable[[can.Message, float], None],
+                 on_error: Callable[[ErrorFrame, float], None],
+                 on_tick: Callable[[float], None] | None = None,
+                 tick_period: float = 0.002) -> None:
+        self.bus = bus
+        self.on_frame, self.on_error, self.on_tick = on_frame, on_error, on_tick
+        self.tick_period = tick_period
+        self.stats = BusStats()
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.native_id: int | None = None   # of the receive thread, for CPU accounting
+
+    def start(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name='can-rx', daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        self._thread = None
+
+    def close(self) -> None:
+        self.stop()
+        self.bus.shutdown()
+
+    def send(self, can_id: int, data: bytes) -> SendResult:
+        """Send now or drop the frame: never raises, never retries later."""
+        msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
+        with self._send_lock:
+            try:
+                self.bus.send(msg, timeout=0)
+            except can.CanError as err:
+                full = is_buffer_full(err)
+                if full:
+                    self.stats.tx_full += 1
+                else:
+                    self.stats.tx_errors += 1
+                self.stats.last_error = f'send: {err}'
+                return SendResult.FULL if full else SendResult.ERROR
+            self.stats.tx_frames += 1
+            return SendResult.OK
+
+    def _run(self) -> None:
+        self.native_id = threading.get_native_id()
+        next_tick = time.monotonic() + self.tick_period
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(timeout=max(0.0, next_tick - time.monotonic()))
+            except (can.CanError, OSError, ValueError) as err:
+                self.stats.rx_errors += 1
+                self.stats.last_error = f'recv: {err}'
+                msg = None
+                self._stop.wait(self.tick_period)   # no busy loop on a dead bus
+            now = time.monotonic()
+            if msg is not None:
+                self._dispatch(msg, now)
+            if now >= next_tick:
+                next_tick = max(next_tick + self.tick_period, now)
+                self._call(self.on_tick, now)
+
+    def _dispatch(self, msg: can.Message, now: float) -> None:
+        if msg.is_error_frame:
+            err = classify_error_frame(msg)
+            self.stats.error_frames += 1
+            self.stats.bus_off_events += err.bus_off
+            self.stats.restarted_events += err.restarted
+            self.stats.error_passive_events += err.passive
+            self._call(self.on_error, err, now)
+        else:
+            self.stats.rx_frames += 1
+            self._call(self.on_frame, msg, now)
+
+    def _call(self, callback: Callable | None, *args: object) -> None:
+        # A failing callback must not stop the thread that enforces the timeouts.
+        if callback is None:
+            return
+        try:
+            callback(*args)
+        except Exception as err:  # noqa: BLE001 -- counted and logged, the loop goes on
+            self.stats.callback_errors += 1
+            self.stats.last_error = f'callback: {err!r}'
+            LOG.exception('CAN callback failed')

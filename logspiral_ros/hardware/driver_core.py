@@ -1,0 +1,407 @@
+"""GM6020 driver logic without ROS: configuration, command validation, the safety state
+machine, and :class:`Driver`, which runs it on a :class:`~logspiral_ros.hardware.bus.CanBus`.
+
+:class:`DriverCore` is pure: every method takes the time ``now`` (s, monotonic), so the
+safety rules are tested deterministically. A motor's output is zero unless ALL hold:
+enabled, a command younger than ``command_timeout`` (WARN otherwise), feedback younger
+than ``feedback_timeout`` (ERROR), temperature not latched high (ERROR, until it drops
+below ``max_temperature - temperature_hysteresis``), no bus fault (ERROR), not shut down.
+A bus fault, (re-)enabling and shutdown discard stored commands, so output restarts
+from zero and a command from before the fault can never be sent after it.
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+import can
+
+from logspiral_ros.hardware import gm6020
+from logspiral_ros.hardware.bus import CanBus, ErrorFrame, SendResult
+from logspiral_ros.hardware.gm6020 import Calibration, Mode
+from logspiral_ros.model.motor import GM6020
+
+OK, WARN, ERROR = 0, 1, 2
+LEVEL_NAMES = ('OK', 'WARN', 'ERROR')
+# reason -> level; the motor's level is the worst of its active reasons
+REASONS = {
+    'disabled': OK, 'command_timeout': WARN, 'position_uncertain': WARN,
+    'no_feedback': ERROR, 'feedback_timeout': ERROR, 'over_temperature': ERROR,
+    'bus_fault': ERROR, 'shutdown': OK,
+}
+_ZEROING = {'disabled', 'command_timeout', 'no_feedback', 'feedback_timeout',
+            'over_temperature', 'bus_fault', 'shutdown'}
+
+
+class ConfigError(ValueError):
+    """A bad driver setting; the message starts with the parameter name."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MotorConfig:
+    name: str
+    motor_id: int
+    calibration: Calibration = Calibration()
+
+
+@dataclasses.dataclass(frozen=True)
+class DriverConfig:
+    motors: tuple[MotorConfig, ...]
+    mode: Mode = Mode.CURRENT
+    effort_limit: float = 1.2                 # N*m, per motor (datasheet continuous torque)
+    clamp_commands: bool = False              # True: saturate out-of-limit commands, else reject
+    voltage_limit_raw: int = gm6020.VOLTAGE_LIMIT_DEFAULT
+    voltage_full_scale_raw: int = gm6020.VOLTAGE_LIMIT_DEFAULT   # raw value = supply_voltage
+    supply_voltage: float = GM6020.rated_voltage
+    winding_resistance: float = GM6020.winding_resistance        # voltage mode feed-forward
+    back_emf_constant: float = GM6020.back_emf_constant
+    command_timeout: float = 0.1              # s
+    feedback_timeout: float = 0.1             # s
+    max_temperature: float = 70.0             # deg C
+    temperature_hysteresis: float = 10.0      # K
+    start_enabled: bool = False
+    reserved_can_ids: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+
+def _validate(c: DriverConfig) -> None:
+    names = [m.name for m in c.motors]
+    if not c.motors:
+        raise ConfigError('motor.ids: at least one motor id in 1..7')
+    if len(set(names)) != len(names) or not all(names):
+        raise ConfigError(f'motor.names: need unique non-empty names, got {names}')
+    try:
+        gm6020.check_motor_ids([m.motor_id for m in c.motors], c.mode, c.reserved_can_ids)
+    except gm6020.ProtocolError as err:
+        raise ConfigError(f'motor.ids: {err}') from None
+    for m in c.motors:
+        if m.calibration.direction not in (1, -1):
+            raise ConfigError(f'motor.directions: allowed 1 or -1, got {m.calibration.direction}')
+        peak = gm6020.CURRENT_FULL_SCALE_A * m.calibration.torque_constant
+        if c.mode is Mode.CURRENT and c.effort_limit > peak + 1e-9:
+            raise ConfigError(f'effort_limit_nm: allowed [0, {peak:.4g}] (3 A x torque '
+                              f'constant), got {c.effort_limit}')
+    if c.voltage_limit_raw > c.voltage_full_scale_raw * 1.2:
+        raise ConfigError(f'voltage_limit_raw: allowed up to 1.2 x voltage_full_scale_raw, '
+                          f'got {c.voltage_limit_raw}')
+
+
+@dataclasses.dataclass
+class MotorStatus:
+    name: str
+    motor_id: int
+    level: int
+    reasons: tuple[str, ...]
+    output_raw: int
+    command: float | None           # N*m, the stored command (None: none)
+    command_age: float              # s, inf if none
+    feedback_age: float             # s, inf if none
+    feedback_rate: float            # Hz over the last second
+    temperature: float | None       # deg C
+    position: float
+    velocity: float
+    effort: float
+    gap_flags: int                  # unwrap gaps beyond the ambiguity limit
+    invalid_frames: int
+
+    @property
+    def active(self) -> bool:
+        return not _ZEROING.intersection(self.reasons)
+
+    @property
+    def message(self) -> str:
+        return ', '.join(self.reasons) if self.reasons else 'output active'
+
+
+class _Motor:
+    def __init__(self, cfg: MotorConfig) -> None:
+        self.cfg = cfg
+        self.unwrapper = gm6020.Unwrapper(center=cfg.calibration.zero_counts())
+        self.feedback: gm6020.Feedback | None = None
+        self.feedback_time = -math.inf
+        self.stamps: collections.deque[float] = collections.deque()
+        self.position = self.velocity = self.effort = 0.0
+        self.command: float | None = None
+        self.command_time = -math.inf
+        self.over_temperature = False
+        self.uncertain = False
+        self.gap_flags = 0
+        self.invalid = 0
+
+
+class DriverCore:
+    """The driver state machine. Not thread-safe: :class:`Driver` holds a lock around it."""
+
+    def __init__(self, config: DriverConfig) -> None:
+        self.config = config
+        self.motors = {m.name: _Motor(m) for m in config.motors}
+        self._by_feedback_id = {gm6020.feedback_id(m.motor_id): self.motors[m.name]
+                                for m in config.motors}
+        self.enabled = config.start_enabled
+        self.bus_faults: set[str] = set()
+        self.is_shutdown = False
+        self.invalid_frames = 0       # frames on our IDs that did not decode
+        self.command_ids = gm6020.command_ids(config.mode, [m.motor_id for m in config.motors])
+
+    # --- inputs --------------------------------------------------------------------
+    def feedback(self, can_id: int, data: bytes, is_extended: bool, now: float) -> str | None:
+        """Apply one received frame; returns the motor name, None if it was not valid."""
+        fb = gm6020.decode_feedback(can_id, data, is_extended)
+        motor = self._by_feedback_id.get(can_id) if fb is not None else None
+        if motor is None:
+            self.invalid_frames += 1
+            if can_id in self._by_feedback_id:
+                self._by_feedback_id[can_id].invalid += 1
+            return None
+        counts, flagged = motor.unwrapper.update(fb.angle, fb.rpm, now)
+        if flagged:
+            motor.gap_flags += 1
+            motor.uncertain = True
+        cal = motor.cfg.calibration
+        motor.position = cal.position(counts)
+        motor.velocity = cal.velocity(fb.rpm)
+        motor.effort = cal.effort(fb.current)
+        motor.feedback, motor.feedback_time = fb, now
+        motor.stamps.append(now)
+        while motor.stamps and motor.stamps[0] < now - 1.0:
+            motor.stamps.popleft()
+        self._update_temperature(motor, fb.temperature)
+        return motor.cfg.name
+
+    def _update_temperature(self, motor: _Motor, temperature: float) -> None:
+        c = self.config
+        if temperature > c.max_temperature:
+            motor.over_temperature = True
+        elif temperature < c.max_temperature - c.temperature_hysteresis:
+            motor.over_temperature = False
+
+    def command(self, names: Sequence[str], efforts: Sequence[float], now: float) -> str | None:
+        """Store a command (N*m per name); all entries are applied or none.
+
+        Returns None if accepted, else the reason for the rejection (for a warning)."""
+        reason = self._check_command(names, efforts)
+        if reason is not None:
+            return reason
+        limit = self.config.effort_limit
+        for name, effort in zip(names, efforts):
+            motor = self.motors[name]
+            motor.command = max(-limit, min(limit, float(effort)))
+            motor.command_time = now
+        return None
+
+    def _check_command(self, names: Sequence[str], efforts: Sequence[float]) -> str | None:
+        if len(names) != len(efforts) or not names:
+            return f'need one effort per name, got {len(names)} names, {len(efforts)} efforts'
+        if len(set(names)) != len(names):
+            return f'duplicate names in {list(names)}'
+        if self.bus_faults:
+            return 'bus fault: commands are discarded until the bus has recovered'
+        if self.is_shutdown:
+            return 'driver is shutting down'
+        limit = self.config.effort_limit
+        for name, effort in zip(names, efforts):
+            if name not in self.motors:
+                return f'unknown motor name {name!r}; known: {sorted(self.motors)}'
+            if not math.isfinite(effort):
+                return f'{name}: effort {effort} is not finite'
+            if abs(effort) > limit and not self.config.clamp_commands:
+                return f'{name}: effort {effort:.4g} N*m beyond effort_limit_nm = {limit:g}'
+        return None
+
+    def set_enabled(self, enabled: bool) -> None:
+        """Disable zeroes at once; enable starts from zero (old commands are discarded)."""
+        for motor in self.motors.values():
+            motor.command, motor.command_time = None, -math.inf
+            if enabled:
+                motor.uncertain = False   # the operator has acknowledged
+        self.enabled = enabled and not self.is_shutdown
+
+    def bus_fault(self, reason: str) -> None:
+        if not self.bus_faults:
+            for motor in self.motors.values():
+                motor.command, motor.command_time = None, -math.inf
+        self.bus_faults.add(reason)
+
+    def bus_recovered(self, reason: str) -> None:
+        self.bus_faults.discard(reason)
+
+    def shutdown(self) -> None:
+        """From now on every output is zero."""
+        self.is_shutdown = True
+        self.enabled = False
+        for motor in self.motors.values():
+            motor.command = None
+
+    # --- outputs -------------------------------------------------------------------
+    def reasons(self, motor: _Motor, now: float) -> tuple[str, ...]:
+        c = self.config
+        reasons = []
+        if self.is_shutdown:
+            reasons.append('shutdown')
+        elif not self.enabled:
+            reasons.append('disabled')
+        if motor.feedback is None:
+            reasons.append('no_feedback')
+        elif now - motor.feedback_time > c.feedback_timeout:
+            reasons.append('feedback_timeout')
+        if motor.over_temperature:
+            reasons.append('over_temperature')
+        if self.bus_faults:
+            reasons.append('bus_fault')
+        if self.enabled and (motor.command is None or now - motor.command_time > c.command_timeout):
+            reasons.append('command_timeout')
+        if motor.uncertain:
+            reasons.append('position_uncertain')
+        return tuple(reasons)
+
+    def output_raw(self, motor: _Motor, now: float) -> int:
+        if _ZEROING.intersection(self.reasons(motor, now)) or motor.command is None:
+            return 0
+        c = self.config
+        amps = motor.cfg.calibration.current_for(motor.command)
+        if c.mode is Mode.CURRENT:
+            return gm6020.clamp_raw(gm6020.amps_to_raw(amps), gm6020.CURRENT_FULL_SCALE)
+        # Voltage mode: V = R i + Ke omega gives the commanded torque at the present speed.
+        omega = gm6020.Calibration().velocity(motor.feedback.rpm)   # rotor frame, rad/s
+        volts = c.winding_resistance * amps + c.back_emf_constant * omega
+        return gm6020.clamp_raw(volts / c.supply_voltage * c.voltage_full_scale_raw,
+                                c.voltage_limit_raw)
+
+    def frames(self, now: float) -> list[tuple[int, bytes]]:
+        """Command frames for every used command ID, computed from the state at ``now``."""
+        raw = {m.cfg.motor_id: self.output_raw(m, now) for m in self.motors.values()}
+        return gm6020.encode_commands(self.config.mode, raw)
+
+    def zero_frames(self) -> list[tuple[int, bytes]]:
+        return gm6020.encode_commands(self.config.mode,
+                                      {m.cfg.motor_id: 0 for m in self.motors.values()})
+
+    def status(self, now: float) -> list[MotorStatus]:
+        out = []
+        for motor in self.motors.values():
+            reasons = self.reasons(motor, now)
+            fb = motor.feedback
+            out.append(MotorStatus(
+                name=motor.cfg.name, motor_id=motor.cfg.motor_id,
+                level=max((REASONS[r] for r in reasons), default=OK), reasons=reasons,
+                output_raw=self.output_raw(motor, now), command=motor.command,
+                command_age=now - motor.command_time, feedback_age=now - motor.feedback_time,
+                feedback_rate=float(sum(1 for t in motor.stamps if t > now - 1.0)),
+                temperature=None if fb is None else float(fb.temperature),
+                position=motor.position, velocity=motor.velocity, effort=motor.effort,
+                gap_flags=motor.gap_flags, invalid_frames=motor.invalid))
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class JointSample:
+    stamp: float                  # wall-clock time (s) the latest frame arrived
+    names: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+class Driver:
+    """:class:`DriverCore` on a CAN bus: the receive thread applies feedback, ticks the
+    safety rules at ``output_rate`` and refreshes the command frames; commands are sent
+    at once. One lock covers computing AND sending a frame, so a frame computed earlier
+    can never be sent after one computed later."""
+
+    RECOVERY_HOLD = 0.02   # s of feedback after a bus-off error frame that prove recovery
+
+    def __init__(self, config: DriverConfig, bus: can.BusABC, output_rate: float = 500.0,
+                 on_feedback: Callable[[str], None] | None = None) -> None:
+        self.core = DriverCore(config)
+        self.lock = threading.Lock()
+        self.on_feedback = on_feedback
+        self._last_error_time = -math.inf
+        self._stamp = 0.0
+        self.zero_frames_sent: list[int] = []
+        self.canbus = CanBus(bus, on_frame=self._on_frame, on_error=self._on_error,
+                             on_tick=self._tick, tick_period=1.0 / output_rate)
+
+    def start(self) -> None:
+        self.canbus.start()
+
+    def _on_frame(self, msg: can.Message, now: float) -> None:
+        with self.lock:
+            name = self.core.feedback(msg.arbitration_id, msg.data, msg.is_extended_id, now)
+            if name is None:
+                return
+            self._stamp = msg.timestamp or time.time()
+            if 'bus_off' in self.core.bus_faults and now - self._last_error_time > self.RECOVERY_HOLD:
+                self.core.bus_recovered('bus_off')
+        if self.on_feedback is not None:
+            self.on_feedback(name)
+
+    def _on_error(self, err: ErrorFrame, now: float) -> None:
+        with self.lock:
+            self._last_error_time = now
+            if err.bus_off:
+                self.core.bus_fault('bus_off')
+            elif err.restarted:
+                self.core.bus_recovered('bus_off')
+
+    def _tick(self, now: float) -> None:
+        with self.lock:
+            self._send_locked(self.core.frames(now))
+
+    def _send_locked(self, frames: list[tuple[int, bytes]]) -> None:
+        for can_id, data in frames:
+            result = self.canbus.send(can_id, data)
+            if result is SendResult.OK:
+                self.core.bus_recovered('tx_failed')
+            else:
+                # The frame is dropped, never retried: the next tick computes a fresh one.
+                # Frames already queued in the kernel are older than this failure; the
+                # fault discards the commands, so whatever is queued after them is zero.
+                self.core.bus_fault('tx_failed')
+
+    def command(self, names: Sequence[str], efforts: Sequence[float]) -> str | None:
+        """Store and send at once; returns the rejection reason or None."""
+        with self.lock:
+            now = time.monotonic()
+            reason = self.core.command(names, efforts, now)
+            if reason is None:
+                self._send_locked(self.core.frames(now))
+            return reason
+
+    def set_enabled(self, enabled: bool) -> None:
+        with self.lock:
+            self.core.set_enabled(enabled)
+            self._send_locked(self.core.frames(time.monotonic()))
+
+    def status(self) -> list[MotorStatus]:
+        with self.lock:
+            return self.core.status(time.monotonic())
+
+    def sample(self) -> JointSample:
+        with self.lock:
+            motors = list(self.core.motors.values())
+            return JointSample(self._stamp, tuple(m.cfg.name for m in motors),
+                               tuple(m.position for m in motors),
+                               tuple(m.velocity for m in motors),
+                               tuple(m.effort for m in motors))
+
+    def shutdown(self, attempts: int = 20) -> list[int]:
+        """Zero output for good: stop the thread, then zero frames on every used command
+        ID (retried on a full queue: a zero can never be stale). Returns the IDs sent."""
+        with self.lock:
+            self.core.shutdown()
+        self.canbus.stop()
+        sent = []
+        for can_id, data in self.core.zero_frames():
+            for _ in range(attempts):
+                if self.canbus.send(can_id, data) is SendResult.OK:
+                    sent.append(can_id)
+                    break
+                time.sleep(0.005)
+        self.zero_frames_sent = sent
+        return sent

@@ -1,0 +1,306 @@
+"""An emulated GM6020 on a python-can ``virtual`` bus, with fault injection for tests.
+
+The emulator owns the electrical side: the motor's current loop (a first-order lag with
+``current_time_constant``), limited by the supply voltage through back-EMF (so the
+no-load speed of 320 rpm at 24 V emerges), voltage mode i = (V - Ke w)/R, torque
+Kt i, and a one-node thermal model. The mechanics are the load's: any object with
+``step(dt, motor_torque) -> state`` where ``state.motor_angle`` (rad) and
+``state.motor_velocity`` (rad/s) describe the rotor (the gripper plant, or
+:class:`RotorLoad`). It answers every ``period`` with one feedback frame per motor.
+
+:class:`FaultyBus` is the driver's end of the bus. It behaves like a SocketCAN socket:
+kernel filters (error frames bypass them), a bounded transmit queue that fills while the
+bus is off and is flushed, old frames first, when it recovers, and ENOBUFS when full.
+"""
+from __future__ import annotations
+
+import dataclasses
+import errno
+import math
+import random
+import threading
+import time
+from collections.abc import Mapping
+from typing import Protocol
+
+import can
+
+from logspiral_ros.hardware import gm6020
+from logspiral_ros.hardware.bus import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+from logspiral_ros.model.motor import GM6020, MotorSpec
+
+
+class Load(Protocol):
+    def step(self, dt: float, motor_torque: float): ...
+
+
+@dataclasses.dataclass(frozen=True)
+class RotorState:
+    time: float
+    motor_angle: float
+    motor_velocity: float
+
+
+class RotorLoad:
+    """The bare rotor: inertia plus viscous friction (semi-implicit Euler)."""
+
+    def __init__(self, inertia: float = GM6020.rotor_inertia, damping: float = 1e-4) -> None:
+        self.inertia, self.damping = inertia, damping
+        self.state = RotorState(0.0, 0.0, 0.0)
+
+    def step(self, dt: float, motor_torque: float) -> RotorState:
+        s = self.state
+        velocity = (s.motor_velocity * self.inertia + dt * motor_torque) / \
+            (self.inertia + dt * self.damping)
+        self.state = RotorState(s.time + dt, s.motor_angle + dt * velocity, velocity)
+        return self.state
+
+
+@dataclasses.dataclass
+class FaultInjector:
+    """Test-only faults, switched at any time from any thread."""
+
+    drop_feedback: bool = False          # the motors stop answering
+    corrupt_feedback: bool = False       # answers are replaced by malformed frames
+    enobufs: bool = False                # every driver send fails with ENOBUFS
+    temperature: float | None = None     # reported temperature override, deg C
+    bus_off: bool = False                # use set_bus_off(): it flushes the driver queue
+
+    def __post_init__(self) -> None:
+        self._buses: list[FaultyBus] = []
+
+    def set_bus_off(self, off: bool) -> None:
+        self.bus_off = off
+        if not off:
+            for bus in self._buses:
+                bus.flush_tx_queue()
+
+
+class FaultyBus(can.BusABC):
+    """A virtual-bus endpoint that behaves like a SocketCAN socket (see module doc)."""
+
+    def __init__(self, channel: str, faults: FaultInjector, can_filters=None,
+                 tx_queue_len: int = 10, **kwargs) -> None:
+        self.inner = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
+        self.faults = faults
+        self.tx_queue: list[can.Message] = []
+        self.tx_queue_len = tx_queue_len
+        self._lock = threading.Lock()
+        faults._buses.append(self)
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+        self.channel_info = f'faulty virtual {channel}'
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        with self._lock:
+            if self.faults.enobufs or (self.faults.bus_off
+                                       and len(self.tx_queue) >= self.tx_queue_len):
+                raise can.CanOperationError('Failed to transmit: No buffer space available',
+                                            errno.ENOBUFS)
+            if self.faults.bus_off:
+                self.tx_queue.append(msg)
+                return
+        self.inner.send(msg)
+
+    def flush_tx_queue(self) -> None:
+        with self._lock:
+            pending, self.tx_queue = self.tx_queue, []
+            for msg in pending:
+                self.inner.send(msg)
+
+    def _recv_internal(self, timeout: float | None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            msg = self.inner.recv(timeout=remaining)
+            if msg is None:
+                return None, True
+            if msg.is_error_frame or self._kernel_match(msg):
+                return msg, True
+            if deadline is not None and time.monotonic() >= deadline:
+                return None, True
+
+    def _kernel_match(self, msg: can.Message) -> bool:
+        filters = self._filters
+        return filters is None or any(
+            (msg.arbitration_id & f['can_mask']) == (f['can_id'] & f['can_mask'])
+            and f.get('extended', msg.is_extended_id) == msg.is_extended_id for f in filters)
+
+    def shutdown(self) -> None:
+        if self in self.faults._buses:
+            self.faults._buses.remove(self)
+        self.inner.shutdown()
+        super().shutdown()
+
+
+@dataclasses.dataclass
+class MotorState:
+    """One emulated motor, rotor frame."""
+
+    motor_id: int
+    load: Load
+    encoder_offset: int = 0        # counts added to the encoder reading
+    angle: float = 0.0             # rad
+    velocity: float = 0.0          # rad/s
+    current: float = 0.0           # A
+    temperature: float = GM6020.ambient_temperature
+    mode: gm6020.Mode | None = None
+    command_raw: int = 0
+    commands: int = 0              # command frames applied
+    last_load_state: object = None
+
+
+class GM6020Emulator:
+    """Motors ``loads`` (motor id -> load) on ``bus``; ``advance(n)`` steps n periods
+    deterministically, ``start()`` runs it in a thread paced to real time."""
+
+    def __init__(self, bus: can.BusABC, loads: Mapping[int, Load], spec: MotorSpec = GM6020,
+                 faults: FaultInjector | None = None, period: float = 1e-3,
+                 voltage_full_scale_raw: int = gm6020.VOLTAGE_LIMIT_DEFAULT,
+                 current_time_constant: float = 3e-4,
+                 encoder_offsets: Mapping[int, int] | None = None, seed: int = 0) -> None:
+        gm6020.check_motor_ids(list(loads), gm6020.Mode.CURRENT)
+        self.bus, self.spec, self.period = bus, spec, period
+        self.faults = faults or FaultInjector()
+        self.voltage_full_scale_raw = voltage_full_scale_raw
+        self.alpha = 1.0 - math.exp(-period / current_time_constant)
+        offsets = encoder_offsets or {}
+        self.motors = {m: MotorState(m, load, offsets.get(m, 0)) for m, load in loads.items()}
+        for motor in self.motors.values():   # start where the load is (the plant may not be at 0)
+            state = getattr(motor.load, 'state', None)
+            if state is not None:
+                motor.angle, motor.velocity = state.motor_angle, state.motor_velocity
+        self.time = 0.0
+        self.feedback_sent = 0
+        self.overruns = 0
+        self._bus_off_reported = False
+        self._rng = random.Random(seed)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self.native_id: int | None = None
+
+    # --- stepping ------------------------------------------------------------------
+    def advance(self, n: int = 1) -> None:
+        for _ in range(n):
+            with self._lock:
+                self._step()
+
+    def _step(self) -> None:
+        self._read_commands()
+        for motor in self.motors.values():
+            self._step_motor(motor, self.period)
+        self.time += self.period
+        self._report_bus_state()
+        if not self.faults.bus_off and not self.faults.drop_feedback:
+            for motor in self.motors.values():
+                self._send(*self._feedback_frame(motor))
+
+    def _read_commands(self) -> None:
+        while (msg := self.bus.recv(timeout=0)) is not None:
+            if msg.is_error_frame or self.faults.bus_off:
+                continue
+            decoded = gm6020.decode_command(msg.arbitration_id, msg.data)
+            if decoded is None:
+                continue
+            mode, values = decoded
+            for motor_id, raw in values.items():
+                if motor_id in self.motors:
+                    motor = self.motors[motor_id]
+                    motor.mode, motor.command_raw = mode, raw
+                    motor.commands += 1
+
+    def _step_motor(self, m: MotorState, dt: float) -> None:
+        s = self.spec
+        back_emf = s.back_emf_constant * m.velocity
+        if m.mode is gm6020.Mode.VOLTAGE:
+            volts = m.command_raw / self.voltage_full_scale_raw * s.rated_voltage
+            target = (volts - back_emf) / s.winding_resistance
+            target = max(-s.max_current, min(s.max_current, target))
+        else:
+            # the current loop can only drive what the supply allows past the back-EMF
+            reference = gm6020.raw_to_amps(m.command_raw) if m.mode else 0.0
+            high = (s.rated_voltage - back_emf) / s.winding_resistance
+            low = (-s.rated_voltage - back_emf) / s.winding_resistance
+            target = max(low, min(high, reference))
+        m.current += (target - m.current) * self.alpha
+        state = m.load.step(dt, s.torque_constant * m.current)
+        m.last_load_state = state
+        m.angle, m.velocity = float(state.motor_angle), float(state.motor_velocity)
+        heating = m.current ** 2 * s.winding_resistance
+        cooling = (m.temperature - s.ambient_temperature) / s.thermal_resistance
+        m.temperature += dt * (heating - cooling) / s.thermal_capacitance
+
+    def _feedback_frame(self, m: MotorState) -> tuple[int, bytes]:
+        temperature = self.faults.temperature if self.faults.temperature is not None \
+            else m.temperature
+        fb = gm6020.Feedback(
+            motor_id=m.motor_id,
+            angle=(round(m.angle * gm6020.COUNTS_PER_TURN / (2 * math.pi)) + m.encoder_offset)
+            % gm6020.COUNTS_PER_TURN,
+            rpm=round(m.velocity * 60 / (2 * math.pi)),
+            current=round(gm6020.amps_to_raw(m.current)),
+            temperature=round(temperature))
+        can_id, data = gm6020.encode_feedback(fb)
+        if self.faults.corrupt_feedback:
+            return self._corrupt(can_id, data)
+        return can_id, data
+
+    def _corrupt(self, can_id: int, data: bytes) -> tuple[int, bytes]:
+        kind = self._rng.randrange(3)
+        if kind == 0:
+            return can_id, data[:self._rng.randrange(8)]             # wrong DLC
+        if kind == 1:
+            return can_id, b'\xff\xff' + data[2:]                    # angle out of range
+        return self._rng.randrange(0x800), bytes(self._rng.randrange(256) for _ in range(8))
+
+    def _report_bus_state(self) -> None:
+        if self.faults.bus_off != self._bus_off_reported:
+            self._bus_off_reported = self.faults.bus_off
+            classes = CAN_ERR_BUSOFF if self.faults.bus_off else CAN_ERR_RESTARTED
+            self.bus.send(can.Message(arbitration_id=classes, is_error_frame=True,
+                                      is_extended_id=False, data=bytes(8)))
+
+    def _send(self, can_id: int, data: bytes) -> None:
+        self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        self.feedback_sent += 1
+
+    # --- real time -----------------------------------------------------------------
+    def start(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name='gm6020-emulator', daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        self.native_id = threading.get_native_id()
+        next_time = time.monotonic()
+        while not self._stop.is_set():
+            self.advance(1)
+            next_time += self.period
+            delay = next_time - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            elif delay < -0.05:       # far behind (e.g. suspended): skip, do not burst
+                self.overruns += 1
+                next_time = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._thread = None
+
+    def snapshot(self, motor_id: int) -> MotorState:
+        with self._lock:
+            return dataclasses.replace(self.motors[motor_id])
+
+
+def sim_bus_pair(channel: str, motor_ids, faults: FaultInjector | None = None,
+                 ) -> tuple[FaultyBus, can.BusABC, FaultInjector]:
+    """(driver end with the driver's kernel filters, emulator end, the shared faults)."""
+    from logspiral_ros.hardware.bus import feedback_filters
+    faults = faults or FaultInjector()
+    emulator_end = can.Bus(interface='virtual', channel=channel, receive_own_messages=False,
+                           can_filters=[{'can_id': i, 'can_mask': 0x7FF, 'extended': False}
+                                        for i in (0x1FE, 0x1FF, 0x2FE, 0x2FF)])
+    driver_end = FaultyBus(channel, faults, can_filters=feedback_filters(motor_ids))
+    return driver_end, emulator_end, faults

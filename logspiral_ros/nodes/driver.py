@@ -1,0 +1,413 @@
+"""``driver``: node ``gm6020_driver``, the ROS edge of :mod:`logspiral_ros.hardware`.
+
+Publishes ``motor/joint_states`` (JointState), ``motor/state`` (std_msgs/String, JSON,
+latched: enabled, active, level, per-motor reasons) and ``/diagnostics`` (1 Hz);
+subscribes ``motor/command`` (JointState: name + effort in N*m); serves ``motor/enable``
+(std_srvs/SetBool). ``interface: sim`` runs the emulated GM6020 on a python-can virtual
+bus in this process; the driver code path is the one used on hardware.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import threading
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult)
+from rclpy.exceptions import (
+    InvalidParameterTypeException, InvalidParameterValueException,
+    ParameterUninitializedException)
+from rclpy.parameter import Parameter
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import SetBool
+
+from logspiral_ros.hardware import gm6020
+from logspiral_ros.hardware.driver_core import (
+    LEVEL_NAMES, ConfigError, Driver, DriverConfig, MotorConfig)
+
+_STATE_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# name -> (default, description, (low, high) range or tuple of choices or None)
+_PARAMS = {
+    'interface': ('socketcan', 'python-can interface: socketcan (hardware) or sim (emulator '
+                  'on an in-process virtual bus)', ('socketcan', 'sim')),
+    'channel': ('can0', 'CAN channel (sim: name of the virtual channel)', None),
+    'bitrate': (1000000, 'bit/s; must match `ip link` on socketcan', (10000, 1000000)),
+    'motor.ids': ([1], 'GM6020 IDs 1..7, one per motor', None),
+    'motor.names': (['gm6020'], 'joint name per motor', None),
+    'motor.directions': ([1], '+1 or -1 per motor: joint = direction * (rotor - offset)', None),
+    'motor.zero_offsets_rad': ([0.0], 'rotor angle (rad) that is joint zero, per motor', None),
+    'reserved_can_ids': (Parameter.Type.INTEGER_ARRAY,
+                         'CAN IDs used by other devices on the bus (collisions rejected)', None),
+    'control_mode': ('current', 'current (0x1FE/0x2FE) or voltage (0x1FF/0x2FF)',
+                     ('current', 'voltage')),
+    'torque_constant_nm_per_a': (0.741, 'N*m/A', (0.01, 5.0)),
+    'effort_limit_nm': (1.2, 'largest |effort| accepted (N*m)', (0.0, 10.0)),
+    'clamp_commands': (False, 'true: saturate commands beyond effort_limit_nm; false: reject',
+                       None),
+    'voltage_limit_raw': (25000, 'voltage mode: largest |raw| sent', (0, 30000)),
+    'voltage_full_scale_raw': (25000, 'raw value equal to supply_voltage_v (25000 current '
+                               'firmware, 30000 old)', (25000, 30000)),
+    'supply_voltage_v': (24.0, 'V', (6.0, 30.0)),
+    'winding_resistance_ohm': (1.8, 'voltage mode feed-forward (estimate)', (0.01, 100.0)),
+    'back_emf_constant_v_s_per_rad': (round(24.0 / (320 * math.pi / 30), 6),
+                                      'voltage mode feed-forward', (0.01, 10.0)),
+    'command_timeout_s': (0.1, 'zero output when no command for longer', (0.005, 10.0)),
+    'feedback_timeout_s': (0.1, 'ERROR and zero output when no feedback for longer',
+                           (0.005, 10.0)),
+    'max_temperature_c': (70.0, 'zero output above', (20.0, 125.0)),
+    'temperature_hysteresis_c': (10.0, 'resume below max_temperature_c minus this', (0.5, 50.0)),
+    'publish_rate_hz': (1000.0, 'motor/joint_states rate, up to the 1 kHz feedback rate',
+                        (1.0, 1000.0)),
+    'output_rate_hz': (500.0, 'command frame refresh rate (commands are also sent at once)',
+                       (10.0, 1000.0)),
+    'start_enabled': (False, 'hardware: start with output enabled', None),
+    'sim.start_enabled': (True, 'sim: start with output enabled', None),
+    'sim.load': ('gripper', 'sim: first motor drives the gripper plant, or a bare rotor',
+                 ('gripper', 'inertia')),
+    'sim.gripper_params_file': ('', 'sim: design file (empty: gripper.* parameters if given, '
+                                'else config/gripper.yaml)', None),
+    'sim.joint_states_rate_hz': (100.0, 'sim, load gripper: rate of sim/joint_states (the '
+                                 "plant's true joints, URDF names); 0 = off", (0.0, 1000.0)),
+}
+# TEST-ONLY fault injection, declared only with interface sim (dynamic, set at run time).
+SIM_FAULT_PARAMS = {
+    'sim_fault.drop_feedback': (False, 'TEST ONLY: the emulated motors stop answering', None),
+    'sim_fault.corrupt_feedback': (False, 'TEST ONLY: malformed feedback frames', None),
+    'sim_fault.bus_off': (False, 'TEST ONLY: bus-off (error frame, tx queue fills)', None),
+    'sim_fault.enobufs': (False, 'TEST ONLY: every send fails with ENOBUFS', None),
+    'sim_fault.temperature_c': (-1.0, 'TEST ONLY: reported temperature, -1 = model',
+                                (-1.0, 200.0)),
+}
+
+
+def _allowed(default, allowed) -> str:
+    if isinstance(allowed, tuple) and allowed and isinstance(allowed[0], str):
+        return 'one of ' + ', '.join(allowed)
+    kind = type(default).__name__ if not isinstance(default, Parameter.Type) else 'int list'
+    if isinstance(default, list):
+        kind = f'{type(default[0]).__name__} list'
+    return f'{kind} in [{allowed[0]}, {allowed[1]}]' if allowed else kind
+
+
+def _descriptor(default, description: str, allowed, dynamic: bool) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=description, read_only=not dynamic)
+    if isinstance(allowed, tuple) and isinstance(allowed[0], str):
+        d.additional_constraints = 'one of: ' + ', '.join(allowed)
+    elif allowed and isinstance(default, float):
+        d.floating_point_range = [FloatingPointRange(from_value=float(allowed[0]),
+                                                     to_value=float(allowed[1]))]
+    elif allowed and isinstance(default, int):
+        d.integer_range = [IntegerRange(from_value=allowed[0], to_value=allowed[1], step=1)]
+    return d
+
+
+def _declare(node: Node, table: dict, dynamic: bool = False) -> dict:
+    values = {}
+    for name, (default, description, allowed) in table.items():
+        overrides = getattr(node, '_parameter_overrides', {})
+        given = overrides[name].value if name in overrides else default
+        try:
+            node.declare_parameter(name, default, _descriptor(default, description, allowed,
+                                                              dynamic))
+            value = node.get_parameter(name).value
+        except ParameterUninitializedException:
+            value = []
+        except (InvalidParameterValueException, InvalidParameterTypeException, TypeError):
+            raise ConfigError(f'{name}: allowed {_allowed(default, allowed)}, '
+                              f'got {given!r}') from None
+        if isinstance(allowed, tuple) and isinstance(allowed[0], str) and value not in allowed:
+            raise ConfigError(f'{name}: allowed {_allowed(default, allowed)}, got {value!r}')
+        values[name] = list(value) if isinstance(value, (list, tuple)) or \
+            type(value).__name__ == 'array' else value
+    return values
+
+
+def declare_driver_params(node: Node) -> dict:
+    """Declare and read every parameter; ConfigError (one line) on a bad or unknown one."""
+    values = _declare(node, _PARAMS)
+    known = set(_PARAMS) | set(SIM_FAULT_PARAMS) | {'use_sim_time'}
+    for name in getattr(node, '_parameter_overrides', {}):
+        if name not in known and not name.startswith(('gripper.', 'qos_overrides.')):
+            raise ConfigError(f'{name}: unknown parameter; allowed: ' + ', '.join(sorted(_PARAMS)))
+    if values['interface'] == 'sim':
+        _declare(node, SIM_FAULT_PARAMS, dynamic=True)
+    return values
+
+
+def design_for_sim(node: Node):
+    """The plant's design: sim.gripper_params_file, else gripper.* overrides, else default."""
+    from logspiral_ros.model.design import DesignError, load_design, params_from_dict, derive
+    path = node.get_parameter('sim.gripper_params_file').value
+    overrides = getattr(node, '_parameter_overrides', {})
+    values = {k[len('gripper.'):]: p.value for k, p in overrides.items()
+              if k.startswith('gripper.')}
+    try:
+        if path:
+            return load_design(path)
+        return derive(params_from_dict(values)) if values else load_design()
+    except DesignError as err:
+        raise ConfigError(f'sim.gripper_params_file: {err}') from None
+
+
+def sim_fault_update(faults, name: str, value) -> None:
+    """Apply one TEST-ONLY sim_fault.* parameter to the emulator's fault injector."""
+    key = name.split('.', 1)[1]
+    if key == 'bus_off':
+        faults.set_bus_off(bool(value))
+    elif key == 'temperature_c':
+        faults.temperature = None if value < 0 else float(value)
+    else:
+        setattr(faults, key, bool(value))
+
+
+class DriverNode(Node):
+    """Thin adapter: parameters -> :class:`Driver`, ROS messages <-> driver calls."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('gm6020_driver', **kwargs)
+        self.p = declare_driver_params(self)          # raises ConfigError, nothing opened yet
+        self.config = _driver_config(self.p)
+        self.emulator = None
+        self.plant = None                             # sim, load gripper: the ground truth
+        bus = self._open_bus()
+        self.driver = Driver(self.config, bus, output_rate=self.p['output_rate_hz'],
+                             on_feedback=self._on_feedback)
+        self.joint_pub = self.create_publisher(JointState, 'motor/joint_states', 10)
+        self.state_pub = self.create_publisher(String, 'motor/state', _STATE_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, 'motor/command', self._on_command, 10)
+        self.create_service(SetBool, 'motor/enable', self._on_enable)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(0.05, self._publish_state)
+        self._publish_period = 1.0 / self.p['publish_rate_hz']
+        self._next_publish = 0.0
+        self._updated: set[str] = set()
+        self._publish_lock = threading.Lock()
+        self._last_state = ''
+        self._last_state_time = 0.0
+        self.rejected_commands = 0
+        if self.plant is not None and self.p['sim.joint_states_rate_hz'] > 0.0:
+            self.truth_names = self.plant.design.joint_names()
+            self.truth_pub = self.create_publisher(JointState, 'sim/joint_states', 10)
+            self.create_timer(1.0 / self.p['sim.joint_states_rate_hz'], self._publish_truth)
+        self.driver.start()
+        if self.emulator is not None:
+            self.emulator.start()
+        self.get_logger().info(
+            f"{self.p['interface']} {self.p['channel']}: motors "
+            f"{[(m.name, m.motor_id) for m in self.config.motors]}, {self.config.mode.value} "
+            f"mode, {'enabled' if self.config.start_enabled else 'disabled'}")
+
+    # --- setup ---------------------------------------------------------------------
+    def _open_bus(self):
+        ids = [m.motor_id for m in self.config.motors]
+        if self.p['interface'] == 'sim':
+            return self._open_sim(ids)
+        from logspiral_ros.hardware.bus import open_bus
+        try:
+            return open_bus(self.p['interface'], self.p['channel'], self.p['bitrate'], ids)
+        except (OSError, Exception) as err:  # python-can raises several types here
+            raise ConfigError(f"channel: cannot open {self.p['interface']} "
+                              f"{self.p['channel']!r} ({err})") from None
+
+    def _open_sim(self, ids: list[int]):
+        from logspiral_ros.hardware.emulator import GM6020Emulator, RotorLoad, sim_bus_pair
+        driver_end, emulator_end, self.faults = sim_bus_pair(self.p['channel'], ids)
+        loads = {m: RotorLoad() for m in ids}
+        if self.p['sim.load'] == 'gripper':
+            from logspiral_ros.sim.plant import GripperPlant
+            self.plant = GripperPlant(design_for_sim(self))
+            loads[ids[0]] = self.plant
+        self.emulator = GM6020Emulator(
+            emulator_end, loads, faults=self.faults,
+            voltage_full_scale_raw=self.config.voltage_full_scale_raw)
+        self.add_on_set_parameters_callback(self._on_set_fault)
+        return driver_end
+
+    def _on_set_fault(self, params) -> SetParametersResult:
+        for param in params:
+            if param.name in SIM_FAULT_PARAMS:
+                sim_fault_update(self.faults, param.name, param.value)
+        return SetParametersResult(successful=True)
+
+    # --- ROS callbacks -------------------------------------------------------------
+    def _on_feedback(self, name: str) -> None:
+        # Receive thread: publish on a fixed schedule (no drift) once every motor has
+        # reported, or after two periods, so one silent motor does not stop the others'.
+        # Half a feedback period (0.5 ms) of tolerance: at 1 kHz every frame is published.
+        now = time.monotonic()
+        with self._publish_lock:
+            self._updated.add(name)
+            complete = len(self._updated) == len(self.config.motors)
+            due = now >= self._next_publish - 0.0005
+            if not (due and complete) and now < self._next_publish + self._publish_period:
+                return
+            self._next_publish = max(self._next_publish + self._publish_period,
+                                     now - self._publish_period)
+            self._updated.clear()
+        sample = self.driver.sample()
+        msg = JointState()
+        msg.header.stamp.sec = int(sample.stamp)
+        msg.header.stamp.nanosec = int((sample.stamp % 1.0) * 1e9)
+        msg.name = list(sample.names)
+        msg.position, msg.velocity, msg.effort = (
+            list(sample.position), list(sample.velocity), list(sample.effort))
+        if self.context.ok():   # the receive thread outlives the context at shutdown
+            self.joint_pub.publish(msg)
+
+    def _publish_truth(self) -> None:
+        # The emulator thread replaces (never mutates) the plant's state arrays, and
+        # snapshot() copies under its lock: a consistent, complete step.
+        state = self.emulator.snapshot(self.config.motors[0].motor_id).last_load_state
+        if state is None:
+            state = self.plant.state
+        msg = JointState(name=self.truth_names,
+                         position=state.q.tolist(), velocity=state.qd.tolist())
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.truth_pub.publish(msg)
+
+    def _on_command(self, msg: JointState) -> None:
+        reason = self.driver.command(list(msg.name), list(msg.effort))
+        if reason is not None:
+            self.rejected_commands += 1
+            self.get_logger().warning(f'motor/command rejected: {reason}',
+                                      throttle_duration_sec=1.0)
+
+    def _on_enable(self, request: SetBool.Request, response: SetBool.Response):
+        if self.driver.core.is_shutdown:
+            response.success, response.message = False, 'shutting down'
+            return response
+        self.driver.set_enabled(request.data)
+        response.success = True
+        response.message = 'enabled' if request.data else 'disabled'
+        self.get_logger().info(f'motor/enable: {response.message}')
+        return response
+
+    def _publish_state(self) -> None:
+        statuses = self.driver.status()
+        state = json.dumps({
+            'enabled': self.driver.core.enabled,
+            'active': all(s.active for s in statuses),
+            'level': LEVEL_NAMES[max(s.level for s in statuses)],
+            'motors': {s.name: {'level': LEVEL_NAMES[s.level], 'active': s.active,
+                                'reasons': list(s.reasons)} for s in statuses}},
+            sort_keys=True)
+        now = time.monotonic()
+        if state != self._last_state or now - self._last_state_time >= 1.0:
+            self._last_state, self._last_state_time = state, now
+            self.state_pub.publish(String(data=state))
+
+    def _publish_diagnostics(self) -> None:
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [self._motor_diag(s) for s in self.driver.status()] + [self._bus_diag()]
+        self.diag_pub.publish(array)
+
+    def _motor_diag(self, s) -> DiagnosticStatus:
+        values = {
+            'motor_id': s.motor_id, 'feedback_rate_hz': s.feedback_rate,
+            'temperature_c': s.temperature, 'command_age_s': s.command_age,
+            'feedback_age_s': s.feedback_age, 'command_nm': s.command,
+            'output_raw': s.output_raw, 'position_rad': s.position,
+            'velocity_rad_s': s.velocity, 'effort_nm': s.effort,
+            'unwrap_gap_flags': s.gap_flags, 'invalid_frames': s.invalid_frames,
+            'enabled': self.driver.core.enabled}
+        return DiagnosticStatus(
+            level=bytes([s.level]), name=f'gm6020_driver: {s.name}',
+            message=s.message,
+            hardware_id=f"{self.p['channel']}:0x{gm6020.feedback_id(s.motor_id):03X}",
+            values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()])
+
+    def _bus_diag(self) -> DiagnosticStatus:
+        st = self.driver.canbus.stats
+        faults = sorted(self.driver.core.bus_faults)
+        level = 2 if faults else (1 if st.tx_full or st.tx_errors or st.error_frames else 0)
+        values = dict(vars(st), rejected_commands=self.rejected_commands,
+                      invalid_frames=self.driver.core.invalid_frames, bus_faults=','.join(faults))
+        return DiagnosticStatus(
+            level=bytes([level]), name='gm6020_driver: bus',
+            message=', '.join(faults) if faults else 'ok', hardware_id=self.p['channel'],
+            values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()])
+
+    # --- shutdown ------------------------------------------------------------------
+    def stop_output(self) -> list[int]:
+        """Zero frames on every used command ID; the emulator (sim) consumes them last."""
+        sent = self.driver.shutdown()
+        if self.emulator is not None:
+            self.emulator.stop()
+            self.emulator.advance(1)
+            self.emulator.bus.shutdown()
+        self.driver.canbus.bus.shutdown()
+        # The ROS context is usually gone by now (signal): plain stderr, not rosout.
+        missing = sorted(set(self.driver.core.command_ids) - set(sent))
+        line = 'zero frames sent on ' + ', '.join(f'0x{i:03X}' for i in sent)
+        if missing:
+            line += '; NOT sent on ' + ', '.join(f'0x{i:03X}' for i in missing)
+        print(f'[gm6020_driver] {line}', file=sys.stderr, flush=True)
+        return sent
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return 'inf' if math.isinf(value) else f'{value:.6g}'
+    return str(value)
+
+
+def _driver_config(p: dict) -> DriverConfig:
+    ids = p['motor.ids']
+    for key in ('motor.names', 'motor.directions', 'motor.zero_offsets_rad'):
+        if len(p[key]) != len(ids):
+            raise ConfigError(f'{key}: need one entry per motor.ids entry ({len(ids)}), '
+                              f'got {len(p[key])}')
+    motors = tuple(
+        MotorConfig(name, motor_id, gm6020.Calibration(direction, offset,
+                                                       p['torque_constant_nm_per_a']))
+        for name, motor_id, direction, offset in zip(
+            p['motor.names'], ids, p['motor.directions'], p['motor.zero_offsets_rad']))
+    sim = p['interface'] == 'sim'
+    return DriverConfig(
+        motors=motors, mode=gm6020.Mode(p['control_mode']), effort_limit=p['effort_limit_nm'],
+        clamp_commands=p['clamp_commands'], voltage_limit_raw=p['voltage_limit_raw'],
+        voltage_full_scale_raw=p['voltage_full_scale_raw'], supply_voltage=p['supply_voltage_v'],
+        winding_resistance=p['winding_resistance_ohm'],
+        back_emf_constant=p['back_emf_constant_v_s_per_rad'],
+        command_timeout=p['command_timeout_s'], feedback_timeout=p['feedback_timeout_s'],
+        max_temperature=p['max_temperature_c'],
+        temperature_hysteresis=p['temperature_hysteresis_c'],
+        start_enabled=p['sim.start_enabled'] if sim else p['start_enabled'],
+        reserved_can_ids=tuple(p['reserved_can_ids']))
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    executor = SingleThreadedExecutor()   # before the node: a signal may end the context
+    try:
+        node = DriverNode()
+    except ConfigError as err:
+        print(f'gm6020_driver: {err}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    try:
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.stop_output()
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""The bus owner and the driver runtime on the emulator's virtual bus: receive thread,
+filters, error frames, ENOBUFS and bus-off without crashes or stale commands."""
+import time
+
+import can
+import pytest
+
+from logspiral_ros.hardware import gm6020
+from logspiral_ros.hardware.bus import CanBus, SendResult, classify_error_frame
+from logspiral_ros.hardware.driver_core import Driver, DriverConfig, MotorConfig
+from logspiral_ros.hardware.emulator import GM6020Emulator, RotorLoad, sim_bus_pair
+from logspiral_ros.hardware.gm6020 import Mode
+
+_counter = iter(range(10**6))
+RAW_05 = round(0.5 / 0.741 / 3 * 16384)
+
+
+def wait_for(predicate, timeout=2.0, step=None):
+    """Poll a condition until it holds (step: called between polls, e.g. advance the emulator)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        if step is not None:
+            step()
+        else:
+            time.sleep(0.001)
+    return predicate()
+
+
+@pytest.fixture
+def rig():
+    channel = f'bus-test-{next(_counter)}'
+    driver_end, emulator_end, faults = sim_bus_pair(channel, [1])
+    emu = GM6020Emulator(emulator_end, {1: RotorLoad()}, faults=faults)
+    config = DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True, command_timeout=5.0,
+                          feedback_timeout=5.0)
+    driver = Driver(config, driver_end, output_rate=1000.0)
+    driver.start()
+    yield driver, emu
+    driver.shutdown()
+    driver_end.shutdown()
+    emulator_end.shutdown()
+
+
+def step(emu):
+    return lambda: (emu.advance(1), time.sleep(0.0005))
+
+
+def command_reaches_motor(driver, emu, effort=0.5):
+    assert wait_for(lambda: driver.status()[0].feedback_age < 1.0, step=step(emu))
+    assert driver.command(['m'], [effort]) is None
+    raw = round(effort / 0.741 / 3 * 16384)
+    assert wait_for(lambda: emu.snapshot(1).command_raw == raw, step=step(emu))
+
+
+def test_feedback_and_commands_flow(rig):
+    driver, emu = rig
+    command_reaches_motor(driver, emu)
+    assert wait_for(lambda: driver.status()[0].velocity > 0.1, step=step(emu))
+    assert driver.canbus.stats.rx_frames > 0 and driver.canbus.stats.tx_frames > 0
+
+
+def test_enobufs_never_raises_and_restarts_from_zero(rig):
+    driver, emu = rig
+    command_reaches_motor(driver, emu)
+    emu.faults.enobufs = True
+    assert wait_for(lambda: driver.canbus.stats.tx_full > 0, step=step(emu))
+    assert 'tx_failed' in driver.core.bus_faults
+    assert driver.command(['m'], [0.5]) is not None        # discarded during the fault
+    emu.faults.enobufs = False
+    assert wait_for(lambda: not driver.core.bus_faults, step=step(emu))
+    assert wait_for(lambda: emu.snapshot(1).command_raw == 0, step=step(emu))
+    command_reaches_motor(driver, emu, 0.3)
+
+
+def test_bus_off_detected_and_last_frame_after_recovery_is_zero(rig):
+    driver, emu = rig
+    command_reaches_motor(driver, emu)
+    emu.faults.set_bus_off(True)
+    assert wait_for(lambda: 'bus_off' in driver.core.bus_faults, step=step(emu))
+    assert wait_for(lambda: driver.canbus.stats.tx_full > 0)    # the queue filled with zeros
+    assert driver.canbus.stats.bus_off_events == 1
+    emu.faults.set_bus_off(False)                                 # old frames flushed first
+    assert wait_for(lambda: not driver.core.bus_faults, step=step(emu))
+    emu.advance(5)
+    assert emu.snapshot(1).command_raw == 0
+    assert driver.canbus.stats.restarted_events == 1
+    t_end = time.monotonic() + 0.05
+    while time.monotonic() < t_end:                                # stays zero
+        emu.advance(1)
+        assert emu.snapshot(1).command_raw == 0
+    command_reaches_motor(driver, emu, 0.2)
+
+
+def test_timeouts_act_in_real_time():
+
+    channel = f'bus-test-{next(_counter)}'
+    d_end, e_end, faults = sim_bus_pair(channel, [1])
+    emu2 = GM6020Emulator(e_end, {1: RotorLoad()}, faults=faults)
+    cfg = DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True,
+                       command_timeout=0.05, feedback_timeout=0.05)
+    drv = Driver(cfg, d_end, output_rate=1000.0)
+    drv.start()
+    try:
+        emu2.start()
+        command_reaches_motor(drv, emu2)
+        t0 = time.monotonic()
+        assert wait_for(lambda: emu2.snapshot(1).command_raw == 0, timeout=1.0)
+        assert 0.04 < time.monotonic() - t0 < 0.05 + 0.05        # command timeout + margin
+        command_reaches_motor(drv, emu2)
+        emu2.faults.drop_feedback = True
+        t0 = time.monotonic()
+        assert wait_for(lambda: 'feedback_timeout' in drv.status()[0].reasons, timeout=1.0)
+        assert 0.04 < time.monotonic() - t0 < 0.05 + 0.05
+        assert drv.status()[0].output_raw == 0
+    finally:
+        emu2.stop()
+        drv.shutdown()
+        d_end.shutdown()
+        e_end.shutdown()
+
+
+def test_error_frame_classes():
+    def frame(classes, data=bytes(8)):
+        return can.Message(arbitration_id=classes, is_error_frame=True, data=data)
+    assert classify_error_frame(frame(0x40)).bus_off
+    assert classify_error_frame(frame(0x100)).restarted
+    assert classify_error_frame(frame(0x04, bytes([0, 0x20, 0, 0, 0, 0, 0, 0]))).passive
+    assert not classify_error_frame(frame(0x80)).bus_off
+
+
+class _BrokenBus(can.BusABC):
+    """send always fails (not ENOBUFS); recv returns nothing."""
+
+    def __init__(self):
+        super().__init__(channel='broken')
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError('Failed to transmit: Network is down', 100)
+
+    def _recv_internal(self, timeout):
+        time.sleep(timeout or 0)
+        return None, True
+
+
+def test_send_error_and_callback_error_do_not_stop_the_thread():
+    ticks = []
+
+    def tick(now):
+        ticks.append(now)
+        raise RuntimeError('boom')
+    bus = CanBus(_BrokenBus(), on_frame=lambda m, t: None, on_error=lambda e, t: None,
+                 on_tick=tick, tick_period=0.002)
+    assert bus.send(0x1FE, bytes(8)) is SendResult.ERROR and bus.stats.tx_errors == 1
+    bus.start()
+    try:
+        assert wait_for(lambda: len(ticks) >= 5)
+        assert bus.stats.callback_errors >= 5
+    finally:
+        bus.close()
+
+
+def test_shutdown_sends_zero_on_every_command_id():
+    channel = f'bus-test-{next(_counter)}'
+    d_end, e_end, _ = sim_bus_pair(channel, [1, 6])
+    sniffer = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
+    cfg = DriverConfig(motors=(MotorConfig('a', 1), MotorConfig('b', 6)), start_enabled=True)
+    drv = Driver(cfg, d_end)
+    drv.start()
+    try:
+        sent = drv.shutdown()
+        frames = []
+        while (msg := sniffer.recv(timeout=0.1)) is not None:
+            frames.append(msg)
+        assert sent == [0x1FE, 0x2FE]
+        last = {m.arbitration_id: bytes(m.data) for m in frames}
+        assert last == {0x1FE: bytes(8), 0x2FE: bytes(8)}
+        assert gm6020.command_ids(Mode.CURRENT, [1, 6]) == sent
+    finally:
+        for b in (d_end, e_end, sniffer):
+            b.shutdown()

@@ -1,0 +1,175 @@
+"""The driver's safety state machine, driven with explicit times (no threads, no ROS)."""
+import math
+
+import pytest
+
+from logspiral_ros.hardware import gm6020
+from logspiral_ros.hardware.driver_core import (
+    ERROR, OK, WARN, ConfigError, DriverConfig, DriverCore, MotorConfig)
+from logspiral_ros.hardware.gm6020 import Calibration, Feedback, Mode
+
+
+def make(mode=Mode.CURRENT, **kw):
+    motors = kw.pop('motors', (MotorConfig('a', 1), MotorConfig('b', 6, Calibration(-1))))
+    return DriverCore(DriverConfig(motors=motors, mode=mode, start_enabled=True, **kw))
+
+
+def feed(core, motor_id, t, angle=0, rpm=0, current=0, temperature=30):
+    can_id, data = gm6020.encode_feedback(Feedback(motor_id, angle, rpm, current, temperature))
+    return core.feedback(can_id, data, False, t)
+
+
+def slots(core, t):
+    """Decoded raw output per motor id, from the frames the core would send at t."""
+    out = {}
+    for can_id, data in core.frames(t):
+        out.update(gm6020.decode_command(can_id, data)[1])
+    return out
+
+
+def test_command_reaches_the_right_slot_with_direction_and_kt():
+    core = make()
+    feed(core, 1, 0.0), feed(core, 6, 0.0)
+    assert core.command(['a', 'b'], [0.5, 0.25], 0.0) is None
+    raw = slots(core, 0.01)
+    assert raw[1] == round(0.5 / 0.741 / 3 * 16384)
+    assert raw[6] == round(-0.25 / 0.741 / 3 * 16384)       # direction -1
+    assert {i for i, _ in core.frames(0.01)} == {0x1FE, 0x2FE}
+
+
+def test_command_timeout_zeroes_and_warns():
+    core = make(command_timeout=0.1)
+    for t in (0.0, 0.05, 0.1):
+        feed(core, 1, t), feed(core, 6, t)
+    core.command(['a'], [0.5], 0.0)
+    assert slots(core, 0.099)[1] != 0
+    assert slots(core, 0.101)[1] == 0
+    status = {s.name: s for s in core.status(0.101)}
+    assert status['a'].level == WARN and 'command_timeout' in status['a'].reasons
+
+
+def test_feedback_timeout_is_error_until_feedback_returns():
+    core = make(feedback_timeout=0.1, command_timeout=10.0)
+    feed(core, 1, 0.0), feed(core, 6, 0.0)
+    core.command(['a', 'b'], [0.5, 0.5], 0.0)
+    assert slots(core, 0.1)[1] != 0
+    assert slots(core, 0.11)[1] == 0
+    assert core.status(0.11)[0].level == ERROR
+    feed(core, 1, 0.2)
+    assert slots(core, 0.2)[1] != 0 and slots(core, 0.2)[6] == 0   # b still silent
+
+
+def test_no_feedback_yet_means_zero():
+    core = make()
+    core.command(['a'], [0.5], 0.0)
+    assert slots(core, 0.0)[1] == 0
+    assert 'no_feedback' in core.status(0.0)[0].reasons
+
+
+def test_temperature_hysteresis():
+    core = make(max_temperature=70.0, temperature_hysteresis=10.0, command_timeout=10.0)
+    core.command(['a'], [0.5], 0.0)
+    sequence = [(65, True), (71, False), (65, False), (61, False), (59, True), (70, True)]
+    for i, (temperature, active) in enumerate(sequence):
+        t = 0.01 * i
+        feed(core, 1, t, temperature=temperature)
+        assert (slots(core, t)[1] != 0) is active, temperature
+    feed(core, 1, 0.1, temperature=71)
+    assert core.status(0.1)[0].level == ERROR
+
+
+def test_disable_zeroes_and_enable_needs_a_new_command():
+    core = make(command_timeout=10.0)
+    feed(core, 1, 0.0)
+    core.command(['a'], [0.5], 0.0)
+    core.set_enabled(False)
+    assert slots(core, 0.0)[1] == 0 and core.status(0.0)[0].level == OK
+    assert core.command(['a'], [0.5], 0.01) is None    # accepted but not output
+    assert slots(core, 0.01)[1] == 0
+    core.set_enabled(True)
+    assert slots(core, 0.02)[1] == 0                   # the old command is gone
+    core.command(['a'], [0.5], 0.02)
+    assert slots(core, 0.02)[1] != 0
+
+
+@pytest.mark.parametrize('names, efforts, match', [
+    (['x'], [0.1], 'unknown'), (['a'], [math.nan], 'finite'), (['a'], [math.inf], 'finite'),
+    (['a'], [1.3], 'effort_limit'), (['a', 'b'], [0.1], 'one effort per name'),
+    (['a', 'a'], [0.1, 0.1], 'duplicate')])
+def test_invalid_commands_rejected_whole(names, efforts, match):
+    core = make(command_timeout=10.0)
+    feed(core, 1, 0.0)
+    core.command(['a'], [0.2], 0.0)
+    reason = core.command(names + ['b'] if len(names) == 1 else names,
+                          efforts + [0.1] if len(names) == 1 else efforts, 0.0)
+    assert reason is not None and match in reason
+    assert core.motors['a'].command == 0.2 and core.motors['b'].command is None
+
+
+def test_clamping_is_explicit():
+    core = make(clamp_commands=True, effort_limit=1.0)
+    feed(core, 1, 0.0)
+    assert core.command(['a'], [5.0], 0.0) is None
+    assert slots(core, 0.0)[1] == round(1.0 / 0.741 / 3 * 16384)
+
+
+def test_bus_fault_discards_commands_and_restarts_from_zero():
+    core = make(command_timeout=10.0)
+    feed(core, 1, 0.0)
+    core.command(['a'], [0.5], 0.0)
+    core.bus_fault('bus_off')
+    assert slots(core, 0.0)[1] == 0 and core.status(0.0)[0].level == ERROR
+    assert core.command(['a'], [0.5], 0.01) is not None   # rejected during the fault
+    core.bus_recovered('bus_off')
+    assert slots(core, 0.02)[1] == 0                      # no stale command after recovery
+    core.command(['a'], [0.4], 0.02)
+    assert slots(core, 0.02)[1] == round(0.4 / 0.741 / 3 * 16384)
+
+
+def test_shutdown_is_final():
+    core = make(command_timeout=10.0)
+    feed(core, 1, 0.0)
+    core.command(['a'], [0.5], 0.0)
+    core.shutdown()
+    core.set_enabled(True)
+    assert core.command(['a'], [0.5], 0.0) is not None
+    assert slots(core, 0.0) == {i: 0 for i in range(1, 8)}
+    assert [i for i, _ in core.zero_frames()] == [0x1FE, 0x2FE]
+
+
+def test_voltage_mode_adds_back_emf_at_measured_speed():
+    cfg = dict(motors=(MotorConfig('a', 2),), command_timeout=10.0)
+    core = make(mode=Mode.VOLTAGE, **cfg)
+    feed(core, 2, 0.0, rpm=100)
+    core.command(['a'], [0.3], 0.0)
+    omega = 100 * 2 * math.pi / 60
+    volts = 1.8 * 0.3 / 0.741 + 24.0 / (320 * 2 * math.pi / 60) * omega
+    assert slots(core, 0.0)[2] == round(volts / 24.0 * 25000)
+    assert [i for i, _ in core.frames(0.0)] == [0x1FF]
+
+
+def test_unwrap_gap_is_reported():
+    core = make(command_timeout=10.0)
+    feed(core, 1, 0.0, angle=0)
+    feed(core, 1, 0.2, angle=4000)
+    status = core.status(0.2)[0]
+    assert status.gap_flags == 1 and 'position_uncertain' in status.reasons
+
+
+def test_malformed_feedback_counted_not_applied():
+    core = make()
+    assert core.feedback(0x205, b'\x00' * 5, False, 0.0) is None
+    assert core.feedback(0x207, bytes(8), False, 0.0) is None        # not one of ours
+    assert core.invalid_frames == 2 and core.motors['a'].feedback is None
+
+
+@pytest.mark.parametrize('kw, name', [
+    (dict(motors=()), 'motor.ids'),
+    (dict(motors=(MotorConfig('a', 1), MotorConfig('a', 2))), 'motor.names'),
+    (dict(motors=(MotorConfig('a', 1), MotorConfig('b', 1))), 'motor.ids'),
+    (dict(motors=(MotorConfig('a', 1, Calibration(2)),)), 'motor.directions'),
+    (dict(motors=(MotorConfig('a', 1),), effort_limit=2.5), 'effort_limit_nm'),
+])
+def test_bad_config_names_the_parameter(kw, name):
+    with pytest.raises(ConfigError, match=name):
+        DriverConfig(**kw)

@@ -1,0 +1,163 @@
+"""The emulated GM6020, stepped deterministically with advance(); physics checked against
+closed-form motor equations, faults against what a SocketCAN socket would do."""
+import math
+
+import can
+import pytest
+
+from logspiral_ros.hardware import gm6020
+from logspiral_ros.hardware.emulator import (
+    FaultInjector, GM6020Emulator, RotorLoad, sim_bus_pair)
+from logspiral_ros.hardware.gm6020 import Mode
+from logspiral_ros.model.motor import GM6020
+
+_counter = iter(range(10**6))
+
+
+@pytest.fixture
+def rig():
+    """(emulator factory, commander/sniffer bus): the sniffer sees everything on the channel."""
+    channel = f'emu-test-{next(_counter)}'
+    made = []
+
+    def build(loads, **kw):
+        driver_end, emulator_end, faults = sim_bus_pair(channel, list(loads), kw.pop('faults', None))
+        emu = GM6020Emulator(emulator_end, loads, faults=faults, **kw)
+        made.extend([driver_end, emulator_end])
+        return emu, driver_end
+
+    sniffer = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
+    made.append(sniffer)
+    yield build, sniffer
+    for bus in made:
+        bus.shutdown()
+
+
+def command(bus, mode, raw):
+    for can_id, data in gm6020.encode_commands(mode, raw):
+        bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+
+def drain(bus):
+    out = []
+    while (msg := bus.recv(timeout=0)) is not None:
+        out.append(msg)
+    return out
+
+
+def last_feedback(bus, motor_id=1):
+    frames = [gm6020.decode_feedback(m.arbitration_id, m.data) for m in drain(bus)
+              if not m.is_error_frame]
+    return [f for f in frames if f is not None and f.motor_id == motor_id][-1]
+
+
+def test_one_feedback_frame_per_motor_per_period(rig):
+    build, sniffer = rig
+    emu, _ = build({1: RotorLoad(), 7: RotorLoad()}, encoder_offsets={7: 1234})
+    emu.advance(10)
+    frames = drain(sniffer)
+    assert len(frames) == 20
+    assert sorted({m.arbitration_id for m in frames}) == [0x205, 0x20B]
+    fb7 = gm6020.decode_feedback(frames[-1].arbitration_id, frames[-1].data)
+    assert fb7.angle == 1234 and fb7.temperature == round(GM6020.ambient_temperature)
+
+
+def test_torque_constant_and_rotor_inertia(rig):
+    build, sniffer = rig
+    load = RotorLoad(damping=0.0)
+    emu, _ = build({1: load})
+    command(sniffer, Mode.CURRENT, {1: gm6020.amps_to_raw(0.2)})
+    emu.advance(20)
+    fb = last_feedback(sniffer)
+    # omega = Kt i t / J (the 0.3 ms current lag and 1 rpm resolution inside the margin)
+    expected_rpm = 0.741 * 0.2 * 0.020 / GM6020.rotor_inertia * 30 / math.pi
+    assert fb.rpm == pytest.approx(expected_rpm, rel=0.03)
+    assert gm6020.raw_to_amps(fb.current) == pytest.approx(0.2, abs=0.002)
+
+
+def test_speed_limit_emerges_from_the_supply(rig):
+    build, sniffer = rig
+    emu, _ = build({1: RotorLoad(damping=1e-5)})
+    command(sniffer, Mode.CURRENT, {1: 16384})
+    speeds = []
+    for _ in range(30):
+        emu.advance(100)
+        speeds.append(last_feedback(sniffer).rpm)
+    assert 310 <= speeds[-1] <= 321 and max(speeds) <= 321   # 320 rpm at 24 V
+
+
+def test_voltage_mode_steady_speed_with_back_emf(rig):
+    build, sniffer = rig
+    b = 2e-4
+    emu, _ = build({1: RotorLoad(damping=b)})
+    command(sniffer, Mode.VOLTAGE, {1: 12500})      # 12 V
+    emu.advance(3000)
+    ke, kt, r = GM6020.back_emf_constant, GM6020.torque_constant, GM6020.winding_resistance
+    omega = 12.0 * kt / (r * b + kt * ke)            # Kt (V - Ke w)/R = b w
+    assert last_feedback(sniffer).rpm == pytest.approx(omega * 30 / math.pi, abs=1.5)
+
+
+def test_temperature_rises_with_i2r(rig):
+    build, sniffer = rig
+    emu, _ = build({1: RotorLoad(inertia=1e6)})     # held: stays at stall current
+    command(sniffer, Mode.CURRENT, {1: gm6020.amps_to_raw(3.0)})
+    emu.advance(20000)
+    s = GM6020
+    tau = s.thermal_resistance * s.thermal_capacitance
+    rise = 9.0 * s.winding_resistance * s.thermal_resistance * (1 - math.exp(-20.0 / tau))
+    assert emu.snapshot(1).temperature - s.ambient_temperature == pytest.approx(rise, rel=0.02)
+
+
+def test_dropped_and_corrupted_feedback(rig):
+    build, sniffer = rig
+    emu, _ = build({1: RotorLoad()})
+    emu.faults.drop_feedback = True
+    emu.advance(5)
+    assert drain(sniffer) == []
+    emu.faults.drop_feedback, emu.faults.corrupt_feedback = False, True
+    emu.advance(50)
+    frames = drain(sniffer)
+    assert len(frames) == 50
+    assert all(gm6020.decode_feedback(m.arbitration_id, m.data) is None
+               or m.arbitration_id != 0x205 for m in frames)
+
+
+def test_bus_off_queues_then_flushes_old_frames_first(rig):
+    build, sniffer = rig
+    emu, driver_end = build({1: RotorLoad()})
+    emu.faults.set_bus_off(True)
+    emu.advance(1)
+    assert [m.arbitration_id for m in drain(sniffer) if m.is_error_frame] == [0x40]
+    for value in range(1, 11):                       # the kernel queue: 10 frames
+        driver_end.send(can.Message(arbitration_id=0x1FE, is_extended_id=False,
+                                    data=value.to_bytes(2, 'big') + bytes(6)))
+    with pytest.raises(can.CanOperationError) as err:
+        driver_end.send(can.Message(arbitration_id=0x1FE, is_extended_id=False, data=bytes(8)))
+    assert err.value.error_code == 105               # ENOBUFS
+    emu.advance(3)
+    assert emu.snapshot(1).command_raw == 0 and drain(sniffer) == []
+    emu.faults.set_bus_off(False)
+    emu.advance(1)
+    assert emu.snapshot(1).command_raw == 10         # all flushed, in order
+    assert [m.arbitration_id for m in drain(sniffer) if m.is_error_frame] == [0x100]
+
+
+def test_enobufs_and_kernel_filters(rig):
+    build, sniffer = rig
+    emu, driver_end = build({1: RotorLoad()})
+    emu.faults.enobufs = True
+    with pytest.raises(can.CanOperationError):
+        driver_end.send(can.Message(arbitration_id=0x1FE, is_extended_id=False, data=bytes(8)))
+    sniffer.send(can.Message(arbitration_id=0x201, is_extended_id=False, data=bytes(8)))       # a C620: filtered
+    sniffer.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False,
+                             data=bytes(8)))
+    emu.advance(1)
+    got = [driver_end.recv(timeout=0) for _ in range(3)]
+    assert [(m.arbitration_id, m.is_error_frame) for m in got if m] == [(0x40, True), (0x205, False)]
+
+
+def test_reported_temperature_override(rig):
+    build, sniffer = rig
+    emu, _ = build({1: RotorLoad()}, faults=FaultInjector(temperature=95.0))
+    emu.advance(1)
+    assert last_feedback(sniffer).temperature == 95
