@@ -1,0 +1,166 @@
+"""``replay``: publish a bag's messages with their recorded timing.
+
+    replay BAG [--rate F] [--topics PATTERN ...] [--loop] [--start-offset S]
+               [--namespace NS] [--wait-for-subscribers] [--wait-timeout S] [--info]
+               [--ros-args ...]
+
+Serialized bytes are published as stored, on a monotonic-clock schedule with one origin
+(no cumulative sleeps). QoS from the bag's offered profiles: reliable / transient-local when
+every recorded publisher offered it (``robot_description`` is latched again). A bag that was
+not closed (kill -9) is recovered first (tools/bag.py: recover_bag).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rosbags.rosbag2 import ReaderError
+
+from logspiral_ros.nodes.recorder import message_class, rclpy_qos
+from logspiral_ros.tools.bag import (
+    BagSummary, bag_summary, play_schedule, read_raw, reconcile_qos, select)
+
+REPLAY_DEPTH = 1000  # reliable queue that absorbs a slow subscriber at 1 kHz
+
+
+class BagPlayer(Node):
+    """Publishers for the chosen topics of one bag; ``play()`` runs the schedule."""
+
+    def __init__(self, bag: str | Path, topics: list[str] | None = None,
+                 namespace: str = '') -> None:
+        super().__init__('bag_player')
+        self.bag = Path(bag)
+        self.summary: BagSummary = bag_summary(self.bag)
+        self._patterns = topics
+        prefix = '/' + namespace.strip('/') if namespace.strip('/') else ''
+        self._pubs = {}
+        for topic in select(self.summary.topics, topics):
+            info = self.summary.topics[topic]
+            try:
+                cls = message_class(info.msgtype)
+            except (ImportError, AttributeError, ValueError):
+                self.get_logger().warning(f'{topic}: type {info.msgtype} not importable')
+                continue
+            choice = reconcile_qos(info.offered_qos, REPLAY_DEPTH)
+            if choice.transient_local:
+                choice = choice._replace(depth=1)  # latched: the last value only
+            self._pubs[topic] = self.create_publisher(cls, prefix + topic, rclpy_qos(choice))
+        self.published = 0
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._pubs)
+
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        """Until every publisher is matched by at least one subscription."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and rclpy.ok(context=self.context):
+            if all(p.get_subscription_count() > 0 for p in self._pubs.values()):
+                return True
+            time.sleep(0.01)  # polling the graph; the condition is what we wait for
+        return False
+
+    def play(self, rate: float = 1.0, start_offset_s: float = 0.0, loop: bool = False) -> int:
+        """Publish on schedule; returns the number of messages published."""
+        origin = None
+        while rclpy.ok(context=self.context):
+            last = 0.0
+            schedule = play_schedule(read_raw(self.bag, list(self._pubs)), rate, start_offset_s)
+            for offset, msg in schedule:
+                if origin is None:  # after the bag is open: opening takes ~0.1 s
+                    origin = time.monotonic() - offset
+                delay = origin + offset - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                if not rclpy.ok(context=self.context):
+                    break
+                self._pubs[msg.topic].publish(msg.data)
+                self.published += 1
+                last = offset
+            if not loop or origin is None:
+                break
+            origin += last
+        return self.published
+
+    def wait_acked(self, timeout_s: float = 2.0) -> None:
+        """Give reliable subscribers the last messages before the process ends."""
+        for pub in self._pubs.values():
+            pub.wait_for_all_acked(Duration(seconds=timeout_s))
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog='replay', description=__doc__.split('\n')[0])
+    ap.add_argument('bag')
+    ap.add_argument('-r', '--rate', type=float, default=1.0, help='time factor, > 0')
+    ap.add_argument('--topics', nargs='+', default=None, help='topic names or patterns')
+    ap.add_argument('-l', '--loop', action='store_true')
+    ap.add_argument('--start-offset', type=float, default=0.0, help='s into the bag, >= 0')
+    ap.add_argument('--namespace', default='', help='prefix every topic with /NS')
+    ap.add_argument('--wait-for-subscribers', action='store_true',
+                    help='start once every topic has a subscriber')
+    ap.add_argument('--wait-timeout', type=float, default=10.0, help='s, default 10')
+    ap.add_argument('--info', action='store_true', help='print the bag summary and exit')
+    opts = ap.parse_args(argv)
+    if not opts.rate > 0:
+        ap.error('--rate must be > 0')
+    if not opts.start_offset >= 0:
+        ap.error('--start-offset must be >= 0')
+    return opts
+
+
+def print_info(summary: BagSummary) -> None:
+    span = max(summary.end_ns - summary.start_ns, 0) / 1e9
+    print(f'storage: {summary.storage}, duration: {span:.3f} s, '
+          f'messages: {sum(t.count for t in summary.topics.values())}')
+    for topic, t in sorted(summary.topics.items()):
+        print(f'  {topic} [{t.msgtype}] {t.count}')
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if args is None else args
+    opts = _parse(rclpy.utilities.remove_ros_args(['replay'] + argv)[1:])
+    if opts.info:
+        try:
+            print_info(bag_summary(opts.bag))
+        except (OSError, ReaderError) as err:
+            print(f'replay: {opts.bag}: {err}', file=sys.stderr)
+            return 1
+        return 0
+    rclpy.init(args=['replay'] + argv)
+    player = None
+    executor = SingleThreadedExecutor()
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    try:
+        player = BagPlayer(opts.bag, opts.topics, opts.namespace)
+        executor.add_node(player)
+        spinner.start()
+        if opts.wait_for_subscribers and not player.wait_for_subscribers(opts.wait_timeout):
+            print('replay: not every topic has a subscriber, playing anyway', file=sys.stderr)
+        print(f'replay: playing {len(player.topics)} topic(s) from {opts.bag}', flush=True)
+        player.play(opts.rate, opts.start_offset, opts.loop)
+        player.wait_acked()
+        print(f'replay: done, {player.published} messages', flush=True)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (OSError, ReaderError) as err:
+        print(f'replay: {opts.bag}: {" ".join(str(err).split())}', file=sys.stderr)
+        return 1
+    finally:
+        executor.shutdown()  # stop the spinner before the node goes away
+        if spinner.is_alive():
+            spinner.join(5)
+        if player is not None:
+            player.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

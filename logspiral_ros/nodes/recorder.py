@@ -1,0 +1,236 @@
+"""``record``: record the suite's topics to a rosbag2 bag (MCAP, or SQLite3 on request).
+
+    record [-o BAG] [--storage mcap|sqlite3] [--topics PATTERN ...] [--all] [--rosout]
+           [--namespace NS] [--flush-period S] [--rescan-period S] [--queue-depth N]
+           [--ros-args ...]
+
+Default set: every topic under the namespace (``/`` when none) except ``/rosout`` and
+``/parameter_events``, plus ``/diagnostics``; the graph is re-scanned so late publishers are
+picked up. Subscriptions are raw (bytes stored as received), QoS matched to the publishers'
+offers (transient-local captures ``robot_description``), offers stored in the bag.
+Ctrl-C / SIGTERM closes the bag; see tools/bag.py for what a kill -9 keeps.
+"""
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import importlib
+import sys
+import time
+from collections.abc import Sequence
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from rosbags.rosbag2 import WriterError
+
+from logspiral_ros.tools.bag import BagWriter, QosChoice, qos_from_values, reconcile_qos
+
+INFRASTRUCTURE = ('/rosout', '/parameter_events')
+
+
+def message_class(msgtype: str):
+    """'pkg/msg/Type' -> the rclpy message class (raises ImportError/AttributeError)."""
+    pkg, kind, name = msgtype.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+
+
+def bag_qos(profile: QoSProfile):
+    """rclpy QoSProfile (as reported by the graph) -> rosbags Qos for the bag metadata."""
+    return qos_from_values(
+        int(profile.history), profile.depth, int(profile.reliability),
+        int(profile.durability), profile.deadline.nanoseconds, profile.lifespan.nanoseconds,
+        int(profile.liveliness), profile.liveliness_lease_duration.nanoseconds,
+        profile.avoid_ros_namespace_conventions)
+
+
+def rclpy_qos(choice: QosChoice) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=choice.depth,
+        reliability=(ReliabilityPolicy.RELIABLE if choice.reliable
+                     else ReliabilityPolicy.BEST_EFFORT),
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if choice.transient_local
+                    else DurabilityPolicy.VOLATILE))
+
+
+def default_patterns(namespace: str, rosout: bool) -> list[str]:
+    ns = '/' + namespace.strip('/')
+    patterns = [ns.rstrip('/') + '/*', '/diagnostics']
+    return patterns + (['/rosout'] if rosout else [])
+
+
+def wanted(topic: str, patterns: Sequence[str], record_all: bool, rosout: bool) -> bool:
+    if record_all:
+        return True
+    if topic in INFRASTRUCTURE and not (rosout and topic == '/rosout'):
+        return topic in patterns  # only when named exactly
+    if any(part.startswith('_') for part in topic.split('/')):
+        return False  # hidden topics (actions, ros2cli daemons)
+    return any(fnmatch.fnmatchcase(topic, p) for p in patterns)
+
+
+def _descriptor(text: str, *, floats: tuple[float, float] | None = None,
+                ints: tuple[int, int] | None = None) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=text, read_only=True)
+    if floats:
+        d.floating_point_range = [FloatingPointRange(
+            from_value=floats[0], to_value=floats[1], step=0.0)]
+    if ints:
+        d.integer_range = [IntegerRange(from_value=ints[0], to_value=ints[1], step=1)]
+    return d
+
+
+class BagRecorder(Node):
+    """Records topics to a bag; usable in-process (``close()`` when done) or via main()."""
+
+    def __init__(self, output: str | None = None, **params) -> None:
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        if output is not None:
+            overrides.append(Parameter('output', value=output))
+        super().__init__('bag_recorder', parameter_overrides=overrides)
+        p = self._declare()
+        if p['storage'] not in ('mcap', 'sqlite3'):
+            raise ValueError("parameter 'storage' must be 'mcap' or 'sqlite3'")
+        ns = p['namespace']
+        topics = list(p['topics'])
+        self._record_all = p['all']
+        self._rosout = p['rosout']
+        self._patterns = ([self._absolute(t, ns) for t in topics] if topics
+                          else default_patterns(ns, self._rosout))
+        self._depth = p['queue_depth']
+        self._writer = BagWriter(p['output'] or time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S'),
+                                 p['storage'])
+        self.bag_path = self._writer.path
+        self._subs = {}
+        self._clock = self.get_clock()
+        self._scan()
+        print(f'record: ready, writing {self.bag_path} ({p["storage"]}), '
+              f'{len(self._subs)} topic(s)', flush=True)
+        self.create_timer(p['rescan_period_s'], self._scan)
+        self.create_timer(p['flush_period_s'], self._writer.flush)
+
+    @staticmethod
+    def _absolute(topic: str, ns: str) -> str:
+        if topic.startswith('/'):
+            return topic
+        return '/' + '/'.join(x for x in (ns.strip('/'), topic) if x)
+
+    def _declare(self) -> dict:
+        table = {
+            'output': ('', _descriptor('bag directory to create (must not exist)')),
+            'storage': ('mcap', _descriptor('mcap or sqlite3')),
+            'topics': (Parameter.Type.STRING_ARRAY,
+                       _descriptor('fnmatch patterns; empty = the namespace default set')),
+            'all': (False, _descriptor('record every topic')),
+            'rosout': (False, _descriptor('also record /rosout')),
+            'namespace': ('', _descriptor('the suite namespace the default set covers')),
+            'flush_period_s': (0.5, _descriptor('bag flush period, bounds kill -9 loss',
+                                                floats=(0.01, 60.0))),
+            'rescan_period_s': (1.0, _descriptor('graph re-scan period', floats=(0.05, 60.0))),
+            'queue_depth': (1000, _descriptor('subscription history depth',
+                                              ints=(1, 100000))),
+        }
+        values = {}
+        for name, (default, descriptor) in table.items():
+            param = self.declare_parameter(name, default, descriptor)
+            values[name] = param.value if param.value is not None else []
+        return values
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic so far."""
+        return self._writer.counts()
+
+    def _scan(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs or not wanted(topic, self._patterns, self._record_all,
+                                                 self._rosout):
+                continue
+            pubs = self.get_publishers_info_by_topic(topic)
+            if pubs:  # the offers decide the QoS: wait for a publisher
+                self._subscribe(topic, types[0], pubs)
+
+    def _subscribe(self, topic: str, msgtype: str, pubs) -> None:
+        try:
+            cls = message_class(msgtype)
+        except (ImportError, AttributeError, ValueError):
+            self._subs[topic] = None
+            self.get_logger().warning(f'{topic}: type {msgtype} not importable, not recorded')
+            return
+        offers = [bag_qos(p.qos_profile) for p in pubs]
+        conn = self._writer.add_topic(topic, msgtype, offers, str(pubs[0].topic_type_hash))
+        choice = reconcile_qos(offers, self._depth)
+        write, now = self._writer.write, self._clock.now
+
+        def on_message(data: bytes) -> None:
+            write(conn, now().nanoseconds, data)
+
+        self._subs[topic] = self.create_subscription(cls, topic, on_message,
+                                                     rclpy_qos(choice), raw=True)
+        print(f'record: + {topic} [{msgtype}] reliable={choice.reliable} '
+              f'transient_local={choice.transient_local}', flush=True)
+
+    def close(self) -> None:
+        """Stop recording and close the bag cleanly (idempotent)."""
+        for sub in self._subs.values():
+            if sub is not None:
+                self.destroy_subscription(sub)
+        self._subs = {k: None for k in self._subs}
+        self._writer.close()
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog='record', description=__doc__.split('\n')[0])
+    ap.add_argument('-o', '--output', default=None, help='bag directory (must not exist)')
+    ap.add_argument('-s', '--storage', choices=('mcap', 'sqlite3'), default='mcap')
+    ap.add_argument('--topics', nargs='+', default=None, help='topic names or patterns')
+    ap.add_argument('-a', '--all', action='store_true', help='record every topic')
+    ap.add_argument('--rosout', action='store_true', help='also record /rosout')
+    ap.add_argument('--namespace', default='', help='suite namespace for the default set')
+    ap.add_argument('--flush-period', type=float, default=0.5, help='s, default 0.5')
+    ap.add_argument('--rescan-period', type=float, default=1.0, help='s, default 1.0')
+    ap.add_argument('--queue-depth', type=int, default=1000)
+    return ap.parse_args(argv)
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if args is None else args
+    ros_args = rclpy.utilities.remove_ros_args(['record'] + argv)[1:]
+    opts = _parse(ros_args)
+    rclpy.init(args=['record'] + argv)
+    recorder = None
+    try:
+        chosen = {'topics': opts.topics} if opts.topics else {}
+        recorder = BagRecorder(
+            output=opts.output, storage=opts.storage, **chosen, all=opts.all, rosout=opts.rosout, namespace=opts.namespace,
+            flush_period_s=opts.flush_period, rescan_period_s=opts.rescan_period,
+            queue_depth=opts.queue_depth)
+        executor = SingleThreadedExecutor()
+        executor.add_node(recorder)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (rclpy.exceptions.InvalidParameterValueException, ValueError, OSError,
+            WriterError) as err:
+        print(f'record: {_one_line(err)}', file=sys.stderr)
+        return 1
+    finally:
+        if recorder is not None:
+            recorder.close()
+            print(f'record: closed {recorder.bag_path}: {sum(recorder.counts.values())} '
+                  f'messages', flush=True)
+            recorder.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def _one_line(err: Exception) -> str:
+    return ' '.join(str(err).split())
+
+
+if __name__ == '__main__':
+    sys.exit(main())
