@@ -9,6 +9,7 @@
       contact_damping_ratio: 1.0
       obstacle_stiffness_n_per_m: 2.0e+4  # grasped cylinder against a segment outline
       obstacle_damping_n_s_per_m: 5.0
+      obstacle_friction: 0.7              # Coulomb mu, TPU 95A on a typical object (0.6-0.8)
       max_substep_s: 1.0e-3               # implicit substep; stable at the 1 kHz control rate
       motor_viscous_nm_s_per_rad: 0.0     # bearing friction (not in the datasheet)
       supply_voltage_v: 24.0

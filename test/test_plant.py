@@ -146,3 +146,35 @@ def test_bang_bang_torque_every_millisecond_stays_stable():
         worst = max(worst, np.max(state.q - DESIGN.upper), np.max(DESIGN.lower - state.q))
         assert abs(state.motor_velocity) <= GM6020.no_load_speed * (1 + 1e-9)
     assert worst < 5e-3
+
+
+def _tip_pressed_on_cylinder(friction):
+    """A 40 mm object resting on the curl-side face near the tip; tension ramped to 6 N."""
+    cylinder = Cylinder(center=(0.22, 0.0296), diameter=0.04)
+    plant = GripperPlant(DESIGN, obstacle=cylinder, obstacle_friction=friction)
+    ratios = [0.0]
+
+    def observe(state):
+        on = state.obstacle_forces > 0.0
+        if on.any() and friction > 0.0:
+            ratios.append(np.max(np.abs(state.obstacle_friction[on])
+                                 / (friction * state.obstacle_forces[on])))
+    state = plant.state
+    for k in range(1, 1201):
+        state = plant.step(DT, 6.0 * R * min(1.0, k / 1000))
+        observe(state)
+    return state, max(ratios)
+
+
+@pytest.mark.parametrize('friction', [0.1, 0.7])
+def test_obstacle_friction_obeys_the_coulomb_cap(friction):
+    state, ratio = _tip_pressed_on_cylinder(friction)
+    assert state.obstacle_forces.max() > 0.5          # the tip presses on the object
+    assert ratio <= 1.0 + 1e-9                        # |F_t| <= mu N at every step
+    assert np.abs(state.obstacle_friction).max() > 0.0
+
+
+def test_frictionless_obstacle_has_no_tangential_force():
+    state, _ = _tip_pressed_on_cylinder(0.0)
+    assert state.obstacle_forces.max() > 0.5
+    assert np.all(state.obstacle_friction == 0.0)

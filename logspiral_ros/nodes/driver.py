@@ -4,10 +4,13 @@ Publishes ``motor/joint_states`` (JointState), ``motor/state`` (std_msgs/String,
 latched: enabled, active, level, per-motor reasons) and ``/diagnostics`` (1 Hz);
 subscribes ``motor/command`` (JointState: name + effort in N*m); serves ``motor/enable``
 (std_srvs/SetBool). ``interface: sim`` runs the emulated GM6020 on a python-can virtual
-bus in this process; the driver code path is the one used on hardware.
+bus in this process; the driver code path is the one used on hardware. In sim the plant's
+ground truth is published too: ``sim/joint_states`` and, with ``sim.object_diameter_m`` > 0,
+``sim/grasp`` (String, JSON: contacts, enclosed, tension, held).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -75,6 +78,10 @@ _PARAMS = {
                  ('gripper', 'inertia')),
     'sim.gripper_params_file': ('', 'sim: design file (empty: gripper.* parameters if given, '
                                 'else config/gripper.yaml)', None),
+    'sim.object_diameter_m': (0.0, 'sim, load gripper: diameter of a fixed cylinder in the '
+                              'plant (m); 0 = no object', (0.0, 0.2)),
+    'sim.object_center_m': ([0.0, 0.0], 'sim: the cylinder center (x, y) in the base frame (m)',
+                            None),
     'sim.joint_states_rate_hz': (100.0, 'sim, load gripper: rate of sim/joint_states (the '
                                  "plant's true joints, URDF names); 0 = off", (0.0, 1000.0)),
 }
@@ -199,6 +206,10 @@ class DriverNode(Node):
             self.truth_names = self.plant.design.joint_names()
             self.truth_pub = self.create_publisher(JointState, 'sim/joint_states', 10)
             self.create_timer(1.0 / self.p['sim.joint_states_rate_hz'], self._publish_truth)
+        if self.plant is not None and self.plant.obstacle is not None:
+            # the simulator's ground truth on the grasp, for the demo and tests
+            self.grasp_pub = self.create_publisher(String, 'sim/grasp', 10)
+            self.create_timer(0.1, self._publish_grasp)
         self.driver.start()
         if self.emulator is not None:
             self.emulator.start()
@@ -225,13 +236,28 @@ class DriverNode(Node):
         loads = {m: RotorLoad() for m in ids}
         if self.p['sim.load'] == 'gripper':
             from logspiral_ros.sim.plant import GripperPlant
-            self.plant = GripperPlant(design_for_sim(self))
+            self.plant = GripperPlant(design_for_sim(self), obstacle=self._sim_object())
             loads[ids[0]] = self.plant
         self.emulator = GM6020Emulator(
             emulator_end, loads, faults=self.faults,
             voltage_full_scale_raw=self.config.voltage_full_scale_raw)
         self.add_on_set_parameters_callback(self._on_set_fault)
         return driver_end
+
+    def _sim_object(self):
+        if self.p['sim.object_diameter_m'] == 0.0:
+            return None
+        from logspiral_ros.sim.plant import Cylinder
+        try:
+            return Cylinder(tuple(self.p['sim.object_center_m']), self.p['sim.object_diameter_m'])
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f'sim.object_center_m: {err}') from None
+
+    def _publish_grasp(self) -> None:
+        from logspiral_ros.sim.grasp import evaluate_grasp
+        report = evaluate_grasp(self.plant.design, self.plant.obstacle, self.plant.state)
+        if self.context.ok():
+            self.grasp_pub.publish(String(data=json.dumps(dataclasses.asdict(report))))
 
     def _on_set_fault(self, params) -> SetParametersResult:
         for param in params:
@@ -273,7 +299,8 @@ class DriverNode(Node):
         msg = JointState(name=self.truth_names,
                          position=state.q.tolist(), velocity=state.qd.tolist())
         msg.header.stamp = self.get_clock().now().to_msg()
-        self.truth_pub.publish(msg)
+        if self.context.ok():   # a signal may end the context mid-callback
+            self.truth_pub.publish(msg)
 
     def _on_command(self, msg: JointState) -> None:
         reason = self.driver.command(list(msg.name), list(msg.effort))

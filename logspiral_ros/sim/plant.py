@@ -18,7 +18,13 @@ decided at the END of the step (active-set iteration of the piecewise-linear ste
 contact that closes inside a step gets its impulse in that step instead of chattering.
 Unconditionally stable for the stiff linear parts; its fixed points are the exact
 equilibria of the force model (the statics test relies on that). One substep per 1 ms.
-Contacts are frictionless; the drum has no friction unless motor_viscous is set.
+Joint stops are frictionless. The obstacle contact has Coulomb friction, regularised as a
+stick spring with a Coulomb cap (an elasto-plastic bristle per contact): while sticking the
+contact point's tangential displacement s from its anchor pulls back with
+k_t s + c_t ds/dt (the normal stiffness and damping, so it goes into the implicit matrix
+like the normal row); when that exceeds mu N the contact slips with mu N (N implicit in the
+step too) and the anchor follows. Stick/slip is part of the end-of-step active set. The drum
+has no friction unless motor_viscous is set.
 """
 from __future__ import annotations
 
@@ -66,6 +72,7 @@ class PlantState:
     cable_stretch: float         # m; <= 0 means slack
     contact_forces: np.ndarray   # joint-limit contact torque per joint (N m; + back, - curl)
     obstacle_forces: np.ndarray  # normal force of the obstacle on each segment (N)
+    obstacle_friction: np.ndarray | None = None   # tangential force on each segment (N)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +83,7 @@ class PlantOptions:
     contact_damping_ratio: float = 1.0
     obstacle_stiffness: float = 2.0e4     # N/m per segment contact
     obstacle_damping: float = 5.0         # N s/m
+    obstacle_friction: float = 0.7        # Coulomb mu, TPU on a typical object (stated)
     max_substep: float = 1.0e-3           # s
     motor_viscous: float = 0.0            # N m s/rad bearing friction (none stated)
     supply_voltage: float | None = None   # V; None = the motor's rated voltage
@@ -89,6 +97,7 @@ _YAML_OPTIONS = {
     'contact_damping_ratio': 'contact_damping_ratio',
     'obstacle_stiffness_n_per_m': 'obstacle_stiffness',
     'obstacle_damping_n_s_per_m': 'obstacle_damping',
+    'obstacle_friction': 'obstacle_friction',
     'max_substep_s': 'max_substep',
     'motor_viscous_nm_s_per_rad': 'motor_viscous',
     'supply_voltage_v': 'supply_voltage',
@@ -135,13 +144,15 @@ class _Elements:
 
 @dataclasses.dataclass(frozen=True)
 class _Rows:
-    """Penalty elements of one kind: penetration p0 (> 0 = touching), J = dp/dz, k, c."""
+    """Penalty elements of one kind: penetration p0 (> 0 = touching), J = dp/dz, k, c;
+    tjac = d(tangential displacement)/dz of the contact points (friction), if any."""
 
     name: str
     p0: np.ndarray
     jac: np.ndarray
     k: np.ndarray
     c: np.ndarray
+    tjac: np.ndarray | None = None
 
 
 class GripperPlant:
@@ -203,6 +214,9 @@ class GripperPlant:
         self._applied = 0.0
         self._limit_forces = np.zeros(self.n)
         self._obstacle_forces = np.zeros(self.n)
+        self._friction_forces = np.zeros(self.n)
+        self._bristle = np.zeros(self.n)       # tangential stick-spring displacement (m)
+        self._slip = np.zeros(self.n)          # 0 stick, +-1 slipping with that force sign
         self._active_limits = np.zeros(self.n, dtype=bool)
         self._active_side = np.ones(self.n)
         self._active_cable = False
@@ -216,7 +230,8 @@ class GripperPlant:
                           motor_torque=self._applied, q=self.q.copy(), qd=self.qd.copy(),
                           tension=tension, cable_stretch=stretch,
                           contact_forces=self._limit_forces.copy(),
-                          obstacle_forces=self._obstacle_forces.copy())
+                          obstacle_forces=self._obstacle_forces.copy(),
+                          obstacle_friction=self._friction_forces.copy())
 
     # --- forces ------------------------------------------------------------------------------
     def _cable_tension(self, q, qd, theta, omega) -> tuple[float, float, bool]:
@@ -326,6 +341,7 @@ class GripperPlant:
         on_l = (el.limit_p0 > 0.0) | (self._active_limits & (el.limit_side == self._active_side))
         on_c = el.cable_p0 > 0.0 or self._active_cable
         on_o = el.obstacle.p0 > 0.0 if el.obstacle is not None else None
+        slip = self._slip.copy()
         for _ in range(self.max_active_set_iterations):
             self.solves += 1
             lhs, right = system.copy(), rhs.copy()
@@ -337,26 +353,36 @@ class GripperPlant:
                 right -= (h * k_c * el.cable_p0) * el.cable_jac
             if on_o is not None and on_o.any():
                 _add_rows(lhs, right, el.obstacle, on_o, h)
+                _add_friction(lhs, right, el.obstacle, on_o, slip, self._bristle,
+                              o.obstacle_friction, h)
             velocity = _solve(lhs, right)
             rate_l = el.limit_side * velocity[:n]
             force_l = k_l * (el.limit_p0 + h * rate_l) + c_l * rate_l
             rate_c = el.cable_jac @ velocity
             force_c = k_c * (el.cable_p0 + h * rate_c) + c_c * rate_c
             new_l, new_c = force_l > 0.0, bool(force_c > 0.0)
-            new_o, force_o = on_o, None
+            new_o, force_o, new_slip = on_o, None, slip
             if on_o is not None:
                 rate_o = el.obstacle.jac @ velocity
                 force_o = el.obstacle.k * (el.obstacle.p0 + h * rate_o) + el.obstacle.c * rate_o
                 new_o = force_o > 0.0
+                friction, bristle, new_slip = _friction_update(
+                    el.obstacle, velocity, self._bristle, slip, force_o,
+                    o.obstacle_friction, h)
+                new_slip = np.where(new_o, new_slip, 0.0)
             same = new_c == on_c and np.array_equal(new_l, on_l) \
-                and (on_o is None or np.array_equal(new_o, on_o))
-            on_l, on_c, on_o = new_l, new_c, new_o
+                and (on_o is None or (np.array_equal(new_o, on_o)
+                                      and np.array_equal(new_slip, slip)))
+            on_l, on_c, on_o, slip = new_l, new_c, new_o, new_slip
             if same:
                 break
         self._limit_forces = -el.limit_side * np.where(on_l, force_l, 0.0)
         self._active_limits, self._active_side, self._active_cable = on_l, el.limit_side, on_c
         if force_o is not None:
             self._obstacle_forces = np.where(on_o, force_o, 0.0)
+            self._friction_forces = np.where(on_o, friction, 0.0)
+            self._bristle = np.where(on_o, bristle, 0.0)
+            self._slip = slip
         return velocity
 
     # --- diagnostics -------------------------------------------------------------------------
@@ -438,6 +464,7 @@ def _obstacle_rows(design: Design, obstacle: Cylinder, q: np.ndarray,
     """Penalty rows of the obstacle; the narrow phase only for segments within reach."""
     ones = np.ones(design.n)
     jac = np.zeros((design.n, design.n + 1))
+    tjac = np.zeros((design.n, design.n + 1))
     origins = geometric_fk(design, q)
     center = np.asarray(obstacle.center, dtype=float)
     depth = -(np.linalg.norm(origins[:-1] - center, axis=1)
@@ -446,10 +473,13 @@ def _obstacle_rows(design: Design, obstacle: Cylinder, q: np.ndarray,
     if near.size:
         polys = _placed_outlines(design, q, origins)[near]
         depth[near], normal, point = _polygon_contacts(polys, center, 0.5 * obstacle.diameter)
-        jac[near, :design.n] = np.einsum('ji,jik->jk', normal,
-                                         _point_jacobians(origins, point, near))
+        points = _point_jacobians(origins, point, near)
+        jac[near, :design.n] = np.einsum('ji,jik->jk', normal, points)
+        # tangent = normal turned +90 deg: one sign convention for the bristle scalar
+        tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=-1)
+        tjac[near, :design.n] = np.einsum('ji,jik->jk', tangent, points)
     return _Rows('obstacle', depth, jac, options.obstacle_stiffness * ones,
-                 options.obstacle_damping * ones)
+                 options.obstacle_damping * ones, tjac)
 
 
 def _solve(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -466,3 +496,45 @@ def _add_rows(lhs: np.ndarray, right: np.ndarray, rows: _Rows, on: np.ndarray,
     jac = rows.jac[on]
     lhs += h * (jac.T * (h * rows.k[on] + rows.c[on])) @ jac
     right -= h * jac.T @ (rows.k[on] * rows.p0[on])
+
+
+def _add_friction(lhs: np.ndarray, right: np.ndarray, rows: _Rows, on: np.ndarray,
+                  slip: np.ndarray, bristle: np.ndarray, mu: float, h: float) -> None:
+    """Friction of the active rows: a stick spring on the tangential displacement
+    (k_t = k, c_t = c, bristle = its value at the step start), or, slipping, the Coulomb
+    force sign * mu * N with N the normal row's force at the end of the step (implicit)."""
+    if mu <= 0.0:
+        return
+    stick, sliding = on & (slip == 0.0), on & (slip != 0.0)
+    if stick.any():
+        jt = rows.tjac[stick]
+        lhs += h * (jt.T * (h * rows.k[stick] + rows.c[stick])) @ jt
+        right -= h * jt.T @ (rows.k[stick] * bristle[stick])
+    if sliding.any():
+        scale = mu * slip[sliding]
+        jt, jn = rows.tjac[sliding], rows.jac[sliding]
+        lhs += h * (jt.T * (scale * (h * rows.k[sliding] + rows.c[sliding]))) @ jn
+        right -= h * jt.T @ (scale * rows.k[sliding] * rows.p0[sliding])
+
+
+def _friction_update(rows: _Rows, velocity: np.ndarray, bristle: np.ndarray,
+                     slip: np.ndarray, normal: np.ndarray, mu: float, h: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tangential force, bristle displacement and stick/slip state at the end of the step.
+
+    A sticking contact whose spring force exceeds mu N starts to slip (with that sign); a
+    slipping one sticks again once its point stops moving in the slip direction.
+    """
+    if mu <= 0.0:
+        zero = np.zeros_like(bristle)
+        return zero, zero, zero
+    rate = rows.tjac @ velocity
+    stuck = bristle + h * rate
+    trial = rows.k * stuck + rows.c * rate
+    cap = mu * np.maximum(normal, 0.0)
+    new_slip = np.where(slip == 0.0, np.where(np.abs(trial) > cap, np.sign(trial), 0.0),
+                        np.where(slip * rate > 0.0, slip, 0.0))
+    force = np.where(new_slip == 0.0, trial, new_slip * cap)
+    # slipping: the anchor follows, the spring stays at the cap
+    new_bristle = np.where(new_slip == 0.0, stuck, new_slip * cap / rows.k)
+    return force, new_bristle, new_slip

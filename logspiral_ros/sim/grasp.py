@@ -1,0 +1,79 @@
+"""Grasping in simulation: where to put the object, and whether the grasp holds."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from logspiral_ros.model.design import Design
+from logspiral_ros.model.kinematics import segment_outlines
+from logspiral_ros.sim.plant import Cylinder, PlantState, segment_contacts
+
+
+def wrap_configuration(design: Design, diameter: float) -> np.ndarray:
+    """Joints that wrap the body conformally around a circle of this diameter (m).
+
+    Segment i's axis follows an arc of radius D/2 + w_i/2 concentric with the object (its
+    inner face touches it), so joint i turns by l_i / (D/2 + w_i/2), capped at its curl stop.
+    """
+    if not (math.isfinite(diameter) and diameter > 0.0):
+        raise ValueError(f'diameter: must be a finite number > 0 m, got {diameter!r}')
+    return np.minimum(design.upper, design.length / (0.5 * diameter + 0.5 * design.width))
+
+
+def place_object(design: Design, diameter: float) -> Cylinder:
+    """The cylinder the wrap configuration closes around, clear of the straight gripper.
+
+    Its center is the circle of radius D/2 best tangent to the curl-side edges of the
+    wrapped (not stop-limited) segments.
+    """
+    q = wrap_configuration(design, diameter)
+    wrapped = np.flatnonzero(q < design.upper)
+    if wrapped.size < 3:
+        raise ValueError(f'diameter: {diameter} m is too small to wrap (the spiral is tighter)')
+    polys = segment_outlines(design, q)
+    edges = np.array([0.5 * (polys[i][3] + polys[i][4]) for i in wrapped])
+    radius = 0.5 * diameter
+
+    def residual(center: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(edges - center, axis=1) - radius
+
+    center = least_squares(residual, edges.mean(axis=0)).x
+    cylinder = Cylinder((float(center[0]), float(center[1])), diameter)
+    if np.any(segment_contacts(design, cylinder, np.zeros(design.n))[0] > 0.0):
+        raise ValueError(f'diameter: {diameter} m does not fit beside the straight gripper')
+    return cylinder
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspReport:
+    contacts: int            # segments pressing on the object
+    enclosed: bool           # contacts surround the object (no free half-plane)
+    tension: float           # N
+    held: bool
+
+
+def largest_gap(angles: np.ndarray) -> float:
+    """Largest angular gap (rad) between directions; 2 pi for fewer than two."""
+    if angles.size < 2:
+        return 2 * math.pi
+    ordered = np.sort(np.mod(angles, 2 * math.pi))
+    gaps = np.diff(np.concatenate([ordered, [ordered[0] + 2 * math.pi]]))
+    return float(gaps.max())
+
+
+def evaluate_grasp(design: Design, cylinder: Cylinder, state: PlantState,
+                   min_contacts: int = 3, min_force: float = 1e-3) -> GraspReport:
+    """Held: several segments press on the object from all sides, with a taut cable.
+
+    Enclosed means the contact points leave no gap of 180 deg or more around the center,
+    so the object cannot leave in any direction in the plane.
+    """
+    touching = np.flatnonzero(state.obstacle_forces > min_force)
+    _, _, points = segment_contacts(design, cylinder, state.q)
+    rel = points[touching] - np.asarray(cylinder.center)
+    enclosed = largest_gap(np.arctan2(rel[:, 1], rel[:, 0])) < math.pi
+    held = enclosed and touching.size >= min_contacts and state.tension > 0.0
+    return GraspReport(int(touching.size), bool(enclosed), float(state.tension), bool(held))
