@@ -14,12 +14,9 @@ from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from logspiral_ros.executables import BRINGUP
+
 CONFIG = os.path.join(get_package_share_directory('logspiral_ros'), 'config')
-NODES = [  # (executable, node name, parameter files)
-    ('driver', 'gm6020_driver', ['gripper.yaml', 'driver.yaml']),
-    ('kinematics', 'kinematics', ['gripper.yaml', 'kinematics.yaml']),
-    ('controller', 'smc_controller', ['gripper.yaml', 'controller.yaml']),
-]
 
 
 def _node(executable, name, files, namespace, overrides, condition=None):
@@ -32,7 +29,7 @@ def generate_launch_description():
     sim = LaunchConfiguration('sim')
     namespace = LaunchConfiguration('namespace')
     channel = LaunchConfiguration('can_channel')
-    driver_exe, driver_name, driver_files = NODES[0]
+    driver_exe, driver_name, _, driver_files = BRINGUP[0]
     actions = [
         DeclareLaunchArgument('sim', default_value='true',
                               description='true: emulated GM6020 + simulated gripper'),
@@ -46,5 +43,5 @@ def generate_launch_description():
         _node(driver_exe, driver_name, driver_files, namespace,
               {'interface': 'socketcan', 'channel': channel}, UnlessCondition(sim)),
     ]
-    actions += [_node(exe, name, files, namespace, {}) for exe, name, files in NODES[1:]]
+    actions += [_node(exe, name, files, namespace, {}) for exe, name, _, files in BRINGUP[1:]]
     return LaunchDescription(actions)

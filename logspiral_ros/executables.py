@@ -5,4 +5,22 @@ Kept free of imports so setup.py can read it without the runtime dependencies.
 
 EXECUTABLES = {
     'model': 'logspiral_ros.tools.model_cli:main',
+    'driver': 'logspiral_ros.nodes.driver:main',
+    'record': 'logspiral_ros.nodes.recorder:main',
+    'replay': 'logspiral_ros.nodes.player:main',
+    'kinematics': 'logspiral_ros.nodes.kinematics:main',
+    'controller': 'logspiral_ros.nodes.controller:main',
+    'bringup': 'logspiral_ros.nodes.bringup:main',
+    'demo': 'logspiral_ros.tools.demo:main',
 }
+
+# What `bringup` (one process) and launch/bringup.launch.py (one process per node) start:
+# (executable, node name, node class, parameter files in config/).
+BRINGUP = [
+    ('driver', 'gm6020_driver', 'logspiral_ros.nodes.driver:DriverNode',
+     ['gripper.yaml', 'driver.yaml']),
+    ('kinematics', 'kinematics', 'logspiral_ros.nodes.kinematics:KinematicsNode',
+     ['gripper.yaml', 'kinematics.yaml']),
+    ('controller', 'smc_controller', 'logspiral_ros.nodes.controller:SmcController',
+     ['gripper.yaml', 'controller.yaml']),
+]

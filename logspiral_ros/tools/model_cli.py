@@ -6,6 +6,7 @@
     model plot-fk --deg 10 20 30 [-o out.png]
     model workspace --taper-deg 5 10 15 20 [-o plot.png] [--json]
     model layer --thickness-pct 2 5 10 15 [--json]
+    model plot-bag BAG [-o DIR]
 """
 from __future__ import annotations
 
@@ -175,6 +176,16 @@ def _cmd_layer(args: argparse.Namespace) -> None:
               f"{'YES' if r.collides else 'no':>8}  {r.folded_joints or '-'}")
 
 
+def _cmd_plot_bag(args: argparse.Namespace) -> None:
+    from logspiral_ros.tools.plots import plot_bag
+    try:
+        paths = plot_bag(load_design(args.params), args.bag, args.output)
+    except (OSError, ValueError) as err:
+        raise UsageError(f'plot-bag: {err}') from None
+    for path in paths:
+        print(f'wrote {path}')
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog='model', description='Offline tools on the gripper model.')
     sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
@@ -206,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = add('layer', _cmd_layer, 'middle-layer thickness: self-collision and curl tension')
     p.add_argument('--thickness-pct', type=float, nargs='+', default=[2.0, 5.0, 10.0, 15.0])
     p.add_argument('--json', action='store_true')
+    p = add('plot-bag', _cmd_plot_bag, 'the Figs. 13-16 plots from a recorded run')
+    p.add_argument('bag', help='rosbag2 folder written by `record` or `demo`')
+    p.add_argument('-o', '--output', default='plots', help='output folder')
     return parser
 
 

@@ -1,0 +1,117 @@
+"""``bringup``: the driver, kinematics and controller nodes in one process.
+
+    bringup [--sim | --hardware] [--namespace NS] [--can-channel CH] [--ros-args ...]
+
+Same nodes, parameter files and arguments as ``launch/bringup.launch.py`` (which runs them
+as separate processes), for machines without ``ros2 launch``. Everything after
+``--ros-args`` is passed to rclpy (e.g. ``-p sim.load:=inertia``).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import re
+import sys
+from collections.abc import Iterator
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from logspiral_ros.executables import BRINGUP
+from logspiral_ros.hardware.driver_core import ConfigError
+from logspiral_ros.model.design import default_params_path
+from logspiral_ros.tools.ros_msgs import ParamError
+
+_NAMESPACE = re.compile(r'^(/?[A-Za-z][A-Za-z0-9_]*)*/?$')
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:
+        print(f'bringup: error: {message}', file=sys.stderr)
+        sys.exit(2)
+
+
+def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
+    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
+    own = argv[:len(argv) - len(ros_args)]
+    parser = _Parser(prog='bringup', description=__doc__.split('\n\n')[0])
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument('--sim', dest='sim', action='store_true', default=True,
+                      help='emulated GM6020 + simulated gripper (default)')
+    mode.add_argument('--hardware', dest='sim', action='store_false',
+                      help='the real motor on SocketCAN')
+    parser.add_argument('--namespace', default='', help='namespace for every topic')
+    parser.add_argument('--can-channel', default='can0', help='SocketCAN channel (hardware)')
+    args = parser.parse_args(own)
+    if not _NAMESPACE.match(args.namespace):
+        parser.error(f'--namespace: not a valid ROS namespace: {args.namespace!r}')
+    return args, ros_args
+
+
+def rclpy_args(args: argparse.Namespace, ros_args: list[str]) -> list[str]:
+    """Every node's parameter file, the namespace remap, then the user's own --ros-args."""
+    config = default_params_path().parent
+    files = dict.fromkeys(f for *_, node_files in BRINGUP for f in node_files)
+    out = ['bringup', '--ros-args']
+    for name in files:
+        out += ['--params-file', str(config / name)]
+    if args.namespace:
+        out += ['-r', f"__ns:=/{args.namespace.strip('/')}"]
+    return out + ros_args[1:]
+
+
+def driver_overrides(args: argparse.Namespace) -> list[Parameter]:
+    if args.sim:
+        return [Parameter('interface', value='sim')]
+    return [Parameter('interface', value='socketcan'),
+            Parameter('channel', value=args.can_channel)]
+
+
+def create_nodes(args: argparse.Namespace) -> Iterator[Node]:
+    """Instantiate the nodes of BRINGUP in order; the driver gets the interface override."""
+    for executable, _, target, _ in BRINGUP:
+        module_name, class_name = target.split(':')
+        cls = getattr(importlib.import_module(module_name), class_name)
+        overrides = driver_overrides(args) if executable == 'driver' else []
+        yield cls(parameter_overrides=overrides)
+
+
+def shutdown_nodes(nodes: list[Node]) -> None:
+    """Controller first (stop commanding), driver last (zero frames on the bus)."""
+    for node in reversed(nodes):
+        for method in ('shutdown', 'stop_output'):
+            if hasattr(node, method):
+                getattr(node, method)()
+        node.destroy_node()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, ros_args = parse(sys.argv[1:] if argv is None else argv)
+    rclpy.init(args=rclpy_args(args, ros_args))
+    nodes: list[Node] = []
+    try:
+        for node in create_nodes(args):
+            nodes.append(node)
+    except (ConfigError, ParamError) as err:
+        print(f'bringup: {err}', file=sys.stderr)
+        shutdown_nodes(nodes)
+        rclpy.try_shutdown()
+        return 1
+    executor = MultiThreadedExecutor(num_threads=3)
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        shutdown_nodes(nodes)
+        executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

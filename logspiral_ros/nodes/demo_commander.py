@@ -1,0 +1,145 @@
+"""Node ``demo_commander``: the grasp sequence the ``demo`` sends, and what it watches."""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
+
+_LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SETTLE_BAND = 1e-3       # m
+SETTLE_TIME = 0.3        # s inside the band
+PHASE_TIMEOUT = 20.0     # s
+
+
+class DemoCommander:
+    """A node in its own context and executor thread; ``run_sequence`` blocks."""
+
+    def __init__(self, namespace: str) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = Node('demo_commander', namespace=namespace, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.changed = threading.Condition()
+        self.status: dict = {}
+        self.error = float('nan')
+        self.inside_since: float | None = None
+        self.tip = self.reference = None
+        self.last_grasp: dict | None = None
+        n = self.node
+        n.create_subscription(String, 'grasp/status', self._on_status, _LATCHED)
+        n.create_subscription(Float64, 'grasp/error', self._on_error, 10)
+        n.create_subscription(PointStamped, 'grasp/tip', self._on_tip, 10)
+        n.create_subscription(PointStamped, 'grasp/reference_tip', self._on_reference, 10)
+        n.create_subscription(String, 'sim/grasp', self._on_grasp, 10)
+        self.diameter_pub = n.create_publisher(Float64, 'grasp/diameter', 10)
+        self.open_client = n.create_client(Trigger, 'grasp/open')
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+
+    def __enter__(self) -> 'DemoCommander':
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=2.0)
+
+    # --- callbacks ----------------------------------------------------------------------
+    def _notify(self) -> None:
+        with self.changed:
+            self.changed.notify_all()
+
+    def _on_status(self, msg: String) -> None:
+        self.status = json.loads(msg.data)
+        self._notify()
+
+    def _on_error(self, msg: Float64) -> None:
+        now = time.monotonic()
+        self.error = msg.data
+        if abs(msg.data) > SETTLE_BAND:
+            self.inside_since = None
+        elif self.inside_since is None:
+            self.inside_since = now
+        self._notify()
+
+    def _on_tip(self, msg: PointStamped) -> None:
+        self.tip = np.array([msg.point.x, msg.point.y])
+
+    def _on_reference(self, msg: PointStamped) -> None:
+        self.reference = np.array([msg.point.x, msg.point.y])
+
+    def _on_grasp(self, msg: String) -> None:
+        self.last_grasp = json.loads(msg.data)
+
+    # --- waiting ------------------------------------------------------------------------
+    def _wait(self, condition: Callable[[], bool], timeout: float, what: str,
+              alive: Callable[[], bool], tick: Callable[[], None] = lambda: None) -> None:
+        deadline = time.monotonic() + timeout
+        with self.changed:
+            while not condition():
+                if not alive():
+                    raise RuntimeError(f'the simulated suite stopped while {what}')
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f'timed out after {timeout:.0f} s {what}')
+                tick()
+                self.changed.wait(min(left, 0.1))
+
+    def _settled(self) -> bool:
+        return self.inside_since is not None and \
+            time.monotonic() - self.inside_since >= SETTLE_TIME
+
+    def now(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def run_sequence(self, diameter: float, hold: float, progress, alive) -> dict[str, float]:
+        """Close on the object, hold, open; returns the phase start times (ROS clock, s)."""
+        topic = self.node.resolve_topic_name('grasp/tip')
+        self._wait(lambda: self.status.get('running') and self.tip is not None, 60.0,
+                   'waiting for the controller', alive, lambda: progress('waiting for the suite'))
+        self._wait(lambda: self.node.count_subscribers(topic) > 0, 30.0,
+                   'waiting for the recorder', alive, lambda: progress('waiting for the recorder'))
+        self.initial_tip = self.tip.copy()
+        phases = {'close': self.now()}
+        self.inside_since = None
+        self.diameter_pub.publish(Float64(data=diameter))
+        self._wait(lambda: self.reference is not None and self._settled(), PHASE_TIMEOUT,
+                   'closing on the object', alive,
+                   lambda: progress('closing on the object', f'error {self.error * 1e3:+7.2f} mm'))
+        self.final_reference = self.reference.copy()
+        progress('closed', f'error {self.error * 1e3:+.2f} mm', True)
+        phases['hold'] = self.now()
+        deadline = time.monotonic() + hold
+        self._wait(lambda: time.monotonic() >= deadline, hold + 5.0, 'holding', alive,
+                   lambda: progress('holding', self._grasp_text()))
+        progress('held', self._grasp_text(), True)
+        phases['open'] = self.now()
+        if not self.open_client.wait_for_service(timeout_sec=5.0):
+            raise TimeoutError('grasp/open service not available')
+        self.open_client.call_async(Trigger.Request())
+        self.inside_since = None
+        self._wait(self._settled, PHASE_TIMEOUT, 'opening', alive,
+                   lambda: progress('opening', f'error {self.error * 1e3:+7.2f} mm'))
+        progress('open', '', True)
+        phases['end'] = self.now()
+        return phases
+
+    def _grasp_text(self) -> str:
+        g = self.last_grasp
+        if not g:
+            return 'no contact report yet'
+        return (f"{g['contacts']} segments on the object, tension {g['tension']:.2f} N, "
+                f"{'held' if g['held'] else 'not held'}")

@@ -1,0 +1,121 @@
+"""The paper's run plots (Figs. 13-16) from a recorded bag, with matplotlib (Agg)."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from logspiral_ros.model.design import Design
+from logspiral_ros.model.kinematics import segment_outlines
+from logspiral_ros.tools.bag import read_messages
+
+# topic suffix -> series name; the suite's topics under any namespace
+_SCALARS = {'grasp/error': 'error', 'grasp/tip_velocity': 'tip_velocity',
+            'grasp/sliding': 'sliding', 'grasp/tension': 'tension'}
+_POINTS = {'grasp/tip': 'tip', 'grasp/reference_tip': 'reference'}
+
+
+@dataclasses.dataclass
+class Series:
+    t: np.ndarray        # s, receive time (ROS clock) as recorded in the bag
+    values: np.ndarray
+
+    def since(self, t0: float) -> 'Series':
+        return Series(self.t - t0, self.values)
+
+
+def _suffix(topic: str, table: dict) -> str | None:
+    return next((name for key, name in table.items() if topic.endswith('/' + key)
+                 or topic == key), None)
+
+
+def series_from_bag(bag: str | Path) -> dict[str, Series]:
+    """Time series of the controller's telemetry and the estimated joints, by name."""
+    raw: dict[str, tuple[list, list]] = {}
+    for message in read_messages(bag):
+        topic, msg = message.topic, message.msg
+        if (name := _suffix(topic, _SCALARS)) is not None:
+            value = msg.data
+        elif (name := _suffix(topic, _POINTS)) is not None:
+            value = (msg.point.x, msg.point.y)
+        elif topic.endswith('/joint_states') and not topic.endswith('motor/joint_states') \
+                and not topic.endswith('sim/joint_states'):
+            name, value = 'q', tuple(msg.position)
+        else:
+            continue
+        times, values = raw.setdefault(name, ([], []))
+        times.append(message.t_ns * 1e-9)
+        values.append(value)
+    return {name: Series(np.array(t), np.array(v)) for name, (t, v) in raw.items()}
+
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, dpi=110, bbox_inches='tight')
+    return path
+
+
+def plot_configurations(design: Design, q: Series, path: Path, snapshots: int = 6) -> Path:
+    """Fig. 13: the gripper's outline at evenly spaced times of the run."""
+    import matplotlib.pyplot as plt
+    picks = np.linspace(0, len(q.t) - 1, snapshots).astype(int)
+    fig, axes = plt.subplots(1, snapshots, figsize=(3.0 * snapshots, 3.4), squeeze=False)
+    for ax, k in zip(axes[0], picks):
+        for poly in segment_outlines(design, q.values[k]):
+            ax.fill(poly[:, 0] * 1e3, poly[:, 1] * 1e3, facecolor='tab:blue', alpha=0.5,
+                    edgecolor='navy', lw=0.5)
+        ax.set(aspect='equal', title=f't = {q.t[k]:.2f} s', xlabel='x (mm)')
+        ax.set_xlim(-60, 260)
+        ax.set_ylim(-40, 180)
+    axes[0][0].set_ylabel('y (mm)')
+    fig.suptitle('Gripper configurations over time (estimated joints)')
+    return _save(fig, path)
+
+
+def plot_tracking(series: dict[str, Series], out_dir: Path) -> list[Path]:
+    """Figs. 14-16: tip position vs reference, position error, tip velocity; plus the
+    sliding variable and the commanded tension."""
+    import matplotlib.pyplot as plt
+    paths = []
+    if 'tip' in series and 'reference' in series:
+        fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+        for k, label in enumerate(('x', 'y')):
+            axes[k].plot(series['reference'].t, series['reference'].values[:, k] * 1e3,
+                         '--', label='reference')
+            axes[k].plot(series['tip'].t, series['tip'].values[:, k] * 1e3, label='actual')
+            axes[k].set_ylabel(f'tip {label} (mm)')
+            axes[k].grid(alpha=0.3)
+        axes[0].legend()
+        axes[1].set_xlabel('time (s)')
+        fig.suptitle('Tip position vs reference')
+        paths.append(_save(fig, out_dir / 'tip_position.png'))
+    for name, label, scale, file in [
+            ('error', 'tip position error (mm)', 1e3, 'position_error.png'),
+            ('tip_velocity', 'tip velocity (mm/s)', 1e3, 'tip_velocity.png'),
+            ('sliding', 'sliding variable s (m/s)', 1.0, 'sliding_variable.png'),
+            ('tension', 'commanded cable tension (N)', 1.0, 'tension.png')]:
+        if name not in series:
+            continue
+        fig, ax = plt.subplots(figsize=(8, 3))
+        ax.plot(series[name].t, series[name].values * scale)
+        ax.set(xlabel='time (s)', ylabel=label)
+        ax.grid(alpha=0.3)
+        paths.append(_save(fig, out_dir / file))
+    return paths
+
+
+def plot_bag(design: Design, bag: str | Path, out_dir: str | Path) -> list[Path]:
+    """Every plot the bag has data for, written into out_dir."""
+    import matplotlib
+    matplotlib.use('Agg')
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    series = series_from_bag(bag)
+    if not series:
+        raise ValueError(f'bag {bag}: no grasp/* or joint_states messages to plot')
+    start = min(s.t[0] for s in series.values() if len(s.t))
+    series = {name: s.since(start) for name, s in series.items()}
+    paths = plot_tracking(series, out_dir)
+    if 'q' in series and len(series['q'].t):
+        paths.append(plot_configurations(design, series['q'], out_dir / 'configurations.png'))
+    return paths
