@@ -33,9 +33,9 @@ def test_two_grippers_side_by_side():
         # the controller has subscribed when the publisher sees it
         assert probe.wait(lambda: closure.get_subscription_count() > 0, 30)
         closure.publish(Float64(data=0.5))
-        # half closure needs tens of radians of drum; 5 rad is unambiguous motion
-        assert probe.wait(lambda: probe.rows['g1'][-1][1] - start['g1'] > 5.0, 30)
-        assert abs(probe.rows['g2'][-1][1] - start['g2']) < 0.5
+        # half closure is about 1.6 rad of drum: 0.8 rad is unambiguous motion
+        assert probe.wait(lambda: probe.rows['g1'][-1][1] - start['g1'] > 0.8, 30)
+        assert abs(probe.rows['g2'][-1][1] - start['g2']) < 0.1
         assert all(p.poll() is None for p in procs)
     finally:
         probe.close()

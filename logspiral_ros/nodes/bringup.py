@@ -15,7 +15,7 @@ import sys
 from collections.abc import Iterator
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -99,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         shutdown_nodes(nodes)
         rclpy.try_shutdown()
         return 1
-    executor = MultiThreadedExecutor(num_threads=3)
+    # One thread: a multi-threaded executor starves the 1 kHz loops of this process (GIL).
+    executor = SingleThreadedExecutor()
     for node in nodes:
         executor.add_node(node)
     try:

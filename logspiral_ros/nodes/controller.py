@@ -1,0 +1,406 @@
+"""``controller``: node ``smc_controller``, integral sliding-mode grasp control.
+
+Commands: ``grasp/closure`` (Float64, 0..1), ``grasp/diameter`` (Float64, m), service
+``grasp/open`` (Trigger). Feedback: ``motor/joint_states`` (the motor named
+``motor_name``) and ``motor/state`` (the driver's JSON status). Output: ``motor/command``
+(JointState: name + effort in N*m).
+
+The control law runs in the feedback callback, once per NEW motor sample (header stamp =
+CAN frame time; repeated stamps are skipped), with h = the stamp difference, and the
+command is published at once: the loop delay is one transport hop each way, not a
+thread's sampling on top. ``control_rate_hz`` below the driver's publish rate
+decimates the samples. It holds (no commands, integral frozen) while motor/state says the
+driver is disabled or in ERROR, or no sample came for ``feedback_timeout_s``; then it
+restarts from the measured position towards the last accepted goal. Run it in a
+single-threaded executor: with driver + kinematics + controller in one process, a
+MultiThreadedExecutor(3) gave ~40 Hz and 0.4 s period p99 under the GIL (single: ~500 Hz,
+stable). Telemetry every ``telemetry_rate_hz``: ``grasp/reference_tip``,
+``grasp/tip`` (PointStamped), ``grasp/error`` (m), ``grasp/tip_velocity`` (m/s),
+``grasp/sliding`` (m/s), ``grasp/tension`` (N, commanded), ``grasp/status`` (String JSON,
+latched); ``/diagnostics`` (1 Hz): achieved rate, period jitter, feedback age, compute time.
+"""
+from __future__ import annotations
+
+import collections
+import json
+import math
+import sys
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
+
+from logspiral_ros.control.curl_path import CurlPath
+from logspiral_ros.control.grasp_loop import GraspLoop, LoopSample
+from logspiral_ros.control.smc import Gains, TensionLimits
+from logspiral_ros.control.trajectory import Limits
+from logspiral_ros.model.design import DesignError, load_design
+from logspiral_ros.tools.ros_msgs import (
+    ParamError, declare_float, declare_value, point, quiet_at_shutdown)
+
+_LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Only the newest motor sample matters: a controller that fell behind skips the backlog.
+_FEEDBACK_QOS = QoSProfile(depth=1)
+# Driver reasons that do not stop us: our own silence (command_timeout) and a WARN that
+# keeps the output active.
+_HARMLESS_REASONS = {'command_timeout', 'position_uncertain'}
+# Stamps sit on the GM6020's 1 kHz frame grid (+- jitter): a sample up to this much early
+# still counts as due.
+_STAMP_TOLERANCE_S = 0.6e-3
+
+# ROS name -> (Gains field, default, low, high, description); settable at run time.
+GAIN_PARAMS = {
+    'smc.lambda_per_s': ('lam', Gains.lam, 0.0, 200.0, 'weight of e in s (ours)'),
+    'smc.ki_per_s2': ('ki', Gains.ki, 0.0, 100.0, 'integral weight Ki (paper: 2)'),
+    'smc.ks_n': ('ks', Gains.ks, 0.0, 200.0, 'switching gain Ks (paper: 20 N)'),
+    'smc.phi_m_s': ('phi', Gains.phi, 1e-4, 10.0, 'boundary layer phi (paper: 0.1 m/s)'),
+}
+
+
+def check_command(value: float, low: float, high: float, name: str) -> str | None:
+    """None if value is a finite number in [low, high], else the warning text."""
+    if not math.isfinite(value) or not low <= value <= high:
+        return f'{name}: rejected {value!r}: must be a finite number in [{low:g}, {high:g}]'
+    return None
+
+
+def driver_block_reason(state: dict, motor: str) -> str:
+    """'' if the driver's motor/state lets us command ``motor``, else why not.
+
+    ``command_timeout`` does not count: it is the driver noticing that *we* are silent
+    (before the first command, or while we hold), and waiting for it to clear would
+    deadlock."""
+    if not state.get('enabled', False):
+        return 'driver disabled'
+    entry = state.get('motors', {}).get(motor)
+    if entry is None:
+        ok = state.get('active', True) and state.get('level') != 'ERROR'
+        return '' if ok else f"driver level {state.get('level')}"
+    blocking = set(entry.get('reasons', ())) - _HARMLESS_REASONS
+    return 'driver: ' + ', '.join(sorted(blocking)) if blocking else ''
+
+
+def stamp_seconds(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+class LoopStats:
+    """The last few thousand control steps: period (feedback stamps), feedback age at the
+    callback (now - stamp), callback compute time. All in s."""
+
+    def __init__(self, size: int = 4000) -> None:
+        self.rows: collections.deque[tuple[float, float, float, float]] = \
+            collections.deque(maxlen=size)
+
+    def add(self, stamp: float, period: float, age: float, compute: float) -> None:
+        self.rows.append((stamp, period, age, compute))
+
+    def summary(self) -> dict[str, float]:
+        if len(self.rows) < 3:
+            return {}
+        a = np.array(self.rows)
+        span = a[-1, 0] - a[0, 0]
+        out = {'rate_hz': (len(a) - 1) / span if span > 0 else 0.0}
+        for i, name in ((1, 'period'), (2, 'feedback_age'), (3, 'compute')):
+            p50, p99 = np.percentile(a[1:, i], (50, 99))
+            out[f'{name}_p50_ms'], out[f'{name}_p99_ms'] = 1e3 * p50, 1e3 * p99
+        return out
+
+
+class SmcController(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__('smc_controller', **kwargs)
+        self.p = self._declare()
+        try:
+            design = load_design(self.p['gripper_params_file'] or None)
+        except DesignError as err:
+            raise ParamError(f'gripper_params_file: {err}') from None
+        self.path = CurlPath(design)
+        self.loop = GraspLoop(
+            self.path, self._gains(), TensionLimits(self.p['tension_min_n'],
+                                                    self.p['tension_max_n']),
+            Limits(self.p['trajectory.max_velocity_m_s'],
+                   self.p['trajectory.max_acceleration_m_s2'],
+                   self.p['trajectory.min_duration_s']),
+            cable_stiffness=self.p['cable_stiffness_n_per_m'],
+            observer_bandwidth=self.p['observer_bandwidth_rad_s'],
+            implicit=self.p['smc.implicit_discretization'],
+            delay_steps=self.p['smc.delay_steps'])
+        self.period = 1.0 / self.p['control_rate_hz']
+        self._every = max(1, round(self.p['control_rate_hz'] / self.p['telemetry_rate_hz']))
+        self._last_stamp: float | None = None   # newest motor sample (CAN frame time, s)
+        self._last_step: float | None = None    # stamp of the last control step
+        self._last_rx: float | None = None      # monotonic receive time of the newest sample
+        self._driver_reason = ''                # '' = ok (or no motor/state seen yet)
+        self._reason = 'waiting for motor feedback'
+        self._goal: float | None = None         # last accepted closure (kept across holds)
+        self._goal_new = False
+        self.steps = 0
+        self.repeated_samples = 0
+        self.stats = LoopStats()
+        self._pubs()
+        self.create_subscription(JointState, 'motor/joint_states', self._on_joint_state,
+                                 _FEEDBACK_QOS)
+        self.create_subscription(String, 'motor/state', self._on_motor_state, _LATCHED)
+        self.create_subscription(Float64, 'grasp/closure', self._on_closure, 10)
+        self.create_subscription(Float64, 'grasp/diameter', self._on_diameter, 10)
+        self.create_service(Trigger, 'grasp/open', self._on_open)
+        self.add_post_set_parameters_callback(self._on_params_set)
+        self.create_timer(0.01, self._watchdog)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self._publish_status()
+        self.get_logger().info(
+            f"control {self.p['control_rate_hz']:g} Hz (on each new motor sample) on motor "
+            f"{self.p['motor_name']!r}; gains {self._gains()}; path {self.path.p_max * 1e3:.1f} mm")
+
+    # --- parameters -----------------------------------------------------------------------
+    def _declare(self) -> dict:
+        f = lambda *a, **k: declare_float(self, *a, **k)  # noqa: E731
+        p = {
+            'gripper_params_file': declare_value(self, 'gripper_params_file', '',
+                                                 'design YAML; empty = config/gripper.yaml',
+                                                 'a path'),
+            'motor_name': declare_value(self, 'motor_name', 'gm6020', 'joint name of the motor',
+                                        'a string'),
+            'control_rate_hz': f('control_rate_hz', 1000.0, 10.0, 1000.0,
+                                 'control rate; steps run on new motor samples, so at most '
+                                 "the driver's publish_rate_hz", read_only=True),
+            'telemetry_rate_hz': f('telemetry_rate_hz', 200.0, 1.0, 1000.0,
+                                   'rate of the grasp/* telemetry', read_only=True),
+            'feedback_timeout_s': f('feedback_timeout_s', 0.1, 0.002, 1.0,
+                                    'no motor feedback for longer: stop commanding, '
+                                    'freeze the integral'),
+            'tension_min_n': f('tension_min_n', TensionLimits.t_min, 0.0, 10.0,
+                               'lowest commanded cable tension (> 0 keeps it taut)',
+                               read_only=True),
+            'tension_max_n': f('tension_max_n', TensionLimits.t_max, 0.1, 48.0,
+                               'highest tension (48 N = 1.2 N*m continuous)', read_only=True),
+            'trajectory.max_velocity_m_s': f('trajectory.max_velocity_m_s', 0.3, 0.005, 3.0,
+                                             'tip speed limit along the path', read_only=True),
+            'trajectory.max_acceleration_m_s2': f('trajectory.max_acceleration_m_s2', 2.0, 0.01,
+                                                  50.0, 'tip acceleration limit',
+                                                  read_only=True),
+            'trajectory.min_duration_s': f('trajectory.min_duration_s', 0.5, 0.0, 10.0,
+                                           'shortest reference', read_only=True),
+            'diameter_min_m': f('diameter_min_m', 0.02, 0.001, 0.2, 'smallest object',
+                                read_only=True),
+            'diameter_max_m': f('diameter_max_m', 0.06, 0.001, 0.2, 'largest object',
+                                read_only=True),
+            'cable_stiffness_n_per_m': f('cable_stiffness_n_per_m', 2.0e4, 1.0e2, 1.0e7,
+                                         'cable stretch model', read_only=True),
+            'observer_bandwidth_rad_s': f('observer_bandwidth_rad_s', 50.0, 1.0, 5000.0,
+                                          'velocity observer', read_only=True),
+            'smc.implicit_discretization': declare_value(
+                self, 'smc.implicit_discretization', True,
+                'implicit (backward-Euler) sampling of the switching term', 'true or false'),
+            'smc.delay_steps': f('smc.delay_steps', 1.0, 0.0, 10.0,
+                                 'loop delay (periods) the implicit layer allows for',
+                                 read_only=True),
+        }
+        for name, (_, default, low, high, text) in GAIN_PARAMS.items():
+            p[name] = f(name, default, low, high, text)
+        if p['diameter_min_m'] > p['diameter_max_m']:
+            raise ParamError('diameter_min_m: must be <= diameter_max_m')
+        if p['tension_min_n'] >= p['tension_max_n']:
+            raise ParamError('tension_min_n: must be < tension_max_n')
+        for name in ('gripper_params_file', 'motor_name'):
+            if not isinstance(p[name], str):
+                raise ParamError(f'{name}: must be a string')
+        if not isinstance(p['smc.implicit_discretization'], bool):
+            raise ParamError('smc.implicit_discretization: must be true or false')
+        return p
+
+    def _gains(self) -> Gains:
+        return Gains(**{field: self.p[name] for name, (field, *_) in GAIN_PARAMS.items()})
+
+    def _on_params_set(self, params) -> None:
+        # Ranges were enforced by the descriptors before this runs (bad values are refused).
+        # Callbacks of one node never run concurrently (default mutually exclusive group).
+        changed = False
+        for param in params:
+            if param.name in GAIN_PARAMS or param.name == 'feedback_timeout_s':
+                self.p[param.name] = float(param.value)
+                changed = changed or param.name in GAIN_PARAMS
+        if changed:
+            self.loop.smc.set_gains(self._gains())
+            self.get_logger().info(f'gains now {self._gains()}')
+
+    # --- publishers -----------------------------------------------------------------------
+    def _pubs(self) -> None:
+        self.cmd_pub = self.create_publisher(JointState, 'motor/command', 10)
+        self.status_pub = self.create_publisher(String, 'grasp/status', _LATCHED)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.ref_pub = self.create_publisher(PointStamped, 'grasp/reference_tip', 10)
+        self.tip_pub = self.create_publisher(PointStamped, 'grasp/tip', 10)
+        self.scalar_pubs = {name: self.create_publisher(Float64, f'grasp/{name}', 10)
+                            for name in ('error', 'tip_velocity', 'sliding', 'tension')}
+
+    def _publish_status(self) -> None:
+        goal = self._goal if self._goal is not None else \
+            self.path.p_to_closure(self.loop.reference.goal)
+        status = {'running': self.loop.running, 'reason': self._reason,
+                  'goal_closure': goal, 'integral_frozen': self.loop.smc.frozen}
+        self.status_pub.publish(String(data=json.dumps(status, sort_keys=True)))
+
+    def _publish_telemetry(self, s: LoopSample) -> None:
+        stamp = self.get_clock().now().to_msg()
+        for pub, xy in ((self.ref_pub, s.tip_ref), (self.tip_pub, s.tip)):
+            msg = PointStamped(point=point(xy))
+            msg.header.stamp, msg.header.frame_id = stamp, 'base_link'
+            pub.publish(msg)
+        for name, value in (('error', s.tip_error), ('tip_velocity', s.v),
+                            ('sliding', s.smc.sliding), ('tension', s.smc.tension)):
+            self.scalar_pubs[name].publish(Float64(data=float(value)))
+
+    def _publish_diagnostics(self) -> None:
+        values = dict(self.stats.summary(), steps=self.steps,
+                      repeated_samples=self.repeated_samples, running=self.loop.running)
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK if self.loop.running else DiagnosticStatus.WARN,
+            name='smc_controller: loop', message=self._reason or 'commanding',
+            hardware_id=self.p['motor_name'],
+            values=[KeyValue(key=k, value=f'{v:.6g}' if isinstance(v, float) else str(v))
+                    for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        with quiet_at_shutdown(self):
+            self.diag_pub.publish(array)
+
+    # --- commands -------------------------------------------------------------------------
+    def _set_goal(self, closure: float, source: str) -> None:
+        self._goal, self._goal_new = closure, True
+        self.get_logger().info(f'{source}: closure {closure:.4f} '
+                               f'(tip path {closure * self.path.p_max * 1e3:.1f} mm)')
+
+    def _on_closure(self, msg: Float64) -> None:
+        warning = check_command(msg.data, 0.0, 1.0, 'grasp/closure')
+        if warning:
+            self.get_logger().warning(warning + ' (0 = open straight, 1 = fully curled)')
+            return
+        self._set_goal(float(msg.data), 'grasp/closure')
+
+    def _on_diameter(self, msg: Float64) -> None:
+        warning = check_command(msg.data, self.p['diameter_min_m'], self.p['diameter_max_m'],
+                                'grasp/diameter')
+        if warning:
+            self.get_logger().warning(warning + ' m (object diameter)')
+            return
+        self._set_goal(self.path.wrap_closure(float(msg.data)),
+                       f'grasp/diameter {msg.data * 1e3:.1f} mm')
+
+    def _on_open(self, request: Trigger.Request, response: Trigger.Response):
+        self._set_goal(0.0, 'grasp/open')
+        response.success, response.message = True, 'opening (closure 0)'
+        return response
+
+    # --- feedback and the loop --------------------------------------------------------------
+    def _on_motor_state(self, msg: String) -> None:
+        try:
+            state = json.loads(msg.data)
+            self._driver_reason = driver_block_reason(state, self.p['motor_name'])
+        except (ValueError, AttributeError, TypeError):
+            return
+        if self._driver_reason:
+            self._hold(self._driver_reason)
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        received = time.time()
+        try:
+            i = list(msg.name).index(self.p['motor_name'])
+            angle, velocity = float(msg.position[i]), float(msg.velocity[i])
+        except (ValueError, IndexError):
+            return
+        stamp = stamp_seconds(msg.header.stamp)
+        if not (math.isfinite(angle) and math.isfinite(velocity)):
+            return
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            self.repeated_samples += 1      # the same CAN frame again: no new information
+            return
+        self._last_stamp, self._last_rx = stamp, time.monotonic()
+        self.loop.feedback(angle, velocity)
+        gap = math.inf if self._last_step is None else stamp - self._last_step
+        if gap < self.period - _STAMP_TOLERANCE_S:
+            return                          # decimation to control_rate_hz
+        self._last_step = stamp
+        if math.isfinite(gap) and gap > self.p['feedback_timeout_s']:
+            self._hold(f'motor feedback gap {gap:.3f} s')   # restart on the measured state
+        # A loaded machine delays samples by tens of ms now and then: the step uses the
+        # true gap (the observer predicts over it), bounded against a wild stamp.
+        with quiet_at_shutdown(self):
+            self._step(stamp, min(max(gap, 0.25 * self.period), 0.05))
+        self.stats.add(stamp, gap, received - stamp, time.time() - received)
+
+    def _step(self, stamp: float, h: float) -> None:
+        if self._driver_reason:
+            self._hold(self._driver_reason)
+            return
+        if not self.loop.running:
+            self.loop.start(stamp)
+            self._goal_new = self._goal is not None   # resume towards the last goal
+            self._reason = ''
+            self.get_logger().info('commanding: from the measured position'
+                                   + (f' to closure {self._goal:.4f}' if self._goal_new else ''))
+            self._publish_status()
+        if self._goal_new:
+            self.loop.command_closure(stamp, self._goal)
+            self._goal_new = False
+            self._publish_status()
+        sample = self.loop.step(stamp, h)
+        cmd = JointState(name=[self.p['motor_name']], effort=[sample.torque])
+        cmd.header.stamp = self.get_clock().now().to_msg()
+        self.cmd_pub.publish(cmd)
+        self.steps += 1
+        if self.steps % self._every == 0:
+            self._publish_telemetry(sample)
+
+    def _hold(self, reason: str) -> None:
+        """Stop commanding and freeze the integral (the driver zeroes after its timeout)."""
+        if self.loop.running:
+            self.loop.stop()
+        if reason != self._reason:
+            self._reason = reason
+            self.get_logger().warning(f'not commanding, integral frozen: {reason}')
+            self._publish_status()
+
+    def _watchdog(self) -> None:
+        if self._last_rx is None:
+            return
+        age = time.monotonic() - self._last_rx
+        if age > self.p['feedback_timeout_s'] and self.loop.running:
+            with quiet_at_shutdown(self):
+                self._hold(f'motor feedback stopped ({age:.3f} s old)')
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    # callbacks only, no threads (no GIL contention); before the node: a signal may end
+    # the context while the node builds its tables
+    executor = SingleThreadedExecutor()
+    try:
+        node = SmcController()
+    except ParamError as err:
+        print(f'smc_controller: {err}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    try:
+        executor.add_node(node)
+        with quiet_at_shutdown(node):     # a signal between the loop's check and its wait
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

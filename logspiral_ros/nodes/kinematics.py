@@ -1,0 +1,211 @@
+"""``kinematics``: node ``kinematics``, the gripper's joint estimate and its visualisation.
+
+Source ``motor`` (default): ``motor/joint_states`` -> motor angle -> cable displacement
+-> quasi-static joint angles (:class:`JointEstimator`). Source ``joint_states``: the
+gripper's joints from ``source_topic`` (the simulator's ground truth, a tracker).
+Publishes at ``publish_rate_hz``: ``joint_states`` (URDF joint names), ``segment_poses``
+(PoseArray, segment frames in ``frame_id``), ``tip_pose`` (PoseStamped), ``markers``
+(MarkerArray, segment outlines) and, latched, ``robot_description`` (the URDF).
+Stamps are the source sample's (the motor sample's CAN frame time), so consumers can
+align the estimate with other measurements.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseArray, PoseStamped
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA, String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from logspiral_ros.control.curl_path import JointEstimator
+from logspiral_ros.model.design import Design, DesignError, load_design
+from logspiral_ros.model.kinematics import geometric_fk, segment_frames, segment_outlines
+from logspiral_ros.model.statics import StaticsError
+from logspiral_ros.model.urdf import generate_urdf
+from logspiral_ros.tools.ros_msgs import (
+    ParamError, declare_float, declare_value, planar_pose, point, quiet_at_shutdown)
+
+SOURCES = ('motor', 'joint_states')
+_LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def pose_messages(design: Design, q: np.ndarray, frame_id: str, stamp: Time
+                  ) -> tuple[PoseArray, PoseStamped]:
+    """Segment frames and the tip from FK, in the base frame."""
+    origins, angles = segment_frames(design, q)
+    poses = PoseArray(poses=[planar_pose(o, a) for o, a in zip(origins, angles)])
+    tip = PoseStamped(pose=planar_pose(geometric_fk(design, q)[-1], float(angles[-1])))
+    for msg in (poses, tip):
+        msg.header.frame_id, msg.header.stamp = frame_id, stamp
+    return poses, tip
+
+
+def outline_markers(design: Design, q: np.ndarray, frame_id: str, stamp: Time) -> MarkerArray:
+    """One closed LINE_STRIP per segment outline (mid-plane), id = segment index."""
+    markers = []
+    for i, poly in enumerate(segment_outlines(design, q)):
+        m = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, id=i, ns='segments')
+        m.header.frame_id, m.header.stamp = frame_id, stamp
+        m.pose.orientation.w = 1.0
+        m.scale.x = 0.0005
+        m.color = ColorRGBA(r=0.15, g=0.55, b=0.85, a=1.0)
+        m.points = [point(v) for v in np.vstack([poly, poly[:1]])]
+        markers.append(m)
+    return MarkerArray(markers=markers)
+
+
+class KinematicsNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__('kinematics', **kwargs)
+        p = self._declare()
+        self.p = p
+        try:
+            self.design = load_design(p['gripper_params_file'] or None)
+        except DesignError as err:
+            raise ParamError(f'gripper_params_file: {err}') from None
+        self.joint_names = self.design.joint_names()
+        self.estimator = JointEstimator(self.design, p['cable_stiffness_n_per_m'])
+        self.lock = threading.Lock()
+        self.q: np.ndarray | None = None
+        self._motor_angle: float | None = None
+        self._motor_raw: bytes | None = None
+        self._stamp: Time | None = None         # of the sample the joints come from
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self.poses_pub = self.create_publisher(PoseArray, 'segment_poses', 10)
+        self.tip_pub = self.create_publisher(PoseStamped, 'tip_pose', 10)
+        self.marker_pub = self.create_publisher(MarkerArray, 'markers', 10)
+        self.urdf_pub = self.create_publisher(String, 'robot_description', _LATCHED)
+        self.urdf_pub.publish(String(data=generate_urdf(self.design)))
+        if p['source'] == 'motor':
+            # raw: the 1 kHz samples are kept as CDR bytes and decoded at the publish rate
+            # only (decoding every sample in Python cost ~20 % of a core).
+            self.create_subscription(JointState, 'motor/joint_states', self._on_motor,
+                                     QoSProfile(depth=1), raw=True)
+        else:
+            self.create_subscription(JointState, p['source_topic'], self._on_joints, 10)
+        self.create_timer(1.0 / p['publish_rate_hz'], self._publish)
+        self.get_logger().info(f"source {p['source']}, publishing at {p['publish_rate_hz']:g} Hz")
+
+    def _declare(self) -> dict:
+        p = {
+            'gripper_params_file': declare_value(self, 'gripper_params_file', '',
+                                                 'design YAML; empty = config/gripper.yaml',
+                                                 'a path'),
+            'source': declare_value(self, 'source', 'motor', 'motor | joint_states',
+                                    'one of ' + ', '.join(SOURCES)),
+            'source_topic': declare_value(self, 'source_topic', 'sim/joint_states',
+                                          'joint-state topic for source joint_states',
+                                          'a topic name'),
+            'motor_name': declare_value(self, 'motor_name', 'gm6020', 'joint name of the motor',
+                                        'a string'),
+            'frame_id': declare_value(self, 'frame_id', 'base_link', 'base frame', 'a string'),
+            'publish_rate_hz': declare_float(self, 'publish_rate_hz', 50.0, 1.0, 1000.0,
+                                             'output rate', read_only=True),
+            'cable_stiffness_n_per_m': declare_float(self, 'cable_stiffness_n_per_m', 2.0e4,
+                                                     1.0e2, 1.0e7, 'cable stretch model',
+                                                     read_only=True),
+        }
+        if p['source'] not in SOURCES:
+            raise ParamError(f"source: must be one of {', '.join(SOURCES)}, got {p['source']!r}")
+        for key in ('gripper_params_file', 'source_topic', 'motor_name', 'frame_id'):
+            if not isinstance(p[key], str):
+                raise ParamError(f'{key}: must be a string')
+        return p
+
+    def _on_motor(self, raw: bytes) -> None:
+        with self.lock:
+            self._motor_raw = raw              # decoded and solved at the publish rate
+
+    def _decode_motor(self) -> float | None:
+        with self.lock:
+            raw, self._motor_raw = self._motor_raw, None
+        if raw is None:
+            return self._motor_angle
+        msg = deserialize_message(raw, JointState)
+        try:
+            angle = float(msg.position[list(msg.name).index(self.p['motor_name'])])
+        except (ValueError, IndexError):
+            return self._motor_angle
+        if math.isfinite(angle):
+            self._motor_angle, self._stamp = angle, msg.header.stamp
+        return self._motor_angle
+
+    def _on_joints(self, msg: JointState) -> None:
+        index = {name: i for i, name in enumerate(msg.name)}
+        if not all(n in index for n in self.joint_names) or len(msg.position) < len(msg.name):
+            self.get_logger().warning(f"{self.p['source_topic']}: needs every joint of "
+                                      f'{self.joint_names[0]}..{self.joint_names[-1]}',
+                                      throttle_duration_sec=5.0)
+            return
+        q = np.array([msg.position[index[n]] for n in self.joint_names])
+        if np.all(np.isfinite(q)):
+            with self.lock:
+                self.q = q
+                self._stamp = msg.header.stamp if msg.header.stamp.sec else None
+
+    def _current_q(self) -> np.ndarray | None:
+        angle = self._decode_motor() if self.p['source'] == 'motor' else None
+        with self.lock:
+            q = self.q
+        if angle is not None:
+            try:
+                q = self.estimator.estimate(angle)
+            except StaticsError as err:
+                self.get_logger().warning(f'estimate failed: {err}', throttle_duration_sec=5.0)
+                return None
+            with self.lock:
+                self.q = q
+        return q
+
+    def _publish(self) -> None:
+        with quiet_at_shutdown(self):
+            self._publish_q()
+
+    def _publish_q(self) -> None:
+        q = self._current_q()
+        if q is None:
+            return
+        # the measurement's time (the motor sample's CAN frame time), not the publish time
+        stamp = self._stamp if self._stamp is not None else self.get_clock().now().to_msg()
+        js = JointState(name=self.joint_names, position=[float(v) for v in q])
+        js.header.stamp = stamp
+        self.joint_pub.publish(js)
+        poses, tip = pose_messages(self.design, q, self.p['frame_id'], stamp)
+        self.poses_pub.publish(poses)
+        self.tip_pub.publish(tip)
+        self.marker_pub.publish(outline_markers(self.design, q, self.p['frame_id'], stamp))
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    executor = SingleThreadedExecutor()   # before the node: a signal may end the context
+    try:
+        node = KinematicsNode()
+    except ParamError as err:
+        print(f'kinematics: {err}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    try:
+        executor.add_node(node)
+        with quiet_at_shutdown(node):     # a signal between the loop's check and its wait
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

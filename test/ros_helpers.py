@@ -1,0 +1,103 @@
+"""Test-side helpers: node processes, and a recording node to wait on conditions."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile
+
+ROOT = Path(__file__).resolve().parents[1]
+LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def start_node(exe: str, *param_files: Path, args: tuple[str, ...] = ()) -> subprocess.Popen:
+    """``python -m logspiral_ros exe`` with parameter files; stderr kept for failures."""
+    cmd = [sys.executable, '-m', 'logspiral_ros', exe, '--ros-args']
+    for path in param_files:
+        cmd += ['--params-file', str(path)]
+    # PYTHONFAULTHANDLER: SIGABRT (stop_nodes on a hang) prints every thread's stack
+    return subprocess.Popen(cmd + list(args), cwd=ROOT,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONFAULTHANDLER='1'),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def stop_nodes(procs: list[subprocess.Popen]) -> list[str]:
+    """Terminate; returns each one's stderr (also printed: pytest shows it on failure)."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    errs = []
+    for p in procs:
+        try:
+            _, err = p.communicate(timeout=15)
+        except subprocess.TimeoutExpired:       # hung: its stacks (faulthandler), then kill
+            p.send_signal(signal.SIGABRT)
+            try:
+                _, err = p.communicate(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                _, err = p.communicate()
+        errs.append(err or '')
+        print(f'--- {" ".join(p.args[2:4])} exit {p.returncode}:\n{err}')
+    return errs
+
+
+def sim_driver_file(tmp_path: Path, name: str = 'driver_gripper.yaml', **extra) -> Path:
+    """Override for config/driver_sim.yaml: the gripper plant, a channel of this test run."""
+    lines = ['/**/gm6020_driver:', '  ros__parameters:', f'    channel: test-{os.getpid()}',
+             '    sim:', '      load: gripper']
+    lines += [f'    {k}: {v}' for k, v in extra.items()]
+    path = tmp_path / name
+    path.write_text('\n'.join(lines) + '\n')
+    return path
+
+
+class Recorder:
+    """A node in its own context and thread; ``record`` keeps (receive time, value) rows,
+    ``wait`` blocks until a predicate over the rows holds (or the timeout passes)."""
+
+    def __init__(self, name: str) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.cond = threading.Condition()
+        self.rows: dict[str, list] = {}
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def record(self, msg_type, topic: str, convert: Callable = lambda m: m,
+               qos=100, key: str | None = None) -> None:
+        key = key or topic
+        self.rows.setdefault(key, [])
+
+        def callback(msg) -> None:
+            value = convert(msg)
+            with self.cond:
+                self.rows[key].append((time.monotonic(), value))
+                self.cond.notify_all()
+        self.node.create_subscription(msg_type, topic, callback, qos)
+
+    def wait(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        """predicate is called with the lock held (read self.rows freely)."""
+        with self.cond:
+            return self.cond.wait_for(predicate, timeout)
+
+    def snapshot(self, key: str) -> list:
+        with self.cond:
+            return list(self.rows[key])
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)

@@ -1,0 +1,174 @@
+"""kinematics node: poses against Pinocchio's FK; the motor-only estimate against the
+simulator's ground truth (driver sim/joint_states), at rest and during a 1 s curl."""
+import math
+import threading
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import rclpy
+from geometry_msgs.msg import PoseArray, PoseStamped
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from logspiral_ros.model.design import load_design
+from logspiral_ros.model.kinematics import PinocchioFK, batch_tip
+from logspiral_ros.nodes.kinematics import KinematicsNode
+from ros_helpers import ROOT, Recorder, sim_driver_file, start_node, stop_nodes
+
+# Bounds measured on this machine (see the report): tip error of the motor-only estimate.
+QUASI_STATIC_TIP_M = 0.5e-3
+CURL_TIP_MAX_M, CURL_TIP_RMS_M = 12e-3, 4e-3      # 265 mm of tip travel in 1 s
+
+
+def stamp(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def yaw(orientation) -> float:
+    return 2.0 * math.atan2(orientation.z, orientation.w)
+
+
+def test_poses_equal_pinocchio_fk_for_the_same_joints():
+    design = load_design()
+    rng = np.random.default_rng(7)
+    q = rng.uniform(design.lower, design.upper) * 0.8
+    names = design.joint_names()
+    order = rng.permutation(design.n)                       # the node must map by name
+    context = Context()
+    rclpy.init(context=context)
+    node = KinematicsNode(context=context, parameter_overrides=[
+        Parameter('source', value='joint_states'), Parameter('publish_rate_hz', value=100.0)])
+    probe = rclpy.create_node('kinematics_probe', context=context)
+    got, cond = {}, threading.Condition()
+
+    def keep(key):
+        def callback(msg):
+            with cond:
+                got[key] = msg
+                cond.notify_all()
+        return callback
+    probe.create_subscription(PoseArray, 'segment_poses', keep('poses'), 10)
+    probe.create_subscription(PoseStamped, 'tip_pose', keep('tip'), 10)
+    probe.create_subscription(JointState, 'joint_states', keep('joints'), 10)
+    pub = probe.create_publisher(JointState, 'sim/joint_states', 10)
+    probe.create_timer(0.01, lambda: pub.publish(JointState(
+        name=[names[i] for i in order], position=[float(q[i]) for i in order])))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        def ready():
+            j = got.get('joints')
+            return j is not None and np.allclose(j.position, q) and 'poses' in got \
+                and got['poses'].header.stamp == j.header.stamp and \
+                got.get('tip') is not None and got['tip'].header.stamp == j.header.stamp
+        with cond:
+            assert cond.wait_for(ready, 15.0)
+            poses, tip, joints = got['poses'], got['tip'], got['joints']
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        probe.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert list(joints.name) == names
+    fk = PinocchioFK(design)
+    fk(q)
+    assert len(poses.poses) == design.n
+    for pose, joint_id in zip(poses.poses, fk.joint_ids):
+        placement = fk.data.oMi[joint_id]
+        assert [pose.position.x, pose.position.y] == pytest.approx(
+            placement.translation[:2].tolist(), abs=1e-9)
+        angle = pin.log3(placement.rotation)[2]
+        assert math.remainder(yaw(pose.orientation) - angle, 2 * math.pi) == \
+            pytest.approx(0.0, abs=1e-9)
+    tip_ref = fk.data.oMf[fk.tip_id].translation[:2]
+    assert [tip.pose.position.x, tip.pose.position.y] == pytest.approx(tip_ref.tolist(),
+                                                                       abs=1e-9)
+
+
+# --- estimator against the simulator ------------------------------------------------------------
+def tips_by_stamp(rows, design) -> tuple[np.ndarray, np.ndarray]:
+    names = design.joint_names()
+    times, q = [], []
+    for _, msg in rows:
+        index = {n: i for i, n in enumerate(msg.name)}
+        times.append(stamp(msg))
+        q.append([msg.position[index[n]] for n in names])
+    return np.array(times), batch_tip(design, np.array(q))
+
+
+def tip_errors(rec, design, t0: float, t1: float) -> np.ndarray:
+    """|estimated tip - true tip| at each estimate stamp in [t0, t1] (truth interpolated)."""
+    t_est, est = tips_by_stamp(rec.snapshot('joint_states'), design)
+    t_true, true = tips_by_stamp(rec.snapshot('sim/joint_states'), design)
+    keep = (t_est >= t0) & (t_est <= t1) & (t_est >= t_true[0]) & (t_est <= t_true[-1])
+    truth = np.c_[np.interp(t_est[keep], t_true, true[:, 0]),
+                  np.interp(t_est[keep], t_true, true[:, 1])]
+    return np.linalg.norm(est[keep] - truth, axis=1)
+
+
+class TorqueSource:
+    """motor/command at 100 Hz (the driver zeroes after 0.1 s of silence): torque(t)."""
+
+    def __init__(self, node) -> None:
+        self.torque = lambda now: 0.0
+        self.clock = node.get_clock()
+        self.pub = node.create_publisher(JointState, 'motor/command', 10)
+        node.create_timer(0.01, self._send)
+
+    def _send(self) -> None:
+        now = self.clock.now().nanoseconds * 1e-9
+        self.pub.publish(JointState(name=['gm6020'], effort=[float(self.torque(now))]))
+
+
+def smooth_ramp(t0: float, duration: float, a: float, b: float):
+    def torque(now: float) -> float:
+        s = min(max((now - t0) / duration, 0.0), 1.0)
+        return a + (b - a) * s * s * s * (10 - 15 * s + 6 * s * s)
+    return torque
+
+
+def test_motor_estimate_against_ground_truth(tmp_path):
+    design = load_design()
+    rec = Recorder('estimator_test')
+    rec.record(JointState, 'joint_states')
+    rec.record(JointState, 'sim/joint_states')
+    source = TorqueSource(rec.node)
+    procs = [start_node('driver', ROOT / 'config/driver_sim.yaml', sim_driver_file(tmp_path)),
+             start_node('kinematics', ROOT / 'config/kinematics.yaml')]
+    clock = rec.node.get_clock()
+    now = lambda: clock.now().nanoseconds * 1e-9  # noqa: E731
+    try:
+        assert rec.wait(lambda: rec.rows['joint_states'] and rec.rows['sim/joint_states'],
+                        40.0), 'no estimate or no ground truth'
+        low, high = 0.05, 0.5        # N*m: 2 N and 20 N of cable tension
+        t_start = now()
+        # quasi-static: a smooth 1 s ramp (a step makes rotor + cable + chain ring for ~3 s),
+        # 1 s to settle, then 1 s compared
+        source.torque = smooth_ramp(t_start, 1.0, 0.0, low)
+        t_quiet = t_start + 2.0
+        assert rec.wait(lambda: stamp(rec.rows['joint_states'][-1][1]) > t_quiet + 1.0, 15.0)
+        quiet = tip_errors(rec, design, t_quiet, t_quiet + 1.0)
+        t_curl = now() + 0.1
+        source.torque = smooth_ramp(t_curl, 1.0, low, high)
+        assert rec.wait(lambda: stamp(rec.rows['joint_states'][-1][1]) > t_curl + 1.2, 15.0)
+        curl = tip_errors(rec, design, t_curl, t_curl + 1.0)
+        _, true_tips = tips_by_stamp(rec.snapshot('sim/joint_states'), design)
+    finally:
+        rec.close()
+        errs = stop_nodes(procs)
+    assert [p.returncode for p in procs] == [0] * len(procs), errs   # SIGTERM: clean exit
+    assert not any('Traceback' in e for e in errs), errs
+    travel = np.linalg.norm(true_tips.max(axis=0) - true_tips.min(axis=0))
+    print(f'estimate tip error: at rest max {quiet.max() * 1e3:.3f} mm (n={quiet.size}), '
+          f'1 s curl max {curl.max() * 1e3:.3f} mm rms {np.sqrt(np.mean(curl ** 2)) * 1e3:.3f}'
+          f' mm (n={curl.size}); tip travel {travel * 1e3:.0f} mm')
+    assert travel > 0.05                                  # the curl did move the tip
+    assert quiet.size >= 20 and quiet.max() < QUASI_STATIC_TIP_M
+    assert curl.size >= 20 and curl.max() < CURL_TIP_MAX_M
+    assert np.sqrt(np.mean(curl ** 2)) < CURL_TIP_RMS_M
