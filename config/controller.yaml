@@ -13,6 +13,12 @@
       phi_m_s: 0.1                # paper
       implicit_discretization: true
       delay_steps: 1.0
+    contact:                      # contact from the motor current -> hold a tension
+      enabled: true
+      tension_margin_n: 0.3       # tension above the free quasi-static model ...
+      lag_m: 0.0015               # ... while the tip is this far short of the stopped reference
+      dwell_s: 0.1                # ... for this long
+      grip_tension_n: 2.0         # then hold the tension at contact plus this
     tension_min_n: 0.05           # cable stays taut
     tension_max_n: 40.0           # 1.0 N*m on the 25 mm drum
     trajectory:

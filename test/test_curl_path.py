@@ -7,7 +7,7 @@ from scipy.interpolate import CubicSpline
 from logspiral_ros.control.curl_path import CurlPath, CurlPathError, JointEstimator
 from logspiral_ros.control.spline import FastSpline
 from logspiral_ros.model.design import load_design
-from logspiral_ros.model.kinematics import batch_tip, geometric_fk
+from logspiral_ros.model.kinematics import batch_tip, geometric_fk, wrap_configuration
 from logspiral_ros.model.statics import QuasiStatic
 
 
@@ -103,7 +103,7 @@ def test_wrap_closure_decreases_with_diameter(path):
 def test_wrap_configuration_is_conformal(path):
     design = path.design
     for diameter in (0.02, 0.04, 0.06):
-        q = path.wrap_configuration(diameter)
+        q = wrap_configuration(path.design, diameter)
         free = q < design.upper - 1e-12
         # joint i turns by l_i / (R + w_i / 2): the segment axis on a circle around the object
         arc = q[free] * (0.5 * diameter + 0.5 * design.width[free])

@@ -6,8 +6,8 @@ import pytest
 
 from logspiral_ros.control.contact import ContactDetector, ContactThresholds
 from logspiral_ros.model.design import load_design
-from logspiral_ros.sim.grasp import (
-    evaluate_grasp, largest_gap, place_object, wrap_configuration)
+from logspiral_ros.model.kinematics import wrap_configuration
+from logspiral_ros.sim.grasp import evaluate_grasp, largest_gap, place_object
 from logspiral_ros.sim.plant import GripperPlant, segment_contacts
 
 DIAMETERS = [0.02, 0.03, 0.04, 0.05, 0.06]
@@ -64,27 +64,27 @@ def test_slack_cable_does_not_hold(design):
     assert not report.held and report.contacts == 0
 
 
-def test_contact_detector_needs_both_signs_for_the_dwell():
-    detector = ContactDetector(ContactThresholds(tension_margin_n=1.0, lag_m=2e-3,
+def test_contact_detector_needs_all_three_signs_for_the_dwell():
+    detector = ContactDetector(ContactThresholds(tension_margin_n=0.3, lag_m=1.5e-3,
                                                  dwell_s=0.03))
     h = 1e-3
-    for _ in range(100):                     # lagging but no extra tension: a fast reference
-        assert not detector.update(h, 2.0, 2.0, -5e-3)
-    for _ in range(100):                     # extra tension but on track: accelerating
-        assert not detector.update(h, 5.0, 2.0, 0.0)
-    for _ in range(25):                      # both, but shorter than the dwell
-        assert not detector.update(h, 5.0, 2.0, -5e-3)
-    detector.update(h, 2.0, 2.0, 0.0)        # interrupted: the dwell starts again
-    flags = [detector.update(h, 5.0, 2.0, -5e-3) for _ in range(40)]
+    for args in [(5.0, 2.0, -5e-3, True),     # reference still moving: a fast command
+                 (2.2, 2.0, -5e-3, False),    # lagging without extra tension
+                 (5.0, 2.0, -1e-3, False)]:   # extra tension but close to the reference
+        assert not any(detector.update(h, *args) for _ in range(100))
+    for _ in range(25):                       # all three, but shorter than the dwell
+        assert not detector.update(h, 5.0, 2.0, -5e-3, False)
+    detector.update(h, 2.0, 2.0, 0.0, False)  # interrupted: the dwell starts again
+    flags = [detector.update(h, 5.0, 2.0, -5e-3, False) for _ in range(40)]
     assert flags.index(True) == pytest.approx(29, abs=1)
-    assert detector.update(h, 0.0, 2.0, 0.0)   # latched until reset
+    assert detector.update(h, 0.0, 2.0, 0.0, True)   # latched until reset
     detector.reset()
     assert not detector.in_contact
 
 
 def test_contact_thresholds_validated():
-    with pytest.raises(ValueError, match='contact.lag_m'):
-        ContactThresholds(lag_m=0.0)
+    with pytest.raises(ValueError, match='contact.dwell_s'):
+        ContactThresholds(dwell_s=0.0)
 
 
 @pytest.mark.parametrize('diameter', [0.02, 0.03])
@@ -98,3 +98,46 @@ def test_wrapped_grasp_holds_with_friction_and_lets_go_on_release(design, diamet
     assert held.held and held.contacts >= 3
     released = evaluate_grasp(design, cylinder, _run(plant, -0.02, 1.0))
     assert released.contacts == 0 and not released.held
+
+
+def _closed_loop(design, path, plant, closure, seconds, contact=ContactThresholds()):
+    from logspiral_ros.control.grasp_loop import GraspLoop
+    loop = GraspLoop(path, contact=contact)
+    state, torque, h = plant.state, 0.0, 1e-3
+    loop.feedback(state.motor_angle, state.motor_velocity, 0.0)
+    loop.start(0.0)
+    loop.command_closure(0.0, closure)
+    contact_time = None
+    for k in range(int(seconds / h)):
+        state = plant.step(h, torque)
+        loop.feedback(state.motor_angle, state.motor_velocity, state.motor_torque)
+        torque = loop.step((k + 1) * h, h).torque
+        if loop.in_contact and contact_time is None:
+            contact_time = (k + 1) * h
+    return loop, state, contact_time
+
+
+@pytest.fixture(scope='module')
+def path(design):
+    from logspiral_ros.control.curl_path import CurlPath
+    return CurlPath(design)
+
+
+def test_controller_detects_contact_from_the_motor_and_holds_tension(design, path):
+    """The object stops the tip: the loop sees it only through the motor (angle, effort),
+    then holds the tension at contact plus the grip tension against the object."""
+    cylinder = place_object(design, 0.04)
+    plant = GripperPlant(design, obstacle=cylinder)
+    loop, state, contact_time = _closed_loop(design, path, plant, path.wrap_closure(0.04), 3.0)
+    assert contact_time is not None and loop.smc.frozen
+    assert state.obstacle_forces.sum() > 0.05                # really pressing on it
+    assert state.tension == pytest.approx(loop.hold_tension, abs=0.1)
+    assert loop.hold_tension > path.tension_of_p(path.p_of_x(loop.observer.x)) + 1.0
+    loop.command_closure(3.0, 0.0)                            # open: tracking again
+    assert not loop.in_contact and not loop.smc.frozen
+
+
+def test_no_false_contact_in_free_space(design, path):
+    loop, state, contact_time = _closed_loop(design, path, GripperPlant(design), 1.0, 3.0)
+    assert contact_time is None
+    assert path.p_to_closure(path.p_of_x(loop.observer.x)) > 0.99

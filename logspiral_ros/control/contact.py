@@ -1,12 +1,13 @@
 """Contact with a grasped object, detected from the motor side, as real hardware must.
 
-Free of contact the cable tension that holds the tip at path position p is the
-quasi-static T_qs(p). Once the body presses on an object the tip stops short of the
-reference, the sliding-mode law raises the tension to push on, and the motor's torque
-current (tension = effort / r) rises above T_qs(p). Contact is declared when, for
-``dwell_s``, the measured tension exceeds the free model by ``tension_margin_n`` *and*
-the tip lags the reference by more than ``lag_m``. Either alone is normal (a fast
-reference makes the tip lag; accelerating needs extra tension).
+Free of contact the gripper reaches a reference that has stopped moving within a fraction
+of a millimetre, holding the quasi-static tension T_qs(p) (p estimated from the motor
+angle). Pressing on an object, the tip stays short of the stopped reference and the
+sliding-mode law raises the tension above the free model (the motor's torque current,
+tension = effort / r, shows it). Contact is declared when, with the reference at rest,
+the tip lags by more than ``lag_m`` while the measured tension exceeds T_qs(p) by more
+than ``tension_margin_n``, for ``dwell_s``. Measured in simulation on a 40 mm object: lag
+2.5 mm with 0.57 N excess; free gripper after the reference ends: < 0.6 mm, < 0.1 N.
 """
 from __future__ import annotations
 
@@ -15,9 +16,9 @@ import dataclasses
 
 @dataclasses.dataclass(frozen=True)
 class ContactThresholds:
-    tension_margin_n: float = 1.0
-    lag_m: float = 2.0e-3
-    dwell_s: float = 0.03
+    tension_margin_n: float = 0.3
+    lag_m: float = 1.5e-3
+    dwell_s: float = 0.1
 
     def __post_init__(self) -> None:
         for name in ('tension_margin_n', 'lag_m', 'dwell_s'):
@@ -27,7 +28,7 @@ class ContactThresholds:
 
 
 class ContactDetector:
-    """Debounced contact flag from measured tension, model tension and tracking error."""
+    """Debounced, latched contact flag."""
 
     def __init__(self, thresholds: ContactThresholds = ContactThresholds()) -> None:
         self.thresholds = thresholds
@@ -38,10 +39,11 @@ class ContactDetector:
         self.elapsed, self.in_contact = 0.0, False
 
     def update(self, h: float, measured_tension: float, model_tension: float,
-               error: float) -> bool:
+               error: float, reference_moving: bool) -> bool:
         """``error`` = p - p_ref (m, negative = lagging). Returns the latched flag."""
         t = self.thresholds
-        pressing = measured_tension - model_tension > t.tension_margin_n and error < -t.lag_m
+        pressing = not reference_moving and error < -t.lag_m \
+            and measured_tension - model_tension > t.tension_margin_n
         self.elapsed = self.elapsed + h if pressing else 0.0
         if self.elapsed >= t.dwell_s:
             self.in_contact = True

@@ -28,7 +28,7 @@ from logspiral_ros.control.smc import ModelTerms
 from logspiral_ros.control.spline import FastSpline
 from logspiral_ros.model.cable import Cable
 from logspiral_ros.model.design import Design
-from logspiral_ros.model.kinematics import batch_tip
+from logspiral_ros.model.kinematics import batch_tip, wrap_configuration
 from logspiral_ros.model.motor import GM6020
 from logspiral_ros.model.statics import QuasiStatic
 
@@ -132,22 +132,13 @@ class CurlPath:
                           d2x_dp2=float(self._x_of_p(p, 2)))
 
     # --- grasp sizes --------------------------------------------------------------------------
-    def wrap_configuration(self, diameter: float) -> np.ndarray:
-        """Joints that wrap the body conformally around a circle of this diameter (m).
-
-        Segment i's axis follows an arc of radius R + w_i/2 concentric with the object
-        (R = D/2, w_i its width: the inner face touches the object), so it turns by
-        l_i / (R + w_i/2), capped at the joint's curl stop (the spiral is tighter there).
-        """
-        if not (np.isfinite(diameter) and diameter > 0.0):
-            raise CurlPathError(f'diameter: must be a finite number > 0 m, got {diameter!r}')
-        radius = 0.5 * diameter
-        return np.minimum(self.design.upper,
-                          self.design.length / (radius + 0.5 * self.design.width))
-
     def wrap_closure(self, diameter: float) -> float:
         """Closure whose cable displacement wraps an object of this diameter (m)."""
-        x = self.cable.displacement(self.wrap_configuration(diameter))
+        try:
+            q = wrap_configuration(self.design, diameter)
+        except ValueError as err:
+            raise CurlPathError(str(err)) from None
+        x = self.cable.displacement(q)
         return self.p_to_closure(self.p_of_x(x))
 
 

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from logspiral_ros.control.curl_path import CurlPath
+from logspiral_ros.control.contact import ContactDetector, ContactThresholds
 from logspiral_ros.control.smc import Gains, IntegralSmc, Output, TensionLimits
 from logspiral_ros.control.trajectory import Limits, Reference
 
@@ -69,7 +70,9 @@ class GraspLoop:
                  trajectory: Limits = Limits(max_velocity=0.3, max_acceleration=2.0,
                                              min_duration=0.5),
                  cable_stiffness: float = 2.0e4, observer_bandwidth: float = 50.0,
-                 implicit: bool = True, delay_steps: float = 1.0) -> None:
+                 implicit: bool = True, delay_steps: float = 1.0,
+                 contact: ContactThresholds | None = ContactThresholds(),
+                 grip_tension: float = 2.0) -> None:
         self.path = path
         self.radius = path.cable.pulley_radius
         self.cable_stiffness = cable_stiffness
@@ -78,13 +81,34 @@ class GraspLoop:
         self.observer = PathObserver(observer_bandwidth)
         self.tension = tension_limits.t_min
         self._meas: tuple[float, float] | None = None
+        self._measured_tension = math.nan
         self.running = False
+        # None: position tracking only. Otherwise contact (from the motor side) switches
+        # to holding the tension at contact plus grip_tension, until the next command.
+        self.contact = None if contact is None else ContactDetector(contact)
+        self.grip_tension = grip_tension
+        self.limits = tension_limits
+        self.hold_tension = math.nan
 
     # --- inputs ---------------------------------------------------------------------------
-    def feedback(self, motor_angle: float, motor_velocity: float) -> None:
+    def feedback(self, motor_angle: float, motor_velocity: float,
+                 motor_effort: float = math.nan) -> None:
+        """Motor angle (rad), velocity (rad/s) and effort (N*m, from the torque current)."""
         self._meas = (motor_angle, motor_velocity)
+        self._measured_tension = motor_effort / self.radius
+
+    @property
+    def in_contact(self) -> bool:
+        return self.contact is not None and self.contact.in_contact
 
     def command_p(self, t: float, p_goal: float) -> None:
+        """A new goal. After a contact hold, tracking restarts from where the object
+        stopped the tip (the reference ran on to the unreachable goal meanwhile)."""
+        if self.in_contact:
+            self.contact.reset()
+            self.reference.hold(t, self.path.p_of_x(self.observer.x))
+            self.smc.reset()
+            self.smc.frozen = not self.running
         self.reference.command(t, self.path.clip_p(p_goal))
 
     def command_closure(self, t: float, closure: float) -> None:
@@ -123,10 +147,31 @@ class GraspLoop:
         x, v = self.observer.update(h, x_meas, v_meas, accel)
         return self.path.p_of_x(x), self.path.dp_dx(x) * v if x > 0.0 else v
 
+    def _holding(self, t: float, h: float, p: float, p_ref: float) -> bool:
+        if self.contact is None or not math.isfinite(self._measured_tension):
+            return False
+        was = self.contact.in_contact
+        now = self.contact.update(h, self._measured_tension, self.path.tension_of_p(p),
+                                  p - p_ref, not self.reference.done(t))
+        if now and not was:
+            self.smc.frozen = True          # anti-windup: no integral while pressing
+            # the tension the cable really carries (motor current), plus the grip
+            self.hold_tension = min(self._measured_tension + self.grip_tension,
+                                    self.limits.t_max)
+        return now
+
+    def _hold_output(self, p: float, v: float, p_ref: float, v_ref: float) -> Output:
+        # Ramp to the holding tension (about 40 ms per N) rather than jump on the object.
+        tension = self.tension + max(min(self.hold_tension - self.tension, 0.025), -0.025)
+        return Output(tension, tension, tension, p - p_ref, v - v_ref, 0.0, 0.0, False)
+
     def step(self, t: float, h: float) -> LoopSample:
         p, v = self.estimate(h)
         p_ref, v_ref, a_ref = self.reference.sample(t)
-        out = self.smc.update(h, p_ref, v_ref, a_ref, p, v)
+        if self._holding(t, h, p, p_ref):
+            out = self._hold_output(p, v, p_ref, v_ref)
+        else:
+            out = self.smc.update(h, p_ref, v_ref, a_ref, p, v)
         self.tension = out.tension
         tip_ref, tip = self.path.tip_of_p(p_ref), self.path.tip_of_p(p)
         distance = float(np.linalg.norm(tip - tip_ref))

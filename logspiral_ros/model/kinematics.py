@@ -6,6 +6,7 @@ frame (row i = joint i+1, last row = tip), metres.
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 import pinocchio as pin
@@ -119,3 +120,14 @@ def segment_outlines(design: Design, q: np.ndarray) -> list[np.ndarray]:
         rot = np.array([[c, -s], [s, c]])
         out.append(outline(design, i) @ rot.T + origins[i])
     return out
+
+
+def wrap_configuration(design: Design, diameter: float) -> np.ndarray:
+    """Joints that wrap the body conformally around a circle of this diameter (m).
+
+    Segment i's axis follows an arc of radius D/2 + w_i/2 concentric with the object (its
+    inner face touches it), so joint i turns by l_i / (D/2 + w_i/2), capped at its curl stop.
+    """
+    if not (math.isfinite(diameter) and diameter > 0.0):
+        raise ValueError(f'diameter: must be a finite number > 0 m, got {diameter!r}')
+    return np.minimum(design.upper, design.length / (0.5 * diameter + 0.5 * design.width))

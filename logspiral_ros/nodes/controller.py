@@ -38,6 +38,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
+from logspiral_ros.control.contact import ContactThresholds
 from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import GraspLoop, LoopSample
 from logspiral_ros.control.smc import Gains, TensionLimits
@@ -133,7 +134,12 @@ class SmcController(Node):
             cable_stiffness=self.p['cable_stiffness_n_per_m'],
             observer_bandwidth=self.p['observer_bandwidth_rad_s'],
             implicit=self.p['smc.implicit_discretization'],
-            delay_steps=self.p['smc.delay_steps'])
+            delay_steps=self.p['smc.delay_steps'],
+            contact=ContactThresholds(self.p['contact.tension_margin_n'],
+                                      self.p['contact.lag_m'], self.p['contact.dwell_s'])
+            if self.p['contact.enabled'] else None,
+            grip_tension=self.p['contact.grip_tension_n'])
+        self._was_in_contact = False
         self.period = 1.0 / self.p['control_rate_hz']
         self._every = max(1, round(self.p['control_rate_hz'] / self.p['telemetry_rate_hz']))
         self._last_stamp: float | None = None   # newest motor sample (CAN frame time, s)
@@ -201,6 +207,20 @@ class SmcController(Node):
             'smc.implicit_discretization': declare_value(
                 self, 'smc.implicit_discretization', True,
                 'implicit (backward-Euler) sampling of the switching term', 'true or false'),
+            'contact.enabled': declare_value(
+                self, 'contact.enabled', True, 'detect contact from the motor current and '
+                'switch to holding a tension', 'true or false'),
+            'contact.tension_margin_n': f('contact.tension_margin_n', 0.3, 0.01, 20.0,
+                                          'tension above the free model that means contact',
+                                          read_only=True),
+            'contact.lag_m': f('contact.lag_m', 1.5e-3, 1e-4, 0.05,
+                               'tip short of the stopped reference that means contact',
+                               read_only=True),
+            'contact.dwell_s': f('contact.dwell_s', 0.1, 0.001, 2.0,
+                                 'both for this long: contact', read_only=True),
+            'contact.grip_tension_n': f('contact.grip_tension_n', 2.0, 0.0, 20.0,
+                                        'held tension = tension at contact + this',
+                                        read_only=True),
             'smc.delay_steps': f('smc.delay_steps', 1.0, 0.0, 10.0,
                                  'loop delay (periods) the implicit layer allows for',
                                  read_only=True),
@@ -214,8 +234,9 @@ class SmcController(Node):
         for name in ('gripper_params_file', 'motor_name'):
             if not isinstance(p[name], str):
                 raise ParamError(f'{name}: must be a string')
-        if not isinstance(p['smc.implicit_discretization'], bool):
-            raise ParamError('smc.implicit_discretization: must be true or false')
+        for name in ('smc.implicit_discretization', 'contact.enabled'):
+            if not isinstance(p[name], bool):
+                raise ParamError(f'{name}: must be true or false')
         return p
 
     def _gains(self) -> Gains:
@@ -247,7 +268,8 @@ class SmcController(Node):
         goal = self._goal if self._goal is not None else \
             self.path.p_to_closure(self.loop.reference.goal)
         status = {'running': self.loop.running, 'reason': self._reason,
-                  'goal_closure': goal, 'integral_frozen': self.loop.smc.frozen}
+                  'goal_closure': goal, 'integral_frozen': self.loop.smc.frozen,
+                  'contact': self.loop.in_contact}
         self.status_pub.publish(String(data=json.dumps(status, sort_keys=True)))
 
     def _publish_telemetry(self, s: LoopSample) -> None:
@@ -316,6 +338,7 @@ class SmcController(Node):
         try:
             i = list(msg.name).index(self.p['motor_name'])
             angle, velocity = float(msg.position[i]), float(msg.velocity[i])
+            effort = float(msg.effort[i]) if len(msg.effort) > i else math.nan
         except (ValueError, IndexError):
             return
         stamp = stamp_seconds(msg.header.stamp)
@@ -325,7 +348,7 @@ class SmcController(Node):
             self.repeated_samples += 1      # the same CAN frame again: no new information
             return
         self._last_stamp, self._last_rx = stamp, time.monotonic()
-        self.loop.feedback(angle, velocity)
+        self.loop.feedback(angle, velocity, effort)
         gap = math.inf if self._last_step is None else stamp - self._last_step
         if gap < self.period - _STAMP_TOLERANCE_S:
             return                          # decimation to control_rate_hz
@@ -354,6 +377,12 @@ class SmcController(Node):
             self._goal_new = False
             self._publish_status()
         sample = self.loop.step(stamp, h)
+        if self.loop.in_contact != self._was_in_contact:
+            self._was_in_contact = self.loop.in_contact
+            if self.loop.in_contact:
+                self.get_logger().info(f'contact detected: holding '
+                                       f'{self.loop.hold_tension:.2f} N')
+            self._publish_status()
         cmd = JointState(name=[self.p['motor_name']], effort=[sample.torque])
         cmd.header.stamp = self.get_clock().now().to_msg()
         self.cmd_pub.publish(cmd)

@@ -18,6 +18,7 @@ from std_srvs.srv import Trigger
 
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETTLE_BAND = 1e-3       # m
+OPEN_BAND = 5e-3         # m: open, the drum rings on the nearly slack cable by ~3 mm
 SETTLE_TIME = 0.3        # s inside the band
 PHASE_TIMEOUT = 20.0     # s
 
@@ -35,8 +36,11 @@ class DemoCommander:
         self.status: dict = {}
         self.error = float('nan')
         self.inside_since: float | None = None
+        self.band = SETTLE_BAND
         self.tip = self.reference = None
-        self.last_grasp: dict | None = None
+        self.last_grasp: dict | None = None      # latest sim/grasp report
+        self.hold_grasp: dict | None = None      # ... at the end of the hold
+        self.contact = False                     # the controller felt the object
         n = self.node
         n.create_subscription(String, 'grasp/status', self._on_status, _LATCHED)
         n.create_subscription(Float64, 'grasp/error', self._on_error, 10)
@@ -69,7 +73,7 @@ class DemoCommander:
     def _on_error(self, msg: Float64) -> None:
         now = time.monotonic()
         self.error = msg.data
-        if abs(msg.data) > SETTLE_BAND:
+        if abs(msg.data) > self.band:
             self.inside_since = None
         elif self.inside_since is None:
             self.inside_since = now
@@ -116,21 +120,26 @@ class DemoCommander:
         phases = {'close': self.now()}
         self.inside_since = None
         self.diameter_pub.publish(Float64(data=diameter))
-        self._wait(lambda: self.reference is not None and self._settled(), PHASE_TIMEOUT,
+        # closed: the controller felt the object (and holds a tension) or the tip arrived
+        self._wait(lambda: self.reference is not None and
+                   (self.status.get('contact') or self._settled()), PHASE_TIMEOUT,
                    'closing on the object', alive,
                    lambda: progress('closing on the object', f'error {self.error * 1e3:+7.2f} mm'))
         self.final_reference = self.reference.copy()
-        progress('closed', f'error {self.error * 1e3:+.2f} mm', True)
+        phases['closed'] = self.now()
+        progress('closed', 'contact detected from the motor current' if
+                 self.status.get('contact') else f'error {self.error * 1e3:+.2f} mm', True)
         phases['hold'] = self.now()
         deadline = time.monotonic() + hold
         self._wait(lambda: time.monotonic() >= deadline, hold + 5.0, 'holding', alive,
                    lambda: progress('holding', self._grasp_text()))
         progress('held', self._grasp_text(), True)
+        self.hold_grasp, self.contact = self.last_grasp, bool(self.status.get('contact'))
         phases['open'] = self.now()
         if not self.open_client.wait_for_service(timeout_sec=5.0):
             raise TimeoutError('grasp/open service not available')
         self.open_client.call_async(Trigger.Request())
-        self.inside_since = None
+        self.inside_since, self.band = None, OPEN_BAND
         self._wait(self._settled, PHASE_TIMEOUT, 'opening', alive,
                    lambda: progress('opening', f'error {self.error * 1e3:+7.2f} mm'))
         progress('open', '', True)

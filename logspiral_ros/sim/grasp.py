@@ -8,19 +8,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from logspiral_ros.model.design import Design
-from logspiral_ros.model.kinematics import segment_outlines
+from logspiral_ros.model.kinematics import segment_outlines, wrap_configuration
 from logspiral_ros.sim.plant import Cylinder, PlantState, segment_contacts
-
-
-def wrap_configuration(design: Design, diameter: float) -> np.ndarray:
-    """Joints that wrap the body conformally around a circle of this diameter (m).
-
-    Segment i's axis follows an arc of radius D/2 + w_i/2 concentric with the object (its
-    inner face touches it), so joint i turns by l_i / (D/2 + w_i/2), capped at its curl stop.
-    """
-    if not (math.isfinite(diameter) and diameter > 0.0):
-        raise ValueError(f'diameter: must be a finite number > 0 m, got {diameter!r}')
-    return np.minimum(design.upper, design.length / (0.5 * diameter + 0.5 * design.width))
 
 
 def place_object(design: Design, diameter: float) -> Cylinder:

@@ -80,24 +80,32 @@ class Progress:
             print(line, flush=True)
 
 
-def summarize(bag: Path, phases: dict[str, float], grasp: dict | None,
+def summarize(bag: Path, phases: dict[str, float], grasp: dict | None, contact: bool,
               step_length: float) -> dict:
-    """Settling time, overshoot, RMS and steady-state error of the close phase."""
+    """Settling time, overshoot, RMS and steady-state error of the close-and-hold phase
+    (times from the close command), and the grasp at the end of the hold."""
     series = series_from_bag(bag)
-    error = series['error']
-    close = (error.t >= phases['close']) & (error.t < phases['hold'] + phases['hold_s'])
-    t, e = error.t[close] - phases['close'], error.values[close]
+    error, tension = series['error'], series['tension']
+    window = (error.t >= phases['close']) & (error.t < phases['open'])
+    t, e = error.t[window] - phases['close'], error.values[window]
     outside = np.flatnonzero(np.abs(e) > SETTLE_BAND)
-    settled = float(t[outside[-1] + 1]) if outside.size and outside[-1] + 1 < len(t) else \
-        (0.0 if not outside.size else None)
+    if not outside.size:
+        settled = 0.0
+    elif outside[-1] + 1 < len(t):
+        settled = float(t[outside[-1] + 1])
+    else:
+        settled = None                       # still outside the band when the hold ended
     tail = t > t[-1] - 0.5
+    held_tension = tension.values[tension.t < phases['open']]
     return {
         'diameter_m': phases['diameter'],
+        'closed_after_s': phases['closed'] - phases['close'],
+        'contact_detected': contact,
         'settling_time_s': settled,
         'overshoot_pct': float(max(0.0, e.max()) / step_length * 100.0),
         'rms_error_m': float(np.sqrt(np.mean(e ** 2))),
         'steady_state_error_m': float(np.mean(np.abs(e[tail]))),
-        'final_tension_n': float(series['tension'].values[-1]) if 'tension' in series else None,
+        'hold_tension_n': float(held_tension[-1]) if held_tension.size else None,
         'grasp': grasp,
         'grasp_held': bool(grasp and grasp.get('held')),
     }
@@ -123,15 +131,14 @@ def run(args: argparse.Namespace) -> dict:
         with DemoCommander(NAMESPACE) as commander:
             phases = commander.run_sequence(args.diameter, args.hold, progress,
                                             lambda: suite.poll() is None)
-            grasp = commander.last_grasp
+            grasp, contact = commander.hold_grasp, commander.contact
             step = float(np.linalg.norm(commander.final_reference - commander.initial_tip))
     finally:
         _stop(recorder)
         _stop(suite)
     progress('writing plots and summary', str(out), True)
-    plots = plot_bag(design, bag, out)
-    summary = summarize(bag, {**phases, 'diameter': args.diameter, 'hold_s': args.hold},
-                        grasp, step)
+    plots = plot_bag(design, bag, out, cylinder)
+    summary = summarize(bag, {**phases, 'diameter': args.diameter}, grasp, contact, step)
     summary['plots'] = [p.name for p in plots]
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))
     return summary
@@ -145,12 +152,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f'demo: error: {err}', file=sys.stderr)
         return 1
     settle = summary['settling_time_s']
-    print(f"settling time {'-' if settle is None else f'{settle:.2f} s'}, overshoot "
-          f"{summary['overshoot_pct']:.2f} %, RMS error {summary['rms_error_m'] * 1e3:.2f} mm, "
-          f"steady-state {summary['steady_state_error_m'] * 1e3:.3f} mm, grasp held: "
-          f"{'yes' if summary['grasp_held'] else 'no'}")
-    print(f'wrote {args.out}/summary.json and {len(summary["plots"])} plots')
-    return 0 if summary['grasp_held'] else 1
+    print(f"closed in {summary['closed_after_s']:.2f} s"
+          f"{' (contact felt from the motor current)' if summary['contact_detected'] else ''}"
+          f", settling time {'-' if settle is None else f'{settle:.2f} s'}, overshoot "
+          f"{summary['overshoot_pct']:.2f} %, RMS error {summary['rms_error_m'] * 1e3:.2f} mm,"
+          f" steady-state {summary['steady_state_error_m'] * 1e3:.3f} mm")
+    grasp = summary['grasp'] or {}
+    print(f"grasp held: {'yes' if summary['grasp_held'] else 'no'} "
+          f"({grasp.get('contacts', 0)} segments on the object, hold tension "
+          f"{summary['hold_tension_n'] or 0.0:.2f} N)")
+    print(f'wrote {args.out}/summary.json, {len(summary["plots"])} plots and the bag')
+    return 0
 
 
 if __name__ == '__main__':

@@ -8,6 +8,7 @@ import numpy as np
 
 from logspiral_ros.model.design import Design
 from logspiral_ros.model.kinematics import segment_outlines
+from logspiral_ros.sim.plant import Cylinder
 from logspiral_ros.tools.bag import read_messages
 
 # topic suffix -> series name; the suite's topics under any namespace
@@ -39,8 +40,9 @@ def series_from_bag(bag: str | Path) -> dict[str, Series]:
             value = msg.data
         elif (name := _suffix(topic, _POINTS)) is not None:
             value = (msg.point.x, msg.point.y)
-        elif topic.endswith('/joint_states') and not topic.endswith('motor/joint_states') \
-                and not topic.endswith('sim/joint_states'):
+        elif topic.endswith('sim/joint_states'):
+            name, value = 'q_true', tuple(msg.position)
+        elif topic.endswith('/joint_states') and not topic.endswith('motor/joint_states'):
             name, value = 'q', tuple(msg.position)
         else:
             continue
@@ -55,7 +57,8 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def plot_configurations(design: Design, q: Series, path: Path, snapshots: int = 6) -> Path:
+def plot_configurations(design: Design, q: Series, path: Path, title: str,
+                        obstacle: Cylinder | None = None, snapshots: int = 6) -> Path:
     """Fig. 13: the gripper's outline at evenly spaced times of the run."""
     import matplotlib.pyplot as plt
     picks = np.linspace(0, len(q.t) - 1, snapshots).astype(int)
@@ -64,11 +67,14 @@ def plot_configurations(design: Design, q: Series, path: Path, snapshots: int = 
         for poly in segment_outlines(design, q.values[k]):
             ax.fill(poly[:, 0] * 1e3, poly[:, 1] * 1e3, facecolor='tab:blue', alpha=0.5,
                     edgecolor='navy', lw=0.5)
+        if obstacle is not None:
+            ax.add_patch(plt.Circle(np.asarray(obstacle.center) * 1e3, obstacle.diameter * 5e2,
+                                    color='tab:red', alpha=0.5))
         ax.set(aspect='equal', title=f't = {q.t[k]:.2f} s', xlabel='x (mm)')
         ax.set_xlim(-60, 260)
         ax.set_ylim(-40, 180)
     axes[0][0].set_ylabel('y (mm)')
-    fig.suptitle('Gripper configurations over time (estimated joints)')
+    fig.suptitle(title)
     return _save(fig, path)
 
 
@@ -104,8 +110,10 @@ def plot_tracking(series: dict[str, Series], out_dir: Path) -> list[Path]:
     return paths
 
 
-def plot_bag(design: Design, bag: str | Path, out_dir: str | Path) -> list[Path]:
-    """Every plot the bag has data for, written into out_dir."""
+def plot_bag(design: Design, bag: str | Path, out_dir: str | Path,
+             obstacle: Cylinder | None = None) -> list[Path]:
+    """Every plot the bag has data for, written into out_dir. The configurations are the
+    simulator's true joints when the bag has them, else the kinematics node's estimate."""
     import matplotlib
     matplotlib.use('Agg')
     out_dir = Path(out_dir)
@@ -116,6 +124,10 @@ def plot_bag(design: Design, bag: str | Path, out_dir: str | Path) -> list[Path]
     start = min(s.t[0] for s in series.values() if len(s.t))
     series = {name: s.since(start) for name, s in series.items()}
     paths = plot_tracking(series, out_dir)
-    if 'q' in series and len(series['q'].t):
-        paths.append(plot_configurations(design, series['q'], out_dir / 'configurations.png'))
+    for name, title in (('q_true', 'Gripper configurations over time (simulator)'),
+                        ('q', 'Gripper configurations over time (estimated joints)')):
+        if name in series and len(series[name].t):
+            paths.append(plot_configurations(design, series[name], out_dir /
+                                             'configurations.png', title, obstacle))
+            break
     return paths

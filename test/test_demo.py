@@ -1,0 +1,36 @@
+"""The README's main command, end to end: suite + recorder + grasp sequence -> outputs."""
+import json
+import subprocess
+import sys
+
+from logspiral_ros.tools.bag import bag_summary
+from ros_helpers import ROOT
+
+
+def test_demo_writes_bag_plots_and_summary(tmp_path):
+    out = tmp_path / 'demo'
+    proc = subprocess.run([sys.executable, '-m', 'logspiral_ros', 'demo', '--out', str(out),
+                           '--hold', '0.5'], cwd=ROOT, capture_output=True, text=True,
+                          timeout=150)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['diameter_m'] == 0.04
+    assert summary['contact_detected'] is True           # the object stopped the curl
+    assert summary['hold_tension_n'] > 1.0               # and the controller holds on
+    assert set(summary['grasp']) == {'contacts', 'enclosed', 'tension', 'held'}
+    for name in summary['plots']:
+        assert (out / name).read_bytes()[:4] == b'\x89PNG'
+    assert {'tip_position.png', 'position_error.png', 'tip_velocity.png',
+            'configurations.png'} <= set(summary['plots'])
+    topics = bag_summary(out / 'bag').topics
+    for topic in ('/demo/grasp/tip', '/demo/grasp/error', '/demo/motor/joint_states',
+                  '/demo/joint_states', '/demo/robot_description', '/demo/sim/grasp'):
+        assert topics[topic].count > 0, topic
+    assert topics['/demo/motor/joint_states'].count > 1000   # ~1 kHz for seconds
+
+
+def test_demo_rejects_bad_diameter():
+    proc = subprocess.run([sys.executable, '-m', 'logspiral_ros', 'demo', '--diameter', '0.5'],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and '--diameter' in proc.stderr
+    assert proc.stderr.count('\n') == 1
