@@ -1,13 +1,14 @@
 """`bringup`: the suite in one process; two grippers side by side in two namespaces."""
+import json
 import os
 import subprocess
 import sys
 
 import pytest
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 
-from ros_helpers import ROOT, Recorder, stop_nodes
+from ros_helpers import LATCHED, ROOT, Recorder, stop_nodes
 
 
 def start_bringup(*args: str) -> subprocess.Popen:
@@ -26,8 +27,13 @@ def test_two_grippers_side_by_side():
     try:
         for ns in ('g1', 'g2'):
             probe.record(JointState, f'/{ns}/motor/joint_states', motor_position, key=ns)
+            probe.record(String, f'/{ns}/grasp/status', lambda m: json.loads(m.data),
+                         LATCHED, key=f'{ns}/status')
         closure = probe.node.create_publisher(Float64, '/g1/grasp/closure', 10)
-        assert probe.wait(lambda: all(len(probe.rows[ns]) > 100 for ns in ('g1', 'g2')), 60), \
+        # both suites up: motors publishing and both controllers commanding
+        assert probe.wait(lambda: all(len(probe.rows[ns]) > 100 and probe.rows[f'{ns}/status']
+                                      and probe.rows[f'{ns}/status'][-1][1]['running']
+                                      for ns in ('g1', 'g2')), 90), \
             [p.stderr.read() if p.poll() is not None else 'running' for p in procs]
         start = {ns: probe.rows[ns][-1][1] for ns in ('g1', 'g2')}
         # the controller has subscribed when the publisher sees it

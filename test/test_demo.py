@@ -15,7 +15,7 @@ def test_demo_writes_bag_plots_and_summary(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['diameter_m'] == 0.04
-    assert summary['contact_detected'] is True           # the object stopped the curl
+    assert summary['contact_detected'] is True, proc.stdout  # the object stopped the curl
     assert summary['hold_tension_n'] > 1.0               # and the controller holds on
     assert set(summary['grasp']) == {'contacts', 'enclosed', 'tension', 'held'}
     for name in summary['plots']:

@@ -37,7 +37,7 @@ def test_frame_layout_by_hand():
 
 
 @given(motor_ids, st.integers(0, 8191), st.integers(-32768, 32767),
-       st.integers(-16384, 16384), st.integers(0, 127))
+       st.integers(-32768, 32767), st.integers(0, 255))
 def test_feedback_round_trip(motor_id, angle, rpm, current, temperature):
     fb = Feedback(motor_id, angle, rpm, current, temperature)
     can_id, data = gm6020.encode_feedback(fb)

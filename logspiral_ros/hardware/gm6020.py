@@ -25,7 +25,7 @@ MOTOR_IDS = range(1, 8)
 MAX_SPEED_RPM = 320.0               # no-load speed at 24 V (datasheet)
 FEEDBACK_FILTER = {'can_id': 0x200, 'can_mask': 0x7F0, 'extended': False}
 
-_FEEDBACK = struct.Struct('>Hhhb')   # angle, rpm, current, temperature (+ 1 unused byte)
+_FEEDBACK = struct.Struct('>HhhB')   # angle, rpm, current, temperature (+ 1 unused byte)
 _COMMAND = struct.Struct('>4h')
 
 
@@ -115,9 +115,13 @@ class Feedback:
     temperature: int    # deg C
 
 
+def _int16(value: float) -> int:
+    return int(max(-32768, min(32767, round(value)))) if math.isfinite(value) else 0
+
+
 def encode_feedback(fb: Feedback) -> tuple[int, bytes]:
-    data = _FEEDBACK.pack(fb.angle % COUNTS_PER_TURN, clamp_raw(fb.rpm, 32767),
-                          clamp_raw(fb.current, 32767), max(-128, min(127, fb.temperature)))
+    data = _FEEDBACK.pack(fb.angle % COUNTS_PER_TURN, _int16(fb.rpm), _int16(fb.current),
+                          max(0, min(255, round(fb.temperature))))
     return feedback_id(fb.motor_id), data + b'\x00'
 
 

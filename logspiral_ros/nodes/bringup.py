@@ -15,6 +15,7 @@ import sys
 from collections.abc import Iterator
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -99,6 +100,11 @@ def main(argv: list[str] | None = None) -> int:
         shutdown_nodes(nodes)
         rclpy.try_shutdown()
         return 1
+    except (RCLError, ExternalShutdownException):
+        if rclpy.ok():
+            raise
+        shutdown_nodes(nodes)          # SIGINT/SIGTERM while the nodes were being built
+        return 0
     # One thread: a multi-threaded executor starves the 1 kHz loops of this process (GIL).
     executor = SingleThreadedExecutor()
     for node in nodes:

@@ -20,7 +20,7 @@ _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETTLE_BAND = 1e-3       # m
 OPEN_BAND = 5e-3         # m: open, the drum rings on the nearly slack cable by ~3 mm
 SETTLE_TIME = 0.3        # s inside the band
-PHASE_TIMEOUT = 20.0     # s
+PHASE_TIMEOUT = 10.0     # s: longest close or open phase
 
 
 class DemoCommander:
@@ -40,7 +40,7 @@ class DemoCommander:
         self.tip = self.reference = None
         self.last_grasp: dict | None = None      # latest sim/grasp report
         self.hold_grasp: dict | None = None      # ... at the end of the hold
-        self.contact = False                     # the controller felt the object
+        self.contact = False                     # the controller felt the object closing
         n = self.node
         n.create_subscription(String, 'grasp/status', self._on_status, _LATCHED)
         n.create_subscription(Float64, 'grasp/error', self._on_error, 10)
@@ -90,7 +90,10 @@ class DemoCommander:
 
     # --- waiting ------------------------------------------------------------------------
     def _wait(self, condition: Callable[[], bool], timeout: float, what: str,
-              alive: Callable[[], bool], tick: Callable[[], None] = lambda: None) -> None:
+              alive: Callable[[], bool], tick: Callable[[], None] = lambda: None,
+              required: bool = True) -> bool:
+        """Block until condition() holds. Past the timeout: TimeoutError if required,
+        else False (a phase that ends by time, e.g. a tip the object keeps from settling)."""
         deadline = time.monotonic() + timeout
         with self.changed:
             while not condition():
@@ -98,9 +101,12 @@ class DemoCommander:
                     raise RuntimeError(f'the simulated suite stopped while {what}')
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise TimeoutError(f'timed out after {timeout:.0f} s {what}')
+                    if required:
+                        raise TimeoutError(f'timed out after {timeout:.0f} s {what}')
+                    return False
                 tick()
                 self.changed.wait(min(left, 0.1))
+        return True
 
     def _settled(self) -> bool:
         return self.inside_since is not None and \
@@ -124,8 +130,10 @@ class DemoCommander:
         self._wait(lambda: self.reference is not None and
                    (self.status.get('contact') or self._settled()), PHASE_TIMEOUT,
                    'closing on the object', alive,
-                   lambda: progress('closing on the object', f'error {self.error * 1e3:+7.2f} mm'))
+                   lambda: progress('closing on the object', f'error {self.error * 1e3:+7.2f} mm'),
+                   required=False)
         self.final_reference = self.reference.copy()
+        self.contact = bool(self.status.get('contact'))
         phases['closed'] = self.now()
         progress('closed', 'contact detected from the motor current' if
                  self.status.get('contact') else f'error {self.error * 1e3:+.2f} mm', True)
@@ -134,14 +142,15 @@ class DemoCommander:
         self._wait(lambda: time.monotonic() >= deadline, hold + 5.0, 'holding', alive,
                    lambda: progress('holding', self._grasp_text()))
         progress('held', self._grasp_text(), True)
-        self.hold_grasp, self.contact = self.last_grasp, bool(self.status.get('contact'))
+        self.hold_grasp = self.last_grasp
         phases['open'] = self.now()
         if not self.open_client.wait_for_service(timeout_sec=5.0):
             raise TimeoutError('grasp/open service not available')
         self.open_client.call_async(Trigger.Request())
         self.inside_since, self.band = None, OPEN_BAND
         self._wait(self._settled, PHASE_TIMEOUT, 'opening', alive,
-                   lambda: progress('opening', f'error {self.error * 1e3:+7.2f} mm'))
+                   lambda: progress('opening', f'error {self.error * 1e3:+7.2f} mm'),
+                   required=False)
         progress('open', '', True)
         phases['end'] = self.now()
         return phases
