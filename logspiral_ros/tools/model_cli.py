@@ -177,10 +177,12 @@ def _cmd_layer(args: argparse.Namespace) -> None:
 
 
 def _cmd_plot_bag(args: argparse.Namespace) -> None:
+    from rosbags.rosbag2.errors import ReaderError
+
     from logspiral_ros.tools.plots import plot_bag
     try:
         paths = plot_bag(load_design(args.params), args.bag, args.output)
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, ReaderError) as err:
         raise UsageError(f'plot-bag: {err}') from None
     for path in paths:
         print(f'wrote {path}')
