@@ -71,3 +71,34 @@ def test_no_colcon_outputs_in_repo():
     for name in ('build', 'install', 'log'):
         assert not (REPO / name).exists() or shutil.which('git') is None or \
             subprocess.run(['git', 'check-ignore', '-q', name], cwd=REPO).returncode == 0
+
+
+def test_installed_driver_runs_like_ros2_run(workspace, tmp_path):
+    """`ros2 run logspiral_ros driver --ros-args --params-file <share>/config/driver_sim.yaml`:
+    the installed node finds its package data and publishes across processes."""
+    import signal
+
+    from sensor_msgs.msg import JointState
+
+    from ros_helpers import Recorder
+    prefix = workspace / 'install/logspiral_ros'
+    env = {**os.environ, 'AMENT_PREFIX_PATH': str(prefix),
+           'PYTHONPATH': str(prefix / 'lib/python3.11/site-packages')}
+    exe = ros2_run_resolve('logspiral_ros', 'driver', env)
+    config = prefix / 'share/logspiral_ros/config/driver_sim.yaml'
+    proc = subprocess.Popen([str(exe), '--ros-args', '--params-file', str(config),
+                             '-r', '__ns:=/installed', '-p', 'sim.load:=gripper'],
+                            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    probe = Recorder('installed_probe')
+    try:
+        probe.record(JointState, '/installed/motor/joint_states', lambda m: m.name[0])
+        assert probe.wait(lambda: len(probe.rows['/installed/motor/joint_states']) > 50, 60), \
+            proc.stderr.read() if proc.poll() is not None else 'no joint states'
+        assert probe.rows['/installed/motor/joint_states'][-1][1] == 'gm6020'
+    finally:
+        probe.close()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert 'zero frames sent' in err

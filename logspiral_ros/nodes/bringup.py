@@ -23,7 +23,7 @@ from rclpy.parameter import Parameter
 from logspiral_ros.executables import BRINGUP
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.model.design import default_params_path
-from logspiral_ros.tools.ros_msgs import ParamError
+from logspiral_ros.tools.ros_msgs import ParamError, quiet_at_shutdown
 
 _NAMESPACE = re.compile(r'^(/?[A-Za-z][A-Za-z0-9_]*)*/?$')
 
@@ -110,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     for node in nodes:
         executor.add_node(node)
     try:
-        executor.spin()
+        with quiet_at_shutdown(nodes[0]):  # a timer publishing as a signal ends the context
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

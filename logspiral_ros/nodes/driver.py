@@ -35,6 +35,7 @@ from std_srvs.srv import SetBool
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.driver_core import (
     LEVEL_NAMES, ConfigError, Driver, DriverConfig, MotorConfig)
+from logspiral_ros.tools.ros_msgs import quiet_at_shutdown
 
 _STATE_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -425,7 +426,8 @@ def main(args: list[str] | None = None) -> int:
         return 1
     try:
         executor.add_node(node)
-        executor.spin()
+        with quiet_at_shutdown(node):     # a timer publishing as a signal ends the context
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
