@@ -70,3 +70,10 @@ def test_bad_parameter_file_exits_1_with_one_line(tmp_path):
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1
     assert 'effort_limit_nm' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+@pytest.mark.parametrize('exe', ['record', 'replay', 'demo', 'bringup', 'model'])
+def test_every_executable_bad_flag_is_one_line(exe):
+    proc = subprocess.run([sys.executable, '-m', 'logspiral_ros', exe, '--bogus'],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and proc.stderr.count('\n') == 1 and 'error:' in proc.stderr

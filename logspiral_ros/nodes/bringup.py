@@ -23,21 +23,16 @@ from rclpy.parameter import Parameter
 from logspiral_ros.executables import BRINGUP
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.model.design import default_params_path
+from logspiral_ros.tools.cli import OneLineParser
 from logspiral_ros.tools.ros_msgs import ParamError, quiet_at_shutdown
 
 _NAMESPACE = re.compile(r'^(/?[A-Za-z][A-Za-z0-9_]*)*/?$')
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        print(f'bringup: error: {message}', file=sys.stderr)
-        sys.exit(2)
-
-
 def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
     own = argv[:len(argv) - len(ros_args)]
-    parser = _Parser(prog='bringup', description=__doc__.split('\n\n')[0])
+    parser = OneLineParser(prog='bringup', description=__doc__.split('\n\n')[0])
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument('--sim', dest='sim', action='store_true', default=True,
                       help='emulated GM6020 + simulated gripper (default)')

@@ -20,7 +20,7 @@ _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETTLE_BAND = 1e-3       # m
 OPEN_BAND = 5e-3         # m: open, the drum rings on the nearly slack cable by ~3 mm
 SETTLE_TIME = 0.3        # s inside the band
-PHASE_TIMEOUT = 10.0     # s: longest close or open phase
+PHASE_TIMEOUT = 20.0     # s: longest close or open phase (a loaded machine restarts the loop)
 
 
 class DemoCommander:

@@ -24,6 +24,7 @@ from rclpy.node import Node
 from rosbags.rosbag2 import ReaderError
 
 from logspiral_ros.nodes.recorder import message_class, rclpy_qos
+from logspiral_ros.tools.cli import OneLineParser
 from logspiral_ros.tools.bag import (
     BagSummary, bag_summary, play_schedule, read_raw, reconcile_qos, select)
 
@@ -96,7 +97,7 @@ class BagPlayer(Node):
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog='replay', description=__doc__.split('\n')[0])
+    ap = OneLineParser(prog='replay', description=__doc__.split('\n')[0])
     ap.add_argument('bag')
     ap.add_argument('-r', '--rate', type=float, default=1.0, help='time factor, > 0')
     ap.add_argument('--topics', nargs='+', default=None, help='topic names or patterns')

@@ -28,6 +28,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from rosbags.rosbag2 import WriterError
 
+from logspiral_ros.tools.cli import OneLineParser
 from logspiral_ros.tools.bag import BagWriter, QosChoice, qos_from_values, reconcile_qos
 
 INFRASTRUCTURE = ('/rosout', '/parameter_events')
@@ -184,7 +185,7 @@ class BagRecorder(Node):
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog='record', description=__doc__.split('\n')[0])
+    ap = OneLineParser(prog='record', description=__doc__.split('\n')[0])
     ap.add_argument('-o', '--output', default=None, help='bag directory (must not exist)')
     ap.add_argument('-s', '--storage', choices=('mcap', 'sqlite3'), default='mcap')
     ap.add_argument('--topics', nargs='+', default=None, help='topic names or patterns')

@@ -23,20 +23,15 @@ import numpy as np
 
 from logspiral_ros.model.design import DesignError, load_design
 from logspiral_ros.sim.grasp import place_object
+from logspiral_ros.tools.cli import OneLineParser
 from logspiral_ros.tools.plots import plot_bag, series_from_bag
 
 NAMESPACE = 'demo'
 SETTLE_BAND = 1e-3        # m: |tip error| inside this band counts as settled
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        print(f'demo: error: {message}', file=sys.stderr)
-        sys.exit(2)
-
-
 def parse(argv: list[str]) -> argparse.Namespace:
-    parser = _Parser(prog='demo', description=__doc__.split('\n\n')[0])
+    parser = OneLineParser(prog='demo', description=__doc__.split('\n\n')[0])
     parser.add_argument('--diameter', type=float, default=0.04,
                         help='object diameter in m (0.02-0.06)')
     parser.add_argument('--out', default='out/demo', help='output folder (replaced)')
