@@ -15,5 +15,5 @@
     publish_rate_hz: 1000.0
     sim:
       start_enabled: true
-      load: inertia               # gripper (config/gripper.yaml via load_design) | inertia
+      load: gripper               # gripper (the plant of config/gripper.yaml) | inertia (bare rotor)
       joint_states_rate_hz: 100.0 # load gripper: sim/joint_states = the plant's true joints
