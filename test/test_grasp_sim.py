@@ -7,7 +7,7 @@ import pytest
 from logspiral_ros.control.contact import ContactDetector, ContactThresholds
 from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import wrap_configuration
-from logspiral_ros.sim.grasp import evaluate_grasp, largest_gap, place_object
+from logspiral_ros.sim.grasp import evaluate_grasp, largest_gap, place_object, place_on_top
 from logspiral_ros.sim.plant import GripperPlant, segment_contacts
 
 DIAMETERS = [0.02, 0.03, 0.04, 0.05, 0.06]
@@ -141,3 +141,44 @@ def test_no_false_contact_in_free_space(design, path):
     loop, state, contact_time = _closed_loop(design, path, GripperPlant(design), 1.0, 3.0)
     assert contact_time is None
     assert path.p_to_closure(path.p_of_x(loop.observer.x)) > 0.99
+
+
+def _close_on_movable(design, diameter, fraction=0.55, tension=10.0, h=1e-3):
+    """Lay the object (1 g per mm) on the straight gripper, let it settle 0.3 s, ramp the
+    tension 0 -> T in 1.5 s, hold 1 s."""
+    cylinder = place_on_top(design, diameter, fraction, mass=diameter * 1.0)
+    plant = GripperPlant(design, obstacle=cylinder)
+    state = plant.state
+    for k in range(2800):
+        ramp = min(max(((k + 1) * h - 0.3) / 1.5, 0.0), 1.0)
+        state = plant.step(h, design.params.pulley_radius * tension * ramp)
+    return cylinder, plant, state
+
+
+@pytest.mark.parametrize('diameter', [0.03, 0.04, 0.05, 0.06])
+def test_curling_scoops_and_holds_a_movable_object_lying_on_it(design, diameter):
+    cylinder, plant, state = _close_on_movable(design, diameter)
+    report = evaluate_grasp(design, cylinder, state)
+    assert report.held and report.contacts >= 4 and report.tension > 9.0
+    assert state.obstacle_center[0] < cylinder.center[0] - 0.05     # carried to the base
+    assert np.linalg.norm(state.obstacle_velocity[:2]) < 1e-2        # and at rest there
+    assert segment_contacts(design, plant.current_obstacle, state.q)[0].max() < 1e-3
+    # the same state judged at the object's initial place would be wrong
+    assert state.obstacle_center[1] > cylinder.center[1] + 0.01
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    '20 mm is smaller than the ~29 mm pocket of the tip curled onto its stops: the body '
+    'pins it at 2 points against the palm instead of enclosing it'))
+def test_curling_holds_a_20_mm_movable_object(design):
+    cylinder, _, state = _close_on_movable(design, 0.02)
+    assert evaluate_grasp(design, cylinder, state).held
+
+
+def test_place_on_top_touches_the_curl_side_face(design):
+    cylinder = place_on_top(design, 0.04, 0.5, 0.04)
+    depth = segment_contacts(design, cylinder, np.zeros(design.n))[0]
+    assert -0.5e-3 < depth.max() < 0.0           # just clear of the face
+    assert cylinder.center[1] > 0.02 and cylinder.movable
+    with pytest.raises(ValueError, match='fraction'):
+        place_on_top(design, 0.04, 1.5, 0.04)

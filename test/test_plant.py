@@ -178,3 +178,47 @@ def test_frictionless_obstacle_has_no_tangential_force():
     state, _ = _tip_pressed_on_cylinder(0.0)
     assert state.obstacle_forces.max() > 0.5
     assert np.all(state.obstacle_friction == 0.0)
+
+
+def test_movable_object_falls_freely_out_of_reach():
+    plant = GripperPlant(DESIGN, obstacle=Cylinder((0.1, 0.3), 0.04, mass=0.04))
+    state = _run(plant, 0.2, 0.0)
+    # implicit Euler on constant gravity: y drops g h^2 n (n + 1) / 2 after n steps
+    n = round(0.2 / DT)
+    assert state.obstacle_center[0] == pytest.approx(0.1)
+    assert state.obstacle_center[1] == pytest.approx(0.3 - 9.81 * DT ** 2 * n * (n + 1) / 2)
+    assert state.obstacle_velocity[1] == pytest.approx(-9.81 * 0.2)
+    assert np.all(state.obstacle_forces == 0.0)
+
+
+def test_movable_object_rests_on_the_straight_gripper_with_equal_and_opposite_forces():
+    from logspiral_ros.sim.grasp import place_on_top
+    mass = 0.05
+    cylinder = place_on_top(DESIGN, 0.05, 0.5, mass, rotates=False)
+    plant = GripperPlant(DESIGN, obstacle=cylinder)
+    state = _run(plant, 0.5, 0.0)
+    assert np.linalg.norm(state.obstacle_velocity) < 1e-3          # came to rest
+    assert np.all(state.q <= 1e-3)                                  # on the back stops
+    # the force the segments exert on the object balances its weight
+    _, normal, _ = segment_contacts(DESIGN, plant.current_obstacle, state.q)
+    tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=-1)
+    push = state.obstacle_forces @ normal + state.obstacle_friction @ tangent
+    assert push == pytest.approx([0.0, mass * 9.81], abs=2e-3)
+    assert segment_contacts(DESIGN, plant.current_obstacle, state.q)[0].max() < 1e-3
+
+
+def test_movable_object_mass_validated():
+    with pytest.raises(ValueError, match='mass'):
+        Cylinder((0.1, 0.05), 0.04, mass=0.0)
+
+
+@pytest.mark.parametrize('palm', [True, False])
+def test_palm_wall_stops_a_movable_object_behind_the_base(palm):
+    plant = GripperPlant(DESIGN, obstacle=Cylinder((0.03, 0.3), 0.04, mass=0.04), palm=palm)
+    plant.object_velocity = np.array([-1.0, 0.0, 0.0])      # thrown towards the mount
+    state = _run(plant, 0.1, 0.0)
+    if palm:
+        assert state.obstacle_center[0] > 0.02 - 2e-3       # at most 2 mm into the wall
+        assert state.obstacle_velocity[0] > -0.1            # and bounced off / stopped
+    else:
+        assert state.obstacle_center[0] == pytest.approx(0.03 - 0.1)

@@ -25,6 +25,11 @@ k_t s + c_t ds/dt (the normal stiffness and damping, so it goes into the implici
 like the normal row); when that exceeds mu N the contact slips with mu N (N implicit in the
 step too) and the anchor follows. Stick/slip is part of the end-of-step active set. The drum
 has no friction unless motor_viscous is set.
+
+A Cylinder with a mass is a free body: z grows by its (x, y[, phi]), its mass block joins M,
+gravity -y joins f, and the same contact rows (normal and bristle) get its columns, so the
+contact pushes it equally and oppositely in the same implicit solve. A frictionless palm wall
+at x = 0 (the mount face) keeps it from leaving behind the base joint.
 """
 from __future__ import annotations
 
@@ -48,16 +53,30 @@ from logspiral_ros.model.segment import outline
 
 @dataclasses.dataclass(frozen=True)
 class Cylinder:
-    """A fixed cylindrical object, axis along z: center (x, y) in the base frame (m)."""
+    """A cylindrical object, axis along z: center (x, y) in the base frame (m).
+
+    mass None: fixed in place. A mass (kg) makes it a free body in the plane (x, y and,
+    if rotates, the rotation about its axis with a solid disc's inertia m D^2 / 8) under
+    gravity -y, pushed by the same contact forces that push the segments. rotates False:
+    the friction acts on the translation only (a block that slides, never rolls).
+    """
 
     center: tuple[float, float]
     diameter: float
+    mass: float | None = None
+    rotates: bool = True
 
     def __post_init__(self) -> None:
         if not (len(self.center) == 2 and all(math.isfinite(c) for c in self.center)):
             raise ValueError(f'center: must be two finite numbers (m), got {self.center!r}')
         if not (math.isfinite(self.diameter) and 0.0 < self.diameter <= 1.0):
             raise ValueError(f'diameter: must be in (0, 1] m, got {self.diameter!r}')
+        if self.mass is not None and not (math.isfinite(self.mass) and 0.0 < self.mass <= 100.0):
+            raise ValueError(f'mass: must be in (0, 100] kg or None (fixed), got {self.mass!r}')
+
+    @property
+    def movable(self) -> bool:
+        return self.mass is not None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +92,9 @@ class PlantState:
     contact_forces: np.ndarray   # joint-limit contact torque per joint (N m; + back, - curl)
     obstacle_forces: np.ndarray  # normal force of the obstacle on each segment (N)
     obstacle_friction: np.ndarray | None = None   # tangential force on each segment (N)
+    obstacle_center: np.ndarray | None = None     # current object center (m), None: no object
+    obstacle_velocity: np.ndarray | None = None   # (vx, vy[, omega]) of a movable object
+    palm_force: float = 0.0                       # N, +x push of the palm on the object
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,6 +162,7 @@ class _Elements:
     cable_p0: float
     cable_jac: np.ndarray
     obstacle: '_Rows | None'
+    palm_p0: float | None = None    # movable object against the palm wall x = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,10 +184,13 @@ class GripperPlant:
     max_active_set_iterations = 60   # contacts can propagate one joint per pass
 
     def __init__(self, design: Design, motor: MotorSpec = GM6020,
-                 obstacle: Cylinder | None = None, **opts: float) -> None:
+                 obstacle: Cylinder | None = None, palm: bool = True, **opts: float) -> None:
+        """palm: a movable object cannot pass the mount face x = 0 behind the base joint
+        (a frictionless wall, the obstacle's stiffness and damping); the chain ignores it."""
         self.design = design
         self.motor = motor
         self.obstacle = obstacle
+        self.palm = palm
         self.options = PlantOptions(**opts)
         if not self.options.max_substep > 0.0:
             raise ValueError(f'max_substep: must be > 0 s, got {self.options.max_substep!r}')
@@ -189,13 +215,22 @@ class GripperPlant:
         self.emf_gain = self.motor.torque_constant / self.motor.winding_resistance
         self.emf_torque = self.emf_gain * voltage                       # N m at w = 0
         self.emf_slope = self.emf_gain * self.motor.back_emf_constant   # N m s/rad
-        self._mass = np.zeros((n + 1, n + 1))
+        # z = (q, theta[, object x, y, phi]): the object's DOF extend the implicit system
+        self._object_dof = 0 if self.obstacle is None or not self.obstacle.movable \
+            else 3 if self.obstacle.rotates else 2
+        size = n + 1 + self._object_dof
+        self._mass = np.zeros((size, size))
         self._mass[n, n] = self.motor.rotor_inertia
-        self._base_damping = np.zeros((n + 1, n + 1))
+        self._object_force = np.zeros(self._object_dof)
+        if self._object_dof:
+            m, radius = self.obstacle.mass, 0.5 * self.obstacle.diameter
+            self._mass[n + 1:, n + 1:] = np.diag([m, m, 0.5 * m * radius ** 2][:self._object_dof])
+            self._object_force[:2] = m * self.model.gravity.linear[:2]
+        self._base_damping = np.zeros((size, size))
         self._base_damping[:n, :n] = self.dynamics.damping_matrix
         self._base_damping[n, n] = o.motor_viscous
         self._diag = np.diag_indices(n)
-        self._base_stiffness = np.zeros((n + 1, n + 1))
+        self._base_stiffness = np.zeros((size, size))
         self._base_stiffness[:n, :n] = np.diag(self.dynamics.stiffness)
 
     # --- state -------------------------------------------------------------------------------
@@ -211,8 +246,12 @@ class GripperPlant:
             else float(motor_angle)
         self.omega = float(motor_velocity)
         self.time = float(time)
+        if self.obstacle is not None:
+            self.obstacle_center = np.array(self.obstacle.center, dtype=float)
+        self.object_velocity = np.zeros(self._object_dof)
         self._applied = 0.0
         self._limit_forces = np.zeros(self.n)
+        self._palm_force = 0.0
         self._obstacle_forces = np.zeros(self.n)
         self._friction_forces = np.zeros(self.n)
         self._bristle = np.zeros(self.n)       # tangential stick-spring displacement (m)
@@ -231,7 +270,18 @@ class GripperPlant:
                           tension=tension, cable_stretch=stretch,
                           contact_forces=self._limit_forces.copy(),
                           obstacle_forces=self._obstacle_forces.copy(),
-                          obstacle_friction=self._friction_forces.copy())
+                          obstacle_friction=self._friction_forces.copy(),
+                          obstacle_center=None if self.obstacle is None
+                          else self.obstacle_center.copy(),
+                          obstacle_velocity=self.object_velocity.copy()
+                          if self._object_dof else None, palm_force=self._palm_force)
+
+    @property
+    def current_obstacle(self) -> Cylinder | None:
+        """The object where it is now (a movable one moves)."""
+        if self.obstacle is None:
+            return None
+        return dataclasses.replace(self.obstacle, center=tuple(map(float, self.obstacle_center)))
 
     # --- forces ------------------------------------------------------------------------------
     def _cable_tension(self, q, qd, theta, omega) -> tuple[float, float, bool]:
@@ -282,8 +332,9 @@ class GripperPlant:
         n, q, qd = self.n, self.q, self.qd
         mass = self._mass
         mass[:n, :n] = self.dynamics.mass_matrix(q)
-        velocity = np.append(qd, self.omega)
-        force = np.empty(n + 1)
+        velocity = np.concatenate([qd, [self.omega], self.object_velocity])
+        force = np.empty(velocity.size)
+        force[n + 1:] = self._object_force
         force[:n] = -pin.nonLinearEffects(self.model, self.data, q, qd) \
             - self.dynamics.stiffness * q - self.dynamics.damping_matrix @ qd
         stiffness = self._base_stiffness.copy()
@@ -304,6 +355,9 @@ class GripperPlant:
         self._applied = torque + slope * (omega - self.omega)   # torque at the new speed
         self.qd = new_velocity[:n]
         self.omega = omega
+        if self._object_dof:
+            self.object_velocity = new_velocity[n + 1:]
+            self.obstacle_center = self.obstacle_center + h * self.object_velocity[:2]
         self.q = q + h * self.qd
         self.theta += h * self.omega
 
@@ -321,10 +375,14 @@ class GripperPlant:
             stiffness[self._diag] -= tension * slopes
         obstacle = None
         if self.obstacle is not None:
-            obstacle = _obstacle_rows(self.design, self.obstacle, q, self.options)
+            obstacle = _obstacle_rows(self.design, self.current_obstacle, q, self.options,
+                                      self._object_dof)
+        palm = 0.5 * self.obstacle.diameter - self.obstacle_center[0] \
+            if self._object_dof and self.palm else None
         return _Elements(limit_p0=np.maximum(over, under), limit_side=side,
-                         cable_p0=stretch, cable_jac=np.append(-arms, self.r),
-                         obstacle=obstacle)
+                         cable_p0=stretch, cable_jac=np.concatenate(
+                             [-arms, [self.r], np.zeros(self._object_dof)]),
+                         obstacle=obstacle, palm_p0=palm)
 
     def _solve_unilateral(self, system, rhs, el: _Elements, h: float) -> np.ndarray:
         """Implicit Euler with the active set decided at the end of the step.
@@ -341,6 +399,8 @@ class GripperPlant:
         on_l = (el.limit_p0 > 0.0) | (self._active_limits & (el.limit_side == self._active_side))
         on_c = el.cable_p0 > 0.0 or self._active_cable
         on_o = el.obstacle.p0 > 0.0 if el.obstacle is not None else None
+        k_p, c_p, ix = o.obstacle_stiffness, o.obstacle_damping, n + 1   # palm: p = r - x
+        on_p = el.palm_p0 is not None and el.palm_p0 > 0.0
         slip = self._slip.copy()
         for _ in range(self.max_active_set_iterations):
             self.solves += 1
@@ -351,6 +411,9 @@ class GripperPlant:
             if on_c:
                 lhs += (h * (h * k_c + c_c)) * np.outer(el.cable_jac, el.cable_jac)
                 right -= (h * k_c * el.cable_p0) * el.cable_jac
+            if on_p:
+                lhs[ix, ix] += h * (h * k_p + c_p)
+                right[ix] += h * k_p * el.palm_p0
             if on_o is not None and on_o.any():
                 _add_rows(lhs, right, el.obstacle, on_o, h)
                 _add_friction(lhs, right, el.obstacle, on_o, slip, self._bristle,
@@ -361,6 +424,8 @@ class GripperPlant:
             rate_c = el.cable_jac @ velocity
             force_c = k_c * (el.cable_p0 + h * rate_c) + c_c * rate_c
             new_l, new_c = force_l > 0.0, bool(force_c > 0.0)
+            new_p = el.palm_p0 is not None and bool(
+                k_p * (el.palm_p0 - h * velocity[ix]) - c_p * velocity[ix] > 0.0)
             new_o, force_o, new_slip = on_o, None, slip
             if on_o is not None:
                 rate_o = el.obstacle.jac @ velocity
@@ -370,13 +435,15 @@ class GripperPlant:
                     el.obstacle, velocity, self._bristle, slip, force_o,
                     o.obstacle_friction, h)
                 new_slip = np.where(new_o, new_slip, 0.0)
-            same = new_c == on_c and np.array_equal(new_l, on_l) \
+            same = new_c == on_c and new_p == on_p and np.array_equal(new_l, on_l) \
                 and (on_o is None or (np.array_equal(new_o, on_o)
                                       and np.array_equal(new_slip, slip)))
-            on_l, on_c, on_o, slip = new_l, new_c, new_o, new_slip
+            on_l, on_c, on_o, slip, on_p = new_l, new_c, new_o, new_slip, new_p
             if same:
                 break
         self._limit_forces = -el.limit_side * np.where(on_l, force_l, 0.0)
+        self._palm_force = float(k_p * (el.palm_p0 - h * velocity[ix]) - c_p * velocity[ix]) \
+            if on_p else 0.0
         self._active_limits, self._active_side, self._active_cable = on_l, el.limit_side, on_c
         if force_o is not None:
             self._obstacle_forces = np.where(on_o, force_o, 0.0)
@@ -393,6 +460,10 @@ class GripperPlant:
         stretch = self.r * self.theta - self.cable.displacement(q)
         total += 0.5 * self.options.cable_stiffness * max(stretch, 0.0) ** 2
         over = np.maximum(q - self.upper, 0.0) + np.maximum(self.lower - q, 0.0)
+        if self._object_dof:
+            v = self.object_velocity
+            total += 0.5 * v @ self._mass[self.n + 1:, self.n + 1:] @ v \
+                - self._object_force[:2] @ self.obstacle_center
         return float(total + 0.5 * np.dot(self.limit_stiffness * over, over))
 
 
@@ -460,11 +531,18 @@ def segment_contacts(design: Design, obstacle: Cylinder, q: np.ndarray
 
 
 def _obstacle_rows(design: Design, obstacle: Cylinder, q: np.ndarray,
-                   options: PlantOptions, margin: float = 5e-3) -> _Rows:
-    """Penalty rows of the obstacle; the narrow phase only for segments within reach."""
+                   options: PlantOptions, object_dof: int = 0, margin: float = 5e-3) -> _Rows:
+    """Penalty rows of the obstacle; the narrow phase only for segments within reach.
+
+    With object_dof = 2 or 3 the rows also get the object's columns (x, y[, phi]): moving the
+    center along n opens the contact (-n); the object's surface point c - r n moves
+    tangentially with t.v_c - r omega (t = n turned +90 deg), so the relative slip rate
+    gets -t and +r. The same rows transposed push the object equally and oppositely.
+    """
     ones = np.ones(design.n)
-    jac = np.zeros((design.n, design.n + 1))
-    tjac = np.zeros((design.n, design.n + 1))
+    cols = design.n + 1 + object_dof
+    jac = np.zeros((design.n, cols))
+    tjac = np.zeros((design.n, cols))
     origins = geometric_fk(design, q)
     center = np.asarray(obstacle.center, dtype=float)
     depth = -(np.linalg.norm(origins[:-1] - center, axis=1)
@@ -478,6 +556,11 @@ def _obstacle_rows(design: Design, obstacle: Cylinder, q: np.ndarray,
         # tangent = normal turned +90 deg: one sign convention for the bristle scalar
         tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=-1)
         tjac[near, :design.n] = np.einsum('ji,jik->jk', tangent, points)
+        if object_dof:
+            jac[near, design.n + 1:design.n + 3] = -normal
+            tjac[near, design.n + 1:design.n + 3] = -tangent
+            if object_dof == 3:
+                tjac[near, design.n + 3] = 0.5 * obstacle.diameter
     return _Rows('obstacle', depth, jac, options.obstacle_stiffness * ones,
                  options.obstacle_damping * ones, tjac)
 
