@@ -45,7 +45,7 @@ def _run(plant, torque, seconds, dt=1e-3):
 @pytest.mark.xfail(strict=True, reason=(
     'known limitation (issue 6 left open): the tip joints reach their stops below 0.5 N, '
     'so the distal body rolls into a rigid ~29 mm ball that jams against a fixed '
-    'cylinder instead of enclosing it; needs a movable object or an approach motion'))
+    'cylinder instead of enclosing it; a movable object is scooped (tests below)'))
 @pytest.mark.parametrize('diameter', DIAMETERS)
 def test_closing_from_straight_holds_the_object(design, diameter):
     cylinder = place_object(design, diameter)
