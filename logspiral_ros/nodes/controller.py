@@ -28,10 +28,8 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
@@ -45,7 +43,7 @@ from logspiral_ros.control.smc import Gains, TensionLimits
 from logspiral_ros.control.trajectory import Limits
 from logspiral_ros.model.design import DesignError, load_design
 from logspiral_ros.tools.ros_msgs import (
-    ParamError, declare_float, declare_value, point, quiet_at_shutdown)
+    ParamError, declare_float, declare_value, point, quiet_at_shutdown, run_node)
 
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Only the newest motor sample matters: a controller that fell behind skips the backlog.
@@ -409,27 +407,7 @@ class SmcController(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
-    # callbacks only, no threads (no GIL contention); before the node: a signal may end
-    # the context while the node builds its tables
-    executor = SingleThreadedExecutor()
-    try:
-        node = SmcController()
-    except ParamError as err:
-        print(f'smc_controller: {err}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 1
-    try:
-        executor.add_node(node)
-        with quiet_at_shutdown(node):     # a signal between the loop's check and its wait
-            executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
+    return run_node(SmcController, 'smc_controller', (ParamError,), args)
 
 if __name__ == '__main__':
     sys.exit(main())

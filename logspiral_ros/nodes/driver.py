@@ -17,7 +17,6 @@ import sys
 import threading
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult)
@@ -25,7 +24,6 @@ from rclpy.exceptions import (
     InvalidParameterTypeException, InvalidParameterValueException,
     ParameterUninitializedException)
 from rclpy.parameter import Parameter
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
@@ -35,7 +33,7 @@ from std_srvs.srv import SetBool
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.driver_core import (
     LEVEL_NAMES, ConfigError, Driver, DriverConfig, MotorConfig)
-from logspiral_ros.tools.ros_msgs import quiet_at_shutdown
+from logspiral_ros.tools.ros_msgs import run_node
 
 _STATE_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -416,26 +414,8 @@ def _driver_config(p: dict) -> DriverConfig:
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
-    executor = SingleThreadedExecutor()   # before the node: a signal may end the context
-    try:
-        node = DriverNode()
-    except ConfigError as err:
-        print(f'gm6020_driver: {err}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 1
-    try:
-        executor.add_node(node)
-        with quiet_at_shutdown(node):     # a timer publishing as a signal ends the context
-            executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.stop_output()
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(DriverNode, 'gm6020_driver', (ConfigError,), args,
+                    on_exit=DriverNode.stop_output)
 
 
 if __name__ == '__main__':

@@ -16,10 +16,8 @@ import sys
 import threading
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseArray, PoseStamped
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.serialization import deserialize_message
@@ -33,7 +31,8 @@ from logspiral_ros.model.kinematics import geometric_fk, segment_frames, segment
 from logspiral_ros.model.statics import StaticsError
 from logspiral_ros.model.urdf import generate_urdf
 from logspiral_ros.tools.ros_msgs import (
-    ParamError, declare_float, declare_value, planar_pose, point, quiet_at_shutdown)
+    ParamError, declare_float, declare_value, planar_pose, point, quiet_at_shutdown,
+    run_node)
 
 SOURCES = ('motor', 'joint_states')
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -187,25 +186,7 @@ class KinematicsNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
-    executor = SingleThreadedExecutor()   # before the node: a signal may end the context
-    try:
-        node = KinematicsNode()
-    except ParamError as err:
-        print(f'kinematics: {err}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 1
-    try:
-        executor.add_node(node)
-        with quiet_at_shutdown(node):     # a signal between the loop's check and its wait
-            executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
+    return run_node(KinematicsNode, 'kinematics', (ParamError,), args)
 
 if __name__ == '__main__':
     sys.exit(main())

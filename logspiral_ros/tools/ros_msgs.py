@@ -1,14 +1,17 @@
-"""Small helpers shared by the kinematics and controller nodes: ranged parameters, messages."""
+"""Small helpers shared by the nodes: ranged parameters, messages, the executables' main()."""
 from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Iterator
+import sys
+from collections.abc import Callable, Iterator
 
 import numpy as np
 from geometry_msgs.msg import Point, Pose, Quaternion
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
 from rclpy.exceptions import InvalidParameterValueException, ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
@@ -67,3 +70,31 @@ def quiet_at_shutdown(node: Node) -> Iterator[None]:
     except _rclpy.RCLError:
         if node.context.ok():
             raise
+
+
+def run_node(factory: Callable[[], Node], name: str,
+             config_errors: tuple[type[Exception], ...], args: list[str] | None = None,
+             on_exit: Callable[[Node], object] = lambda node: None) -> int:
+    """An executable's main(): one node on a single-threaded executor (no threads, no GIL
+    contention with the node's own loops). A bad parameter (``config_errors``) is one line
+    on stderr and exit code 1; SIGINT/SIGTERM end it with 0 after ``on_exit(node)``."""
+    rclpy.init(args=args)
+    executor = SingleThreadedExecutor()   # before the node: a signal may end the context
+    try:
+        node = factory()
+    except config_errors as err:
+        print(f'{name}: {err}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    try:
+        executor.add_node(node)
+        with quiet_at_shutdown(node):     # a callback publishing as a signal ends the context
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        on_exit(node)
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
