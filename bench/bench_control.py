@@ -18,7 +18,6 @@ controller's own /diagnostics (feedback age at the callback, compute time).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import subprocess
 import sys
@@ -33,35 +32,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from logspiral_ros.control.curl_path import CurlPath  # noqa: E402
-from logspiral_ros.control.grasp_loop import GraspLoop  # noqa: E402
 from logspiral_ros.model.design import load_design  # noqa: E402
 from logspiral_ros.model.kinematics import batch_tip  # noqa: E402
-from logspiral_ros.sim.plant import GripperPlant  # noqa: E402
+from logspiral_ros.sim import closed_loop  # noqa: E402
 
-COUNTS, RPM = 8192 / (2 * math.pi), 60 / (2 * math.pi)
 H = 1e-3
 
 
 def step_response(path: CurlPath, closure: float) -> dict[str, float]:
     design = path.design
-    plant = GripperPlant(design)
-    state = plant.state
-    loop = GraspLoop(path)                       # the paper's gains (defaults)
-    loop.feedback(state.motor_angle, state.motor_velocity)
-    loop.start(0.0)
-    loop.command_closure(0.0, closure)
-    end = loop.reference.segment.end_time
+    end, run = closed_loop.step_response(path, closure, h=H)   # paper gains (defaults)
     goal_p = closure * path.p_max
     goal = path.tip_of_p(goal_p)
-    rows, torque = [], 0.0
-    for k in range(int((end + 1.5) / H)):
-        loop.feedback(round(state.motor_angle * COUNTS) / COUNTS,
-                      round(state.motor_velocity * RPM) / RPM)
-        sample = loop.step(k * H, H)
-        state = plant.step(H, torque)
-        torque = sample.torque
-        tip = batch_tip(design, state.q[None])[0]
-        rows.append((k * H, *tip, *sample.tip_ref))
+    rows = [(t, *batch_tip(design, state.q[None])[0], *sample.tip_ref)
+            for t, sample, state in run]
     r = np.array(rows)
     t, tips, refs = r[:, 0], r[:, 1:3], r[:, 3:5]
     to_goal = np.linalg.norm(tips - goal, axis=1)

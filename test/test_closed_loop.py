@@ -1,6 +1,5 @@
 """Closed loop on the simulated gripper: in-process (plant ground truth) and as 3 processes."""
 import json
-import math
 
 import numpy as np
 import pytest
@@ -9,14 +8,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
 from logspiral_ros.control.curl_path import CurlPath
-from logspiral_ros.control.grasp_loop import GraspLoop
 from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import batch_tip
-from logspiral_ros.sim.plant import GripperPlant
+from logspiral_ros.sim.closed_loop import step_response
 
 from ros_helpers import LATCHED, ROOT, Recorder, sim_driver_file, start_node, stop_nodes
 
-COUNTS, RPM = 8192 / (2 * math.pi), 60 / (2 * math.pi)
 
 
 @pytest.fixture(scope='module')
@@ -34,23 +31,9 @@ def chatter(tension: np.ndarray, window: int) -> float:
 def run_in_process(path, closure, h=1e-3, seconds=None):
     """GripperPlant stepped directly; GM6020 quantisation of the feedback; 1-period delay."""
     design = path.design
-    plant = GripperPlant(design)
-    state = plant.state
-    loop = GraspLoop(path)
-    loop.feedback(state.motor_angle, state.motor_velocity)
-    loop.start(0.0)
-    loop.command_closure(0.0, closure)
-    end = loop.reference.segment.end_time
-    rows, torque = [], 0.0
-    for k in range(int(((seconds or end + 1.5)) / h)):
-        loop.feedback(round(state.motor_angle * COUNTS) / COUNTS,
-                      round(state.motor_velocity * RPM) / RPM)
-        sample = loop.step(k * h, h)
-        state = plant.step(h, torque)
-        torque = sample.torque
-        true_tip = batch_tip(design, state.q[None])[0]
-        rows.append((k * h, float(np.linalg.norm(true_tip - sample.tip_ref)), sample.p,
-                     sample.smc.tension))
+    end, run = step_response(path, closure, seconds, h)
+    rows = [(t, float(np.linalg.norm(batch_tip(design, state.q[None])[0] - sample.tip_ref)),
+             sample.p, sample.smc.tension) for t, sample, state in run]
     return np.array(rows), end
 
 
