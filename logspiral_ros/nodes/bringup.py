@@ -14,9 +14,6 @@ import re
 import sys
 from collections.abc import Iterator
 
-import rclpy
-from rclpy._rclpy_pybind11 import RCLError
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -24,7 +21,7 @@ from logspiral_ros.executables import BRINGUP
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.model.design import default_params_path
 from logspiral_ros.tools.cli import OneLineParser
-from logspiral_ros.tools.ros_msgs import ParamError, quiet_at_shutdown
+from logspiral_ros.tools.ros_msgs import ParamError, run_nodes
 
 _NAMESPACE = re.compile(r'^(/?[A-Za-z][A-Za-z0-9_]*)*/?$')
 
@@ -74,46 +71,16 @@ def create_nodes(args: argparse.Namespace) -> Iterator[Node]:
         yield cls(parameter_overrides=overrides)
 
 
-def shutdown_nodes(nodes: list[Node]) -> None:
-    """Controller first (stop commanding), driver last (zero frames on the bus)."""
-    for node in reversed(nodes):
-        for method in ('shutdown', 'stop_output'):
-            if hasattr(node, method):
-                getattr(node, method)()
-        node.destroy_node()
+def stop_output(node: Node) -> None:
+    """The driver zeroes the motor on the way out (it is built first, so stopped last)."""
+    if hasattr(node, 'stop_output'):
+        node.stop_output()
 
 
 def main(argv: list[str] | None = None) -> int:
     args, ros_args = parse(sys.argv[1:] if argv is None else argv)
-    rclpy.init(args=rclpy_args(args, ros_args))
-    nodes: list[Node] = []
-    try:
-        for node in create_nodes(args):
-            nodes.append(node)
-    except (ConfigError, ParamError) as err:
-        print(f'bringup: {err}', file=sys.stderr)
-        shutdown_nodes(nodes)
-        rclpy.try_shutdown()
-        return 1
-    except (RCLError, ExternalShutdownException):
-        if rclpy.ok():
-            raise
-        shutdown_nodes(nodes)          # SIGINT/SIGTERM while the nodes were being built
-        return 0
-    # One thread: a multi-threaded executor starves the 1 kHz loops of this process (GIL).
-    executor = SingleThreadedExecutor()
-    for node in nodes:
-        executor.add_node(node)
-    try:
-        with quiet_at_shutdown(nodes[0]):  # a timer publishing as a signal ends the context
-            executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        shutdown_nodes(nodes)
-        executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown()
-    return 0
+    return run_nodes(lambda: create_nodes(args), 'bringup', (ConfigError, ParamError),
+                     rclpy_args(args, ros_args), on_exit=stop_output)
 
 
 if __name__ == '__main__':

@@ -43,7 +43,7 @@ from logspiral_ros.control.smc import Gains, TensionLimits
 from logspiral_ros.control.trajectory import Limits
 from logspiral_ros.model.design import DesignError, load_design
 from logspiral_ros.tools.ros_msgs import (
-    ParamError, declare_float, declare_value, point, quiet_at_shutdown, run_node)
+    ParamError, declare_float, declare_value, point, run_nodes)
 
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Only the newest motor sample matters: a controller that fell behind skips the backlog.
@@ -291,8 +291,7 @@ class SmcController(Node):
                     for k, v in values.items()])
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
-        with quiet_at_shutdown(self):
-            self.diag_pub.publish(array)
+        self.diag_pub.publish(array)
 
     # --- commands -------------------------------------------------------------------------
     def _set_goal(self, closure: float, source: str) -> None:
@@ -355,8 +354,7 @@ class SmcController(Node):
             self._hold(f'motor feedback gap {gap:.3f} s')   # restart on the measured state
         # A loaded machine delays samples by tens of ms now and then: the step uses the
         # true gap (the observer predicts over it), bounded against a wild stamp.
-        with quiet_at_shutdown(self):
-            self._step(stamp, min(max(gap, 0.25 * self.period), 0.05))
+        self._step(stamp, min(max(gap, 0.25 * self.period), 0.05))
         self.stats.add(stamp, gap, received - stamp, time.time() - received)
 
     def _step(self, stamp: float, h: float) -> None:
@@ -402,12 +400,12 @@ class SmcController(Node):
             return
         age = time.monotonic() - self._last_rx
         if age > self.p['feedback_timeout_s'] and self.loop.running:
-            with quiet_at_shutdown(self):
-                self._hold(f'motor feedback stopped ({age:.3f} s old)')
+            self._hold(f'motor feedback stopped ({age:.3f} s old)')
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(SmcController, 'smc_controller', (ParamError,), args)
+    return run_nodes(lambda: [SmcController()], 'smc_controller', (ParamError,), args)
+
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -33,7 +33,7 @@ from std_srvs.srv import SetBool
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.driver_core import (
     LEVEL_NAMES, ConfigError, Driver, DriverConfig, MotorConfig)
-from logspiral_ros.tools.ros_msgs import run_node
+from logspiral_ros.tools.ros_msgs import run_nodes
 
 _STATE_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -414,8 +414,8 @@ def _driver_config(p: dict) -> DriverConfig:
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(DriverNode, 'gm6020_driver', (ConfigError,), args,
-                    on_exit=DriverNode.stop_output)
+    return run_nodes(lambda: [DriverNode()], 'gm6020_driver', (ConfigError,), args,
+                     on_exit=DriverNode.stop_output)
 
 
 if __name__ == '__main__':

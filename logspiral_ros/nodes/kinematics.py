@@ -31,8 +31,7 @@ from logspiral_ros.model.kinematics import geometric_fk, segment_frames, segment
 from logspiral_ros.model.statics import StaticsError
 from logspiral_ros.model.urdf import generate_urdf
 from logspiral_ros.tools.ros_msgs import (
-    ParamError, declare_float, declare_value, planar_pose, point, quiet_at_shutdown,
-    run_node)
+    ParamError, declare_float, declare_value, planar_pose, point, run_nodes)
 
 SOURCES = ('motor', 'joint_states')
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -167,10 +166,6 @@ class KinematicsNode(Node):
         return q
 
     def _publish(self) -> None:
-        with quiet_at_shutdown(self):
-            self._publish_q()
-
-    def _publish_q(self) -> None:
         q = self._current_q()
         if q is None:
             return
@@ -186,7 +181,8 @@ class KinematicsNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(KinematicsNode, 'kinematics', (ParamError,), args)
+    return run_nodes(lambda: [KinematicsNode()], 'kinematics', (ParamError,), args)
+
 
 if __name__ == '__main__':
     sys.exit(main())

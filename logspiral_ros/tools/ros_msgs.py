@@ -1,10 +1,9 @@
 """Small helpers shared by the nodes: ranged parameters, messages, the executables' main()."""
 from __future__ import annotations
 
-import contextlib
 import math
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable
 
 import numpy as np
 from geometry_msgs.msg import Point, Pose, Quaternion
@@ -61,40 +60,35 @@ def planar_pose(xy: np.ndarray, angle: float) -> Pose:
                 orientation=Quaternion(z=math.sin(0.5 * angle), w=math.cos(0.5 * angle)))
 
 
-@contextlib.contextmanager
-def quiet_at_shutdown(node: Node) -> Iterator[None]:
-    """A callback that publishes races a signal's shutdown of the context: an RCLError
-    once the context is gone is that shutdown (the process exits 0), not a fault."""
-    try:
-        yield
-    except _rclpy.RCLError:
-        if node.context.ok():
-            raise
-
-
-def run_node(factory: Callable[[], Node], name: str,
-             config_errors: tuple[type[Exception], ...], args: list[str] | None = None,
-             on_exit: Callable[[Node], object] = lambda node: None) -> int:
-    """An executable's main(): one node on a single-threaded executor (no threads, no GIL
-    contention with the node's own loops). A bad parameter (``config_errors``) is one line
-    on stderr and exit code 1; SIGINT/SIGTERM end it with 0 after ``on_exit(node)``."""
+def run_nodes(create: Callable[[], Iterable[Node]], name: str,
+              config_errors: tuple[type[Exception], ...], args: list[str] | None = None,
+              on_exit: Callable[[Node], object] = lambda node: None) -> int:
+    """An executable's main(): the nodes ``create`` yields, on one single-threaded executor
+    (a multi-threaded one starves the 1 kHz loops: GIL). A bad parameter (``config_errors``)
+    is one line on stderr and exit code 1. SIGINT/SIGTERM end it with 0, also while the
+    nodes are being built or a callback publishes; ``on_exit`` runs for every node built,
+    last first."""
     rclpy.init(args=args)
-    executor = SingleThreadedExecutor()   # before the node: a signal may end the context
+    executor = SingleThreadedExecutor()   # before the nodes: a signal may end the context
+    nodes: list[Node] = []
+    code = 0
     try:
-        node = factory()
+        for node in create():
+            nodes.append(node)
+            executor.add_node(node)
+        executor.spin()
     except config_errors as err:
         print(f'{name}: {err}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 1
-    try:
-        executor.add_node(node)
-        with quiet_at_shutdown(node):     # a callback publishing as a signal ends the context
-            executor.spin()
+        code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        if rclpy.ok():                    # not the context a signal ended: a real fault
+            raise
     finally:
-        on_exit(node)
+        for node in reversed(nodes):
+            on_exit(node)
+            node.destroy_node()
         executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code
