@@ -1,56 +1,88 @@
-"""Grasp benchmark: a slow cable-tension ramp (0 -> T over 1.5 s, then hold) against a
-fixed cylinder placed by sim.grasp.place_object, for the paper's 20-60 mm range.
+"""Grasp benchmark: the controller closes on a movable cylinder, 20-60 mm (the paper's range).
 
-Prints one Markdown table: final tension, contact count, enclosed, held, time to grasp
-(first time held), largest penetration, and the plant's real-time factor.
-Run: .venv/bin/python bench/bench_grasp.py [final tension N, default 6]
+The mount is pitched so the curl-side face is level (sim.grasp.level_pitch); each object
+(1 g per mm of diameter) lies on that face at sim.grasp.scoop_fraction of the length, the
+gripper holds straight for 0.5 s, then one closure 1.0 command; contact is felt from the
+motor and the controller holds a tension (sim.closed_loop.grasp: GraspLoop with the paper's
+gains + GripperPlant, GM6020 quantisation, 1 kHz). Prints two Markdown tables:
+
+1. per diameter: held, segment contacts, final tension, contact detected at, held since
+   (first time the grasp held for good, 10 ms resolution), largest penetration, wall time;
+2. robustness: grasps held out of the placements scoop_fraction + (-0.05 .. +0.05) and the
+   masses 0.5 / 1 / 2 g per mm, with 25 mm (about the curled tip's pocket) added.
+
+Run: PYTHONPATH=. .venv/bin/python bench/bench_grasp.py [--no-map]
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
-import numpy as np
-
+from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.model.design import load_design
-from logspiral_ros.sim.grasp import evaluate_grasp, place_object
-from logspiral_ros.sim.plant import GripperPlant, load_plant_options, segment_contacts
+from logspiral_ros.sim.closed_loop import grasp
+from logspiral_ros.sim.grasp import evaluate_grasp, level_pitch, place_on_top, scoop_fraction
+from logspiral_ros.sim.plant import segment_contacts
 
 DIAMETERS = (0.02, 0.03, 0.04, 0.05, 0.06)
-DT, RAMP_S, HOLD_S = 1e-3, 1.5, 1.0
+WAIT, SECONDS = 0.5, 4.0
+OFFSETS = (-0.05, -0.025, -0.01, 0.0, 0.01, 0.025, 0.05)
+MASS_PER_MM = (0.5, 1.0, 2.0)     # g per mm of diameter
 
 
-def grasp_run(design, diameter: float, tension: float) -> dict:
-    cylinder = place_object(design, diameter)
-    plant = GripperPlant(design, obstacle=cylinder, **load_plant_options())
-    radius_torque = tension * design.params.pulley_radius   # motor at rest: tau = r T
-    first, depth, start = None, -np.inf, time.perf_counter()
-    steps = round((RAMP_S + HOLD_S) / DT)
-    for k in range(1, steps + 1):
-        state = plant.step(DT, radius_torque * min(1.0, k * DT / RAMP_S))
-        depth = max(depth, segment_contacts(design, cylinder, state.q)[0].max())
-        if first is None and evaluate_grasp(design, cylinder, state).held:
-            first = state.time
-    wall = time.perf_counter() - start
+def grasp_run(path: CurlPath, diameter: float, fraction: float | None = None,
+              mass: float | None = None, detail: bool = True) -> dict:
+    design = path.design
+    cylinder = place_on_top(design, diameter, fraction, mass)
+    loop, run = grasp(path, cylinder, SECONDS, wait=WAIT, pitch=level_pitch(design))
+    contact = since = None
+    depth, start = 0.0, time.perf_counter()
+    for k, (t, _, state) in enumerate(run):
+        if contact is None and loop.in_contact:
+            contact = t
+        if detail and k % 10 == 0:
+            held = evaluate_grasp(design, cylinder, state)
+            since = (since if since is not None else t) if held.held else None
+            here = dataclasses.replace(cylinder, center=held.center_m)
+            depth = max(depth, segment_contacts(design, here, state.q)[0].max())
     report = evaluate_grasp(design, cylinder, state)
-    return dict(d=diameter, report=report, first=first, depth=depth,
-                rtf=steps * DT / wall)
+    contact, since = (None if v is None else v - WAIT for v in (contact, since))
+    return dict(report=report, contact=contact, since=since if report.held else None,
+                depth=depth, wall=time.perf_counter() - start)
 
 
-def main() -> None:
-    tension = float(sys.argv[1]) if len(sys.argv) > 1 else 6.0
-    design = load_design()
-    print(f'tension ramp 0 -> {tension} N over {RAMP_S} s, hold {HOLD_S} s, dt {DT} s\n')
-    print('| object (mm) | final tension (N) | contacts | enclosed | held | '
-          'time to grasp (s) | max penetration (mm) | sim+evaluation speed (x real time) |')
-    print('|---|---|---|---|---|---|---|---|')
-    for diameter in DIAMETERS:
-        r = grasp_run(design, diameter, tension)
+def _s(value: float | None) -> str:
+    return 'never' if value is None else f'{value:.2f}'
+
+
+def main(argv: list[str]) -> None:
+    path = CurlPath(load_design())
+    print(f'level mount, closure 1.0 at t = {WAIT} s on a movable cylinder, {SECONDS} s at '
+          '1 kHz, paper gains; times from the command\n')
+    print('| object (mm) | laid at (of length) | held | contacts | final tension (N) | '
+          'contact felt at (s) | held since (s) | max penetration (mm) | wall (s) |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    for d in DIAMETERS:
+        r = grasp_run(path, d)
         rep = r['report']
-        first = f"{r['first']:.3f}" if r['first'] is not None else 'never'
-        print(f"| {diameter * 1e3:.0f} | {rep.tension:.2f} | {rep.contacts} | {rep.enclosed} "
-              f"| {rep.held} | {first} | {max(r['depth'], 0.0) * 1e3:.3f} | {r['rtf']:.1f}x |")
+        print(f"| {d * 1e3:.0f} | {scoop_fraction(d):.3f} | {rep.held} | {rep.contacts} | "
+              f"{rep.tension:.2f} | {_s(r['contact'])} | {_s(r['since'])} | "
+              f"{r['depth'] * 1e3:.2f} | {r['wall']:.1f} |")
+    if '--no-map' in argv:
+        return
+    print('\n| object (mm) | ' + ' | '.join(f'{m:g} g/mm' for m in MASS_PER_MM)
+          + f' | (held of {len(OFFSETS)} placements, scoop_fraction '
+          f'{OFFSETS[0]:+.3f} .. {OFFSETS[-1]:+.3f}) |')
+    print('|---|' + '---|' * len(MASS_PER_MM) + '---|')
+    for d in sorted((*DIAMETERS, 0.025)):
+        cells = []
+        for m in MASS_PER_MM:
+            held = sum(grasp_run(path, d, scoop_fraction(d) + off, m * d, detail=False)
+                       ['report'].held for off in OFFSETS)
+            cells.append(f'{held}/{len(OFFSETS)}')
+        print(f"| {d * 1e3:.0f} | " + ' | '.join(cells) + ' | |')
 
 
 if __name__ == '__main__':
-    main()
+    main(sys.argv[1:])

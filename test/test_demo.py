@@ -15,9 +15,13 @@ def test_demo_writes_bag_plots_and_summary(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['diameter_m'] == 0.04
-    assert summary['contact_detected'] is True, proc.stdout  # the object stopped the curl
+    assert summary['contact_detected'] is True, proc.stdout  # felt from the motor current
     assert summary['hold_tension_n'] > 1.0               # and the controller holds on
-    assert set(summary['grasp']) == {'contacts', 'enclosed', 'tension', 'held'}
+    assert summary['grasp_held'] is True, proc.stdout      # the scooped object is held
+    assert summary['grasp']['contacts'] >= 3 and 'grasp held: yes' in proc.stdout
+    assert 0.0 < summary['time_to_grasp_s'] < summary['closed_after_s'] + 0.5
+    assert summary['release_settling_time_s'] is not None   # free-space step back
+    assert summary['grasp']['center_m'][0] < 0.1          # carried towards the base
     for name in summary['plots']:
         assert (out / name).read_bytes()[:4] == b'\x89PNG'
     assert {'tip_position.png', 'position_error.png', 'tip_velocity.png',

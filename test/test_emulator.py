@@ -1,6 +1,7 @@
 """The emulated GM6020, stepped deterministically with advance(); physics checked against
 closed-form motor equations, faults against what a SocketCAN socket would do."""
 import math
+import time
 
 import can
 import pytest
@@ -161,3 +162,50 @@ def test_reported_temperature_override(rig):
     emu, _ = build({1: RotorLoad()}, faults=FaultInjector(temperature=95.0))
     emu.advance(1)
     assert last_feedback(sniffer).temperature == 95
+
+
+def test_frames_carry_the_simulated_clock(rig):
+    """Stamped epoch + simulated time, not the wall clock: 50 steps run in far less than
+    50 ms of wall time, yet the stamps are 1 ms apart (a controller on them keeps pace
+    with a plant slower than real time)."""
+    build, _ = rig
+    emu, driver_end = build({1: RotorLoad()})
+    emu.advance(50)
+    stamps = [m.timestamp for m in drain(driver_end) if not m.is_error_frame]
+    assert len(stamps) == 50
+    assert stamps[0] == pytest.approx(emu.epoch + emu.period)
+    assert all(b - a == pytest.approx(emu.period, abs=1e-6) for a, b in zip(stamps, stamps[1:]))
+
+
+class _StallingLoad(RotorLoad):
+    """A rotor whose 20th step takes 40 ms (a plant stuck on a hard contact)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.walls: list[float] = []
+
+    def step(self, dt, motor_torque):
+        self.walls.append(time.monotonic())
+        if len(self.walls) == 20:
+            time.sleep(0.04)   # the stall under test, not synchronisation
+        return super().step(dt, motor_torque)
+
+
+def test_real_time_loop_falls_behind_instead_of_bursting(rig):
+    """After a 40 ms stall the emulator does not run the missed steps back to back (the
+    plant would advance 40 ms on one stale command): the simulated clock stays behind."""
+    build, _ = rig
+    load = _StallingLoad()
+    emu, _ = build({1: load})
+    emu.start()
+    try:
+        deadline = time.monotonic() + 5.0
+        while len(load.walls) < 80 and time.monotonic() < deadline:
+            emu._stop.wait(0.01)
+    finally:
+        emu.stop()
+    after = load.walls[20:]
+    burst = max(sum(1 for t in after if t0 <= t < t0 + 0.005) for t0 in after)
+    assert burst <= 8                       # about 5 steps per 5 ms, not 40 at once
+    assert emu.overruns >= 1
+    assert emu.time < load.walls[-1] - load.walls[0] - 0.02   # behind the wall clock

@@ -1,4 +1,5 @@
 """Grasping in simulation: object placement, the held criterion, motor-side contact."""
+import dataclasses
 import math
 
 import numpy as np
@@ -7,7 +8,8 @@ import pytest
 from logspiral_ros.control.contact import ContactDetector, ContactThresholds
 from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import wrap_configuration
-from logspiral_ros.sim.grasp import evaluate_grasp, largest_gap, place_object, place_on_top
+from logspiral_ros.sim.grasp import (
+    evaluate_grasp, largest_gap, level_pitch, place_object, place_on_top, scoop_fraction)
 from logspiral_ros.sim.plant import GripperPlant, segment_contacts
 
 DIAMETERS = [0.02, 0.03, 0.04, 0.05, 0.06]
@@ -43,7 +45,7 @@ def _run(plant, torque, seconds, dt=1e-3):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    'known limitation (issue 6 left open): the tip joints reach their stops below 0.5 N, '
+    'known limitation: the tip joints reach their stops below 0.5 N, '
     'so the distal body rolls into a rigid ~29 mm ball that jams against a fixed '
     'cylinder instead of enclosing it; a movable object is scooped (tests below)'))
 @pytest.mark.parametrize('diameter', DIAMETERS)
@@ -143,36 +145,54 @@ def test_no_false_contact_in_free_space(design, path):
     assert path.p_to_closure(path.p_of_x(loop.observer.x)) > 0.99
 
 
-def _close_on_movable(design, diameter, fraction=0.55, tension=10.0, h=1e-3):
-    """Lay the object (1 g per mm) on the straight gripper, let it settle 0.3 s, ramp the
-    tension 0 -> T in 1.5 s, hold 1 s."""
-    cylinder = place_on_top(design, diameter, fraction, mass=diameter * 1.0)
-    plant = GripperPlant(design, obstacle=cylinder)
-    state = plant.state
-    for k in range(2800):
-        ramp = min(max(((k + 1) * h - 0.3) / 1.5, 0.0), 1.0)
-        state = plant.step(h, design.params.pulley_radius * tension * ramp)
-    return cylinder, plant, state
+def _grasp(path, diameter, wait=0.5, seconds=4.0, **placement):
+    """The suite's grasp in one process: the mount pitched level, an object laid on the
+    straight gripper, held straight for `wait` s, then one closure 1.0 command with contact
+    felt from the motor. Returns the object, the loop, the object's drift while waiting
+    and the final plant state."""
+    from logspiral_ros.sim.closed_loop import grasp
+    cylinder = place_on_top(path.design, diameter, **placement)
+    loop, run = grasp(path, cylinder, seconds, wait=wait, pitch=level_pitch(path.design))
+    contact_time, drift = None, 0.0
+    for t, _, state in run:
+        if t <= wait:
+            drift = max(drift, float(np.linalg.norm(state.obstacle_center - cylinder.center)))
+        if contact_time is None and loop.in_contact:
+            contact_time = t
+    return cylinder, loop, drift, state, contact_time
 
 
-@pytest.mark.parametrize('diameter', [0.03, 0.04, 0.05, 0.06])
-def test_curling_scoops_and_holds_a_movable_object_lying_on_it(design, diameter):
-    cylinder, plant, state = _close_on_movable(design, diameter)
+@pytest.mark.parametrize('diameter', DIAMETERS)
+def test_the_controller_scoops_and_holds_a_movable_object(design, path, diameter):
+    cylinder, loop, drift, state, contact_time = _grasp(path, diameter)
+    assert drift < 1e-3                                              # it lay still
     report = evaluate_grasp(design, cylinder, state)
-    assert report.held and report.contacts >= 4 and report.tension > 9.0
-    assert state.obstacle_center[0] < cylinder.center[0] - 0.05     # carried to the base
-    assert np.linalg.norm(state.obstacle_velocity[:2]) < 1e-2        # and at rest there
-    assert segment_contacts(design, plant.current_obstacle, state.q)[0].max() < 1e-3
-    # the same state judged at the object's initial place would be wrong
-    assert state.obstacle_center[1] > cylinder.center[1] + 0.01
+    assert report.held and report.contacts >= 3
+    assert contact_time is not None                                  # felt from the motor
+    assert state.tension == pytest.approx(loop.hold_tension, abs=0.2)  # and holding it
+    assert report.center_m[0] < cylinder.center[0] - 0.03            # carried towards the base
+    assert np.linalg.norm(state.obstacle_velocity[:2]) < 1e-2        # at rest there
+    current = dataclasses.replace(cylinder, center=report.center_m)
+    assert segment_contacts(design, current, state.q)[0].max() < 1e-3
+    # judged at its initial place instead, the same state would not be a grasp
+    assert not evaluate_grasp(design, cylinder, dataclasses.replace(
+        state, obstacle_center=None)).held
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    '20 mm is smaller than the ~29 mm pocket of the tip curled onto its stops: the body '
-    'pins it at 2 points against the palm instead of enclosing it'))
-def test_curling_holds_a_20_mm_movable_object(design):
-    cylinder, _, state = _close_on_movable(design, 0.02)
-    assert evaluate_grasp(design, cylinder, state).held
+def test_an_object_outside_its_window_is_pushed_off(design, path):
+    """40 mm laid where a 20 mm one is scooped: the rolling-up spiral pushes it off."""
+    cylinder, _, _, state, _ = _grasp(path, 0.04, fraction=scoop_fraction(0.02))
+    assert not evaluate_grasp(design, cylinder, state).held
+    assert state.obstacle_center[1] < 0.0                            # it fell
+
+
+@pytest.mark.parametrize('level', [False, True])
+def test_on_a_horizontal_mount_a_cylinder_rolls_off_the_tapered_face(design, level):
+    cylinder = place_on_top(design, 0.04)
+    plant = GripperPlant(design, obstacle=cylinder, pitch=level_pitch(design) if level else 0.0)
+    state = _run(plant, 0.0, 1.0)
+    moved = state.obstacle_center[0] - cylinder.center[0]
+    assert abs(moved) < 1e-3 if level else moved > 0.05
 
 
 def test_place_on_top_touches_the_curl_side_face(design):

@@ -212,13 +212,9 @@ def test_movable_object_mass_validated():
         Cylinder((0.1, 0.05), 0.04, mass=0.0)
 
 
-@pytest.mark.parametrize('palm', [True, False])
-def test_palm_wall_stops_a_movable_object_behind_the_base(palm):
-    plant = GripperPlant(DESIGN, obstacle=Cylinder((0.03, 0.3), 0.04, mass=0.04), palm=palm)
-    plant.object_velocity = np.array([-1.0, 0.0, 0.0])      # thrown towards the mount
+def test_nothing_but_the_segments_holds_a_free_object():
+    """No palm or table: thrown towards the mount, the object flies on past x = 0."""
+    plant = GripperPlant(DESIGN, obstacle=Cylinder((0.03, 0.3), 0.04, mass=0.04))
+    plant.object_velocity = np.array([-1.0, 0.0, 0.0])
     state = _run(plant, 0.1, 0.0)
-    if palm:
-        assert state.obstacle_center[0] > 0.02 - 2e-3       # at most 2 mm into the wall
-        assert state.obstacle_velocity[0] > -0.1            # and bounced off / stopped
-    else:
-        assert state.obstacle_center[0] == pytest.approx(0.03 - 0.1)
+    assert state.obstacle_center[0] == pytest.approx(0.03 - 0.1)

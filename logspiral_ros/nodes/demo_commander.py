@@ -38,6 +38,7 @@ class DemoCommander:
         self.inside_since: float | None = None
         self.band = SETTLE_BAND
         self.tip = self.reference = None
+        self.reference_moved = False             # since the last command
         self.last_grasp: dict | None = None      # latest sim/grasp report
         self.hold_grasp: dict | None = None      # ... at the end of the hold
         self.contact = False                     # the controller felt the object closing
@@ -47,7 +48,7 @@ class DemoCommander:
         n.create_subscription(PointStamped, 'grasp/tip', self._on_tip, 10)
         n.create_subscription(PointStamped, 'grasp/reference_tip', self._on_reference, 10)
         n.create_subscription(String, 'sim/grasp', self._on_grasp, 10)
-        self.diameter_pub = n.create_publisher(Float64, 'grasp/diameter', 10)
+        self.closure_pub = n.create_publisher(Float64, 'grasp/closure', 10)
         self.open_client = n.create_client(Trigger, 'grasp/open')
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
 
@@ -83,7 +84,12 @@ class DemoCommander:
         self.tip = np.array([msg.point.x, msg.point.y])
 
     def _on_reference(self, msg: PointStamped) -> None:
-        self.reference = np.array([msg.point.x, msg.point.y])
+        reference = np.array([msg.point.x, msg.point.y])
+        if self.reference is not None and np.linalg.norm(reference - self.reference) > 1e-6:
+            # a moving reference restarts the settle clock; late messages from before a
+            # command (a loaded machine) cannot count as settled on the new goal
+            self.reference_moved, self.inside_since = True, None
+        self.reference = reference
 
     def _on_grasp(self, msg: String) -> None:
         self.last_grasp = json.loads(msg.data)
@@ -109,14 +115,15 @@ class DemoCommander:
         return True
 
     def _settled(self) -> bool:
-        return self.inside_since is not None and \
+        return self.reference_moved and self.inside_since is not None and \
             time.monotonic() - self.inside_since >= SETTLE_TIME
 
     def now(self) -> float:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
-    def run_sequence(self, diameter: float, hold: float, progress, alive) -> dict[str, float]:
-        """Close on the object, hold, open; returns the phase start times (ROS clock, s)."""
+    def run_sequence(self, hold: float, progress, alive) -> dict[str, float]:
+        """Close (closure 1.0: scoop the object), hold, open; returns the phase start times
+        (ROS clock, s)."""
         topic = self.node.resolve_topic_name('grasp/tip')
         self._wait(lambda: self.status.get('running') and self.tip is not None, 60.0,
                    'waiting for the controller', alive, lambda: progress('waiting for the suite'))
@@ -124,8 +131,8 @@ class DemoCommander:
                    'waiting for the recorder', alive, lambda: progress('waiting for the recorder'))
         self.initial_tip = self.tip.copy()
         phases = {'close': self.now()}
-        self.inside_since = None
-        self.diameter_pub.publish(Float64(data=diameter))
+        self.inside_since, self.reference_moved = None, False
+        self.closure_pub.publish(Float64(data=1.0))
         # closed: the controller felt the object (and holds a tension) or the tip arrived
         self._wait(lambda: self.reference is not None and
                    (self.status.get('contact') or self._settled()), PHASE_TIMEOUT,
@@ -147,7 +154,7 @@ class DemoCommander:
         if not self.open_client.wait_for_service(timeout_sec=5.0):
             raise TimeoutError('grasp/open service not available')
         self.open_client.call_async(Trigger.Request())
-        self.inside_since, self.band = None, OPEN_BAND
+        self.inside_since, self.band, self.reference_moved = None, OPEN_BAND, False
         self._wait(self._settled, PHASE_TIMEOUT, 'opening', alive,
                    lambda: progress('opening', f'error {self.error * 1e3:+7.2f} mm'),
                    required=False)

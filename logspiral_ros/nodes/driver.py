@@ -6,7 +6,7 @@ subscribes ``motor/command`` (JointState: name + effort in N*m); serves ``motor/
 (std_srvs/SetBool). ``interface: sim`` runs the emulated GM6020 on a python-can virtual
 bus in this process; the driver code path is the one used on hardware. In sim the plant's
 ground truth is published too: ``sim/joint_states`` and, with ``sim.object_diameter_m`` > 0,
-``sim/grasp`` (String, JSON: contacts, enclosed, tension, held).
+``sim/grasp`` (String, JSON: contacts, enclosed, tension, held, center_m: where the object is).
 """
 from __future__ import annotations
 
@@ -77,10 +77,15 @@ _PARAMS = {
                  ('gripper', 'inertia')),
     'sim.gripper_params_file': ('', 'sim: design file (empty: gripper.* parameters if given, '
                                 'else config/gripper.yaml)', None),
-    'sim.object_diameter_m': (0.0, 'sim, load gripper: diameter of a fixed cylinder in the '
+    'sim.object_diameter_m': (0.0, 'sim, load gripper: diameter of a cylinder in the '
                               'plant (m); 0 = no object', (0.0, 0.2)),
-    'sim.object_center_m': ([0.0, 0.0], 'sim: the cylinder center (x, y) in the base frame (m)',
-                            None),
+    'sim.object_center_m': (Parameter.Type.DOUBLE_ARRAY, 'sim: the cylinder center (x, y) in '
+                            'the base frame (m); unset: a fixed one where the wrap closes on '
+                            'it, a movable one laid on the curl-side face to be scooped', None),
+    'sim.object_mass_kg': (0.0, 'sim: 0 = the cylinder is fixed in place; > 0 = a free body '
+                           'of this mass under gravity', (0.0, 100.0)),
+    'sim.mount_pitch_rad': (0.0, 'sim: mount tilted tip-up by this angle (gravity rotated); '
+                            'half the taper angle levels the curl-side face', (-1.5708, 1.5708)),
     'sim.joint_states_rate_hz': (100.0, 'sim, load gripper: rate of sim/joint_states (the '
                                  "plant's true joints, URDF names); 0 = off", (0.0, 1000.0)),
 }
@@ -98,7 +103,8 @@ SIM_FAULT_PARAMS = {
 def _allowed(default, allowed) -> str:
     if isinstance(allowed, tuple) and allowed and isinstance(allowed[0], str):
         return 'one of ' + ', '.join(allowed)
-    kind = type(default).__name__ if not isinstance(default, Parameter.Type) else 'int list'
+    kind = type(default).__name__ if not isinstance(default, Parameter.Type) \
+        else {Parameter.Type.DOUBLE_ARRAY: 'float list'}.get(default, 'int list')
     if isinstance(default, list):
         kind = f'{type(default[0]).__name__} list'
     return f'{kind} in [{allowed[0]}, {allowed[1]}]' if allowed else kind
@@ -235,7 +241,9 @@ class DriverNode(Node):
         loads = {m: RotorLoad() for m in ids}
         if self.p['sim.load'] == 'gripper':
             from logspiral_ros.sim.plant import GripperPlant
-            self.plant = GripperPlant(design_for_sim(self), obstacle=self._sim_object())
+            design = design_for_sim(self)
+            self.plant = GripperPlant(design, obstacle=self._sim_object(design),
+                                      pitch=self.p['sim.mount_pitch_rad'])
             loads[ids[0]] = self.plant
         self.emulator = GM6020Emulator(
             emulator_end, loads, faults=self.faults,
@@ -243,14 +251,21 @@ class DriverNode(Node):
         self.add_on_set_parameters_callback(self._on_set_fault)
         return driver_end
 
-    def _sim_object(self):
-        if self.p['sim.object_diameter_m'] == 0.0:
+    def _sim_object(self, design):
+        diameter, mass = self.p['sim.object_diameter_m'], self.p['sim.object_mass_kg']
+        if diameter == 0.0:
             return None
+        from logspiral_ros.sim.grasp import place_object, place_on_top
         from logspiral_ros.sim.plant import Cylinder
+        center = self.p['sim.object_center_m']
         try:
-            return Cylinder(tuple(self.p['sim.object_center_m']), self.p['sim.object_diameter_m'])
+            if center:
+                return Cylinder(tuple(center), diameter, mass or None)
+            return place_on_top(design, diameter, mass=mass) if mass \
+                else place_object(design, diameter)
         except (TypeError, ValueError) as err:
-            raise ConfigError(f'sim.object_center_m: {err}') from None
+            name = 'sim.object_center_m' if center else 'sim.object_diameter_m'
+            raise ConfigError(f'{name}: {err}') from None
 
     def _publish_grasp(self) -> None:
         from logspiral_ros.sim.grasp import evaluate_grasp

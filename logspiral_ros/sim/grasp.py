@@ -36,10 +36,37 @@ def place_object(design: Design, diameter: float) -> Cylinder:
     return cylinder
 
 
-def place_on_top(design: Design, diameter: float, fraction: float, mass: float,
-                 clearance: float = 0.2e-3, rotates: bool = True) -> Cylinder:
+# Closing from straight (closure 1.0 through the controller) scoops a movable object lying on
+# the curl-side face, the mount pitched so that face is level, into the spiral when it lies in
+# a window of positions along the body (fraction of the length; bench/bench_grasp.py maps
+# it): 0.2-0.5 for a 20 mm object, smaller than the ~29 mm pocket of the curled tip;
+# 0.575-0.775 for 30-60 mm. Objects of about the pocket's size (22-27 mm) hold only at
+# scattered places. Elsewhere the rolling-up spiral pushes the object ahead of it off the
+# base. The defaults are the middles of the windows.
+SMALL_OBJECT_M = 0.025
+SCOOP_FRACTION_SMALL, SCOOP_FRACTION = 0.35, 0.675
+MASS_PER_DIAMETER = 1.0   # kg/m: the default object weighs 1 g per mm of diameter
+
+
+def level_pitch(design: Design) -> float:
+    """Mount pitch (rad, tip up) that makes the curl-side face level: half the taper. On
+    the tilted face of a horizontal gripper a cylinder rolls off the tip within a second."""
+    return 0.5 * design.taper
+
+
+def scoop_fraction(diameter: float) -> float:
+    """Where along the body (fraction of its length) to lay an object to be scooped."""
+    return SCOOP_FRACTION_SMALL if diameter < SMALL_OBJECT_M else SCOOP_FRACTION
+
+
+def place_on_top(design: Design, diameter: float, fraction: float | None = None,
+                 mass: float | None = None, clearance: float = 0.2e-3,
+                 rotates: bool = True) -> Cylinder:
     """A movable cylinder lying on the curl-side (+y) face of the straight gripper, its
-    center above x = fraction * body length, `clearance` above the first touch."""
+    center above x = fraction * body length (default: scoop_fraction), `clearance` above
+    the first touch; mass (kg) default MASS_PER_DIAMETER * diameter."""
+    fraction = scoop_fraction(diameter) if fraction is None else fraction
+    mass = MASS_PER_DIAMETER * diameter if mass is None else mass
     if not 0.0 <= fraction <= 1.0:
         raise ValueError(f'fraction: must be in [0, 1], got {fraction!r}')
     x, straight = fraction * design.total_length, np.zeros(design.n)
@@ -60,6 +87,8 @@ class GraspReport:
     enclosed: bool           # contacts surround the object (no free half-plane)
     tension: float           # N
     held: bool
+    center_m: tuple[float, float]   # where the object is (a movable one moves)
+    diameter_m: float
 
 
 def largest_gap(angles: np.ndarray) -> float:
@@ -72,22 +101,19 @@ def largest_gap(angles: np.ndarray) -> float:
 
 
 def evaluate_grasp(design: Design, cylinder: Cylinder, state: PlantState,
-                   min_contacts: int = 3, min_force: float = 1e-3,
-                   count_palm: bool = False) -> GraspReport:
+                   min_contacts: int = 3, min_force: float = 1e-3) -> GraspReport:
     """Held: several segments press on the object from all sides, with a taut cable.
 
     Enclosed means the contact points leave no gap of 180 deg or more around the center,
-    so the object cannot leave in any direction in the plane. count_palm: the palm wall's
-    push (a movable object against the mount face) closes a gap too; `contacts` still
-    counts segments only.
+    so the object cannot leave in any direction in the plane. A movable object is judged
+    where the plant has moved it.
     """
     if state.obstacle_center is not None:   # a movable object is where the plant moved it
         cylinder = dataclasses.replace(cylinder, center=tuple(map(float, state.obstacle_center)))
     touching = np.flatnonzero(state.obstacle_forces > min_force)
     _, _, points = segment_contacts(design, cylinder, state.q)
     rel = points[touching] - np.asarray(cylinder.center)
-    if count_palm and state.palm_force > min_force:   # the mount face pushes along +x
-        rel = np.vstack([rel, [[-1.0, 0.0]]])
     enclosed = largest_gap(np.arctan2(rel[:, 1], rel[:, 0])) < math.pi
     held = enclosed and touching.size >= min_contacts and state.tension > 0.0
-    return GraspReport(int(touching.size), bool(enclosed), float(state.tension), bool(held))
+    return GraspReport(int(touching.size), bool(enclosed), float(state.tension), bool(held),
+                       cylinder.center, cylinder.diameter)

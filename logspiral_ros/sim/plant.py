@@ -27,9 +27,9 @@ step too) and the anchor follows. Stick/slip is part of the end-of-step active s
 has no friction unless motor_viscous is set.
 
 A Cylinder with a mass is a free body: z grows by its (x, y[, phi]), its mass block joins M,
-gravity -y joins f, and the same contact rows (normal and bristle) get its columns, so the
-contact pushes it equally and oppositely in the same implicit solve. A frictionless palm wall
-at x = 0 (the mount face) keeps it from leaving behind the base joint.
+gravity (-y, or rotated by the mount's pitch) joins f, and the same contact rows (normal and
+bristle) get its columns, so the contact pushes it equally and oppositely in the same implicit solve. Nothing else holds
+it: no palm or table, so a grasp is held by the segments alone.
 """
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ class Cylinder:
 
     mass None: fixed in place. A mass (kg) makes it a free body in the plane (x, y and,
     if rotates, the rotation about its axis with a solid disc's inertia m D^2 / 8) under
-    gravity -y, pushed by the same contact forces that push the segments. rotates False:
+    gravity, pushed by the same contact forces that push the segments. rotates False:
     the friction acts on the translation only (a block that slides, never rolls).
     """
 
@@ -94,7 +94,6 @@ class PlantState:
     obstacle_friction: np.ndarray | None = None   # tangential force on each segment (N)
     obstacle_center: np.ndarray | None = None     # current object center (m), None: no object
     obstacle_velocity: np.ndarray | None = None   # (vx, vy[, omega]) of a movable object
-    palm_force: float = 0.0                       # N, +x push of the palm on the object
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,7 +161,6 @@ class _Elements:
     cable_p0: float
     cable_jac: np.ndarray
     obstacle: '_Rows | None'
-    palm_p0: float | None = None    # movable object against the palm wall x = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,17 +182,20 @@ class GripperPlant:
     max_active_set_iterations = 60   # contacts can propagate one joint per pass
 
     def __init__(self, design: Design, motor: MotorSpec = GM6020,
-                 obstacle: Cylinder | None = None, palm: bool = True, **opts: float) -> None:
-        """palm: a movable object cannot pass the mount face x = 0 behind the base joint
-        (a frictionless wall, the obstacle's stiffness and damping); the chain ignores it."""
+                 obstacle: Cylinder | None = None, pitch: float = 0.0, **opts: float) -> None:
+        """pitch: the mount tilted tip-up by this angle (rad), gravity rotated into the base
+        frame; half the taper angle makes the curl-side face level (sim.grasp.level_pitch)."""
+        if not (math.isfinite(pitch) and abs(pitch) <= 0.5 * math.pi):
+            raise ValueError(f'pitch: must be in [-pi/2, pi/2] rad, got {pitch!r}')
         self.design = design
         self.motor = motor
         self.obstacle = obstacle
-        self.palm = palm
+        self.pitch = pitch
         self.options = PlantOptions(**opts)
         if not self.options.max_substep > 0.0:
             raise ValueError(f'max_substep: must be > 0 s, got {self.options.max_substep!r}')
-        self.dynamics = Dynamics(design)
+        g = design.params.gravity
+        self.dynamics = Dynamics(design, gravity=(-g * math.sin(pitch), -g * math.cos(pitch)))
         self.model, self.data = self.dynamics.model, self.dynamics.data
         self.cable = Cable(design)
         self.n = design.n
@@ -251,7 +252,6 @@ class GripperPlant:
         self.object_velocity = np.zeros(self._object_dof)
         self._applied = 0.0
         self._limit_forces = np.zeros(self.n)
-        self._palm_force = 0.0
         self._obstacle_forces = np.zeros(self.n)
         self._friction_forces = np.zeros(self.n)
         self._bristle = np.zeros(self.n)       # tangential stick-spring displacement (m)
@@ -274,7 +274,7 @@ class GripperPlant:
                           obstacle_center=None if self.obstacle is None
                           else self.obstacle_center.copy(),
                           obstacle_velocity=self.object_velocity.copy()
-                          if self._object_dof else None, palm_force=self._palm_force)
+                          if self._object_dof else None)
 
     @property
     def current_obstacle(self) -> Cylinder | None:
@@ -377,12 +377,10 @@ class GripperPlant:
         if self.obstacle is not None:
             obstacle = _obstacle_rows(self.design, self.current_obstacle, q, self.options,
                                       self._object_dof)
-        palm = 0.5 * self.obstacle.diameter - self.obstacle_center[0] \
-            if self._object_dof and self.palm else None
         return _Elements(limit_p0=np.maximum(over, under), limit_side=side,
                          cable_p0=stretch, cable_jac=np.concatenate(
                              [-arms, [self.r], np.zeros(self._object_dof)]),
-                         obstacle=obstacle, palm_p0=palm)
+                         obstacle=obstacle)
 
     def _solve_unilateral(self, system, rhs, el: _Elements, h: float) -> np.ndarray:
         """Implicit Euler with the active set decided at the end of the step.
@@ -399,8 +397,6 @@ class GripperPlant:
         on_l = (el.limit_p0 > 0.0) | (self._active_limits & (el.limit_side == self._active_side))
         on_c = el.cable_p0 > 0.0 or self._active_cable
         on_o = el.obstacle.p0 > 0.0 if el.obstacle is not None else None
-        k_p, c_p, ix = o.obstacle_stiffness, o.obstacle_damping, n + 1   # palm: p = r - x
-        on_p = el.palm_p0 is not None and el.palm_p0 > 0.0
         slip = self._slip.copy()
         for _ in range(self.max_active_set_iterations):
             self.solves += 1
@@ -411,9 +407,6 @@ class GripperPlant:
             if on_c:
                 lhs += (h * (h * k_c + c_c)) * np.outer(el.cable_jac, el.cable_jac)
                 right -= (h * k_c * el.cable_p0) * el.cable_jac
-            if on_p:
-                lhs[ix, ix] += h * (h * k_p + c_p)
-                right[ix] += h * k_p * el.palm_p0
             if on_o is not None and on_o.any():
                 _add_rows(lhs, right, el.obstacle, on_o, h)
                 _add_friction(lhs, right, el.obstacle, on_o, slip, self._bristle,
@@ -424,8 +417,6 @@ class GripperPlant:
             rate_c = el.cable_jac @ velocity
             force_c = k_c * (el.cable_p0 + h * rate_c) + c_c * rate_c
             new_l, new_c = force_l > 0.0, bool(force_c > 0.0)
-            new_p = el.palm_p0 is not None and bool(
-                k_p * (el.palm_p0 - h * velocity[ix]) - c_p * velocity[ix] > 0.0)
             new_o, force_o, new_slip = on_o, None, slip
             if on_o is not None:
                 rate_o = el.obstacle.jac @ velocity
@@ -435,15 +426,13 @@ class GripperPlant:
                     el.obstacle, velocity, self._bristle, slip, force_o,
                     o.obstacle_friction, h)
                 new_slip = np.where(new_o, new_slip, 0.0)
-            same = new_c == on_c and new_p == on_p and np.array_equal(new_l, on_l) \
+            same = new_c == on_c and np.array_equal(new_l, on_l) \
                 and (on_o is None or (np.array_equal(new_o, on_o)
                                       and np.array_equal(new_slip, slip)))
-            on_l, on_c, on_o, slip, on_p = new_l, new_c, new_o, new_slip, new_p
+            on_l, on_c, on_o, slip = new_l, new_c, new_o, new_slip
             if same:
                 break
         self._limit_forces = -el.limit_side * np.where(on_l, force_l, 0.0)
-        self._palm_force = float(k_p * (el.palm_p0 - h * velocity[ix]) - c_p * velocity[ix]) \
-            if on_p else 0.0
         self._active_limits, self._active_side, self._active_cable = on_l, el.limit_side, on_c
         if force_o is not None:
             self._obstacle_forces = np.where(on_o, force_o, 0.0)

@@ -2,9 +2,10 @@
 
     demo [--diameter 0.04] [--out out/demo] [--hold 2.0]
 
-Starts ``bringup --sim`` (driver with the emulated GM6020 and the gripper plant holding
-a cylinder, kinematics, controller) and ``record`` as processes, sends close-on-object,
-hold, open, then writes the bag, the Figs. 13-16 plots and ``summary.json`` into --out.
+Starts the bringup nodes (driver with the emulated GM6020 and the gripper plant, mounted
+with its curl-side face level and a movable cylinder lying on it where the curl scoops it;
+kinematics; controller) and ``record`` as processes, sends close (closure 1.0), hold, open,
+then writes the bag, the Figs. 13-16 plots and ``summary.json`` into --out.
 """
 from __future__ import annotations
 
@@ -21,13 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from logspiral_ros.model.design import DesignError, load_design
-from logspiral_ros.sim.grasp import place_object
+from logspiral_ros.executables import BRINGUP
+from logspiral_ros.model.design import DesignError, default_params_path, load_design
+from logspiral_ros.sim.grasp import level_pitch, place_on_top
 from logspiral_ros.tools.cli import OneLineParser
 from logspiral_ros.tools.plots import plot_bag, series_from_bag
 
 NAMESPACE = 'demo'
-SETTLE_BAND = 1e-3        # m: |tip error| inside this band counts as settled
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -48,6 +49,22 @@ def _spawn(*args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, '-m', 'logspiral_ros', *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             env=os.environ.copy(), text=True)
+
+
+def _spawn_suite(driver_args: list[str]) -> list[subprocess.Popen]:
+    """The bringup nodes as one process each, with their parameter files and the sim
+    driver's, as launch/bringup.launch.py starts them. Not ``bringup`` (one process): there
+    the movable object's plant (0.35 ms per 1 ms step) starves the controller through the
+    GIL, 40 Hz instead of 400 Hz (measured)."""
+    config = default_params_path().parent
+    procs = []
+    for executable, _, _, files in BRINGUP:
+        extra = driver_args if executable == 'driver' else []
+        files = files + ['driver_sim.yaml'] if executable == 'driver' else files
+        args = [a for f in files for a in ('--params-file', str(config / f))]
+        procs.append(_spawn(executable, '--ros-args', '-r', f'__ns:=/{NAMESPACE}', *args,
+                            *extra))
+    return procs
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
@@ -75,32 +92,49 @@ class Progress:
             print(line, flush=True)
 
 
+def _since(t: np.ndarray, inside: np.ndarray) -> float | None:
+    """First time after which ``inside`` stays true; None if it is false at the end."""
+    outside = np.flatnonzero(~inside)
+    if not outside.size:
+        return 0.0
+    return float(t[outside[-1] + 1]) if outside[-1] + 1 < len(t) else None
+
+
 def summarize(bag: Path, phases: dict[str, float], grasp: dict | None, contact: bool,
               step_length: float) -> dict:
-    """Settling time, overshoot, RMS and steady-state error of the close-and-hold phase
-    (times from the close command), and the grasp at the end of the hold."""
+    """From the bag: the closing (command to contact: RMS tracking error, overshoot), the
+    grasp (time from the command until sim/grasp held for good, hold tension) and the
+    release, a free-space step back to straight (settling time into the open band,
+    steady-state error). Times are from each phase's command."""
+    from logspiral_ros.nodes.demo_commander import OPEN_BAND
     series = series_from_bag(bag)
-    error, tension = series['error'], series['tension']
-    window = (error.t >= phases['close']) & (error.t < phases['open'])
-    t, e = error.t[window] - phases['close'], error.values[window]
-    outside = np.flatnonzero(np.abs(e) > SETTLE_BAND)
-    if not outside.size:
-        settled = 0.0
-    elif outside[-1] + 1 < len(t):
-        settled = float(t[outside[-1] + 1])
-    else:
-        settled = None                       # still outside the band when the hold ended
-    tail = t > t[-1] - 0.5
-    held_tension = tension.values[tension.t < phases['open']]
+    error, tension, held = series['error'], series['tension'], series.get('held')
+
+    def phase(s, start: str, end: str):
+        window = (s.t >= phases[start]) & (s.t < phases[end])
+        return s.t[window] - phases[start], s.values[window]
+
+    _, closing = phase(error, 'close', 'closed')
+    t_open, release = phase(error, 'open', 'end')
+    time_to_grasp = None
+    if held is not None:
+        t_held, flags = phase(held, 'close', 'open')
+        time_to_grasp = _since(t_held, flags.astype(bool)) if flags.size else None
+    hold_tension = tension.values[tension.t < phases['open']]
     return {
         'diameter_m': phases['diameter'],
         'closed_after_s': phases['closed'] - phases['close'],
         'contact_detected': contact,
-        'settling_time_s': settled,
-        'overshoot_pct': float(max(0.0, e.max()) / step_length * 100.0),
-        'rms_error_m': float(np.sqrt(np.mean(e ** 2))),
-        'steady_state_error_m': float(np.mean(np.abs(e[tail]))),
-        'hold_tension_n': float(held_tension[-1]) if held_tension.size else None,
+        'closing_rms_error_m': float(np.sqrt(np.mean(closing ** 2))) if closing.size else None,
+        'closing_overshoot_pct': float(max(0.0, closing.max()) / step_length * 100.0)
+        if closing.size else None,
+        'time_to_grasp_s': time_to_grasp,
+        'hold_tension_n': float(hold_tension[-1]) if hold_tension.size else None,
+        'release_settling_time_s': _since(t_open, np.abs(release) <= OPEN_BAND),
+        'release_band_m': OPEN_BAND,
+        'release_steady_state_error_m': float(np.mean(np.abs(release[t_open > t_open[-1]
+                                                                      - 0.3])))
+        if release.size else None,
         'grasp': grasp,
         'grasp_held': bool(grasp and grasp.get('held')),
     }
@@ -109,34 +143,39 @@ def summarize(bag: Path, phases: dict[str, float], grasp: dict | None, contact: 
 def run(args: argparse.Namespace) -> dict:
     from logspiral_ros.nodes.demo_commander import DemoCommander
     design = load_design()
-    cylinder = place_object(design, args.diameter)
+    cylinder = place_on_top(design, args.diameter)
     out = Path(args.out)
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     bag = out / 'bag'
     progress = Progress()
-    progress('starting the simulated suite', f'object {args.diameter * 1e3:.0f} mm at '
-             f'({cylinder.center[0] * 1e3:.1f}, {cylinder.center[1] * 1e3:.1f}) mm', True)
-    center = f'[{cylinder.center[0]!r}, {cylinder.center[1]!r}]'
-    suite = _spawn('bringup', '--sim', '--namespace', NAMESPACE, '--ros-args',
-                   '-p', f'sim.object_diameter_m:={args.diameter!r}',
-                   '-p', f'sim.object_center_m:={center}')
+    progress('starting the simulated suite', f'object {args.diameter * 1e3:.0f} mm, '
+             f'{cylinder.mass * 1e3:.0f} g, lying at ({cylinder.center[0] * 1e3:.1f}, '
+             f'{cylinder.center[1] * 1e3:.1f}) mm', True)
+    suite = _spawn_suite(['-p', 'publish_rate_hz:=500.0',
+                          '-p', f'sim.object_diameter_m:={args.diameter!r}',
+                          '-p', f'sim.object_mass_kg:={cylinder.mass!r}',
+                          '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}'])
     recorder = _spawn('record', '-o', str(bag), '--namespace', NAMESPACE)
     try:
         with DemoCommander(NAMESPACE) as commander:
-            phases = commander.run_sequence(args.diameter, args.hold, progress,
-                                            lambda: suite.poll() is None)
+            phases = commander.run_sequence(
+                args.hold, progress, lambda: all(p.poll() is None for p in suite))
             grasp, contact = commander.hold_grasp, commander.contact
             step = float(np.linalg.norm(commander.final_reference - commander.initial_tip))
     finally:
-        _stop(recorder)
-        _stop(suite)
+        for proc in [recorder, *reversed(suite)]:   # the driver last: it zeroes the motor
+            _stop(proc)
     progress('writing plots and summary', str(out), True)
-    plots = plot_bag(design, bag, out, cylinder)
+    plots = plot_bag(design, bag, out)
     summary = summarize(bag, {**phases, 'diameter': args.diameter}, grasp, contact, step)
     summary['plots'] = [p.name for p in plots]
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _fmt(value: float | None, scale: float, unit: str, digits: int) -> str:
+    return '-' if value is None else f'{value * scale:.{digits}f} {unit}'
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -146,12 +185,15 @@ def main(argv: list[str] | None = None) -> int:
     except (DesignError, ValueError, TimeoutError, RuntimeError) as err:
         print(f'demo: error: {err}', file=sys.stderr)
         return 1
-    settle = summary['settling_time_s']
+    f = _fmt
     print(f"closed in {summary['closed_after_s']:.2f} s"
           f"{' (contact felt from the motor current)' if summary['contact_detected'] else ''}"
-          f", settling time {'-' if settle is None else f'{settle:.2f} s'}, overshoot "
-          f"{summary['overshoot_pct']:.2f} %, RMS error {summary['rms_error_m'] * 1e3:.2f} mm,"
-          f" steady-state {summary['steady_state_error_m'] * 1e3:.3f} mm")
+          f": RMS tracking error {f(summary['closing_rms_error_m'], 1e3, 'mm', 1)}, overshoot "
+          f"{f(summary['closing_overshoot_pct'], 1, '%', 2)}; grasped after "
+          f"{f(summary['time_to_grasp_s'], 1, 's', 2)}; released, settled within "
+          f"{summary['release_band_m'] * 1e3:.0f} mm after "
+          f"{f(summary['release_settling_time_s'], 1, 's', 2)} (steady-state "
+          f"{f(summary['release_steady_state_error_m'], 1e3, 'mm', 2)})")
     grasp = summary['grasp'] or {}
     print(f"grasp held: {'yes' if summary['grasp_held'] else 'no'} "
           f"({grasp.get('contacts', 0)} segments on the object, hold tension "

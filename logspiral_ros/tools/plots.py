@@ -2,13 +2,13 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
 
 from logspiral_ros.model.design import Design
 from logspiral_ros.model.kinematics import segment_outlines
-from logspiral_ros.sim.plant import Cylinder
 from logspiral_ros.tools.bag import read_messages
 
 # topic suffix -> series name; the suite's topics under any namespace
@@ -32,7 +32,8 @@ def _suffix(topic: str, table: dict) -> str | None:
 
 
 def series_from_bag(bag: str | Path) -> dict[str, Series]:
-    """Time series of the controller's telemetry and the estimated joints, by name."""
+    """Time series of the controller's telemetry, the estimated and (simulation) true
+    joints, and the simulated object (x, y, diameter in m; held) from sim/grasp, by name."""
     raw: dict[str, tuple[list, list]] = {}
     for message in read_messages(bag):
         topic, msg = message.topic, message.msg
@@ -40,6 +41,14 @@ def series_from_bag(bag: str | Path) -> dict[str, Series]:
             value = msg.data
         elif (name := _suffix(topic, _POINTS)) is not None:
             value = (msg.point.x, msg.point.y)
+        elif topic.endswith('sim/grasp'):
+            report = json.loads(msg.data)
+            for name, value in (('object', (*report['center_m'], report['diameter_m'])),
+                                ('held', report['held'])):
+                times, values = raw.setdefault(name, ([], []))
+                times.append(message.t_ns * 1e-9)
+                values.append(value)
+            continue
         elif topic.endswith('sim/joint_states'):
             name, value = 'q_true', tuple(msg.position)
         elif topic.endswith('/joint_states') and not topic.endswith('motor/joint_states'):
@@ -58,8 +67,9 @@ def _save(fig, path: Path) -> Path:
 
 
 def plot_configurations(design: Design, q: Series, path: Path, title: str,
-                        obstacle: Cylinder | None = None, snapshots: int = 6) -> Path:
-    """Fig. 13: the gripper's outline at evenly spaced times of the run."""
+                        obstacle: Series | None = None, snapshots: int = 6) -> Path:
+    """Fig. 13: the gripper's outline at evenly spaced times of the run, with the object
+    where it was at that time."""
     import matplotlib.pyplot as plt
     picks = np.linspace(0, len(q.t) - 1, snapshots).astype(int)
     fig, axes = plt.subplots(1, snapshots, figsize=(3.0 * snapshots, 3.4), squeeze=False)
@@ -67,9 +77,9 @@ def plot_configurations(design: Design, q: Series, path: Path, title: str,
         for poly in segment_outlines(design, q.values[k]):
             ax.fill(poly[:, 0] * 1e3, poly[:, 1] * 1e3, facecolor='tab:blue', alpha=0.5,
                     edgecolor='navy', lw=0.5)
-        if obstacle is not None:
-            ax.add_patch(plt.Circle(np.asarray(obstacle.center) * 1e3, obstacle.diameter * 5e2,
-                                    color='tab:red', alpha=0.5))
+        if obstacle is not None and len(obstacle.t):
+            x, y, d = obstacle.values[np.argmin(np.abs(obstacle.t - q.t[k]))]
+            ax.add_patch(plt.Circle((x * 1e3, y * 1e3), d * 5e2, color='tab:red', alpha=0.5))
         ax.set(aspect='equal', title=f't = {q.t[k]:.2f} s', xlabel='x (mm)')
         ax.set_xlim(-60, 260)
         ax.set_ylim(-40, 180)
@@ -110,10 +120,10 @@ def plot_tracking(series: dict[str, Series], out_dir: Path) -> list[Path]:
     return paths
 
 
-def plot_bag(design: Design, bag: str | Path, out_dir: str | Path,
-             obstacle: Cylinder | None = None) -> list[Path]:
+def plot_bag(design: Design, bag: str | Path, out_dir: str | Path) -> list[Path]:
     """Every plot the bag has data for, written into out_dir. The configurations are the
-    simulator's true joints when the bag has them, else the kinematics node's estimate."""
+    simulator's true joints when the bag has them, else the kinematics node's estimate;
+    a simulated object (sim/grasp) is drawn where it was."""
     import matplotlib
     matplotlib.use('Agg')
     out_dir = Path(out_dir)
@@ -128,6 +138,7 @@ def plot_bag(design: Design, bag: str | Path, out_dir: str | Path,
                         ('q', 'Gripper configurations over time (estimated joints)')):
         if name in series and len(series[name].t):
             paths.append(plot_configurations(design, series[name], out_dir /
-                                             'configurations.png', title, obstacle))
+                                             'configurations.png', title,
+                                             series.get('object')))
             break
     return paths
