@@ -8,8 +8,8 @@ gains + GripperPlant, GM6020 quantisation, 1 kHz). Prints two Markdown tables:
 
 1. per diameter: held, segment contacts, final tension, contact detected at, held since
    (first time the grasp held for good, 10 ms resolution), largest penetration, wall time;
-2. robustness: grasps held out of the placements scoop_fraction + (-0.05 .. +0.05) and the
-   masses 0.5 / 1 / 2 g per mm, with 25 mm (about the curled tip's pocket) added.
+2. robustness: per placement scoop_fraction + (-0.05 .. +0.05), grasps held of the masses
+   0.5 / 1 / 2 g per mm, with 25 mm (about the curled tip's pocket) added.
 
 Run: PYTHONPATH=. .venv/bin/python bench/bench_grasp.py [--no-map]
 """
@@ -71,17 +71,15 @@ def main(argv: list[str]) -> None:
               f"{r['depth'] * 1e3:.2f} | {r['wall']:.1f} |")
     if '--no-map' in argv:
         return
-    print('\n| object (mm) | ' + ' | '.join(f'{m:g} g/mm' for m in MASS_PER_MM)
-          + f' | (held of {len(OFFSETS)} placements, scoop_fraction '
-          f'{OFFSETS[0]:+.3f} .. {OFFSETS[-1]:+.3f}) |')
-    print('|---|' + '---|' * len(MASS_PER_MM) + '---|')
+    print(f'\nHeld of {len(MASS_PER_MM)} masses ({", ".join(f"{m:g}" for m in MASS_PER_MM)} g '
+          'per mm) per placement, scoop_fraction + offset:\n')
+    print('| object (mm) | ' + ' | '.join(f'{o:+.3f}' for o in OFFSETS) + ' |')
+    print('|---|' + '---|' * len(OFFSETS))
     for d in sorted((*DIAMETERS, 0.025)):
-        cells = []
-        for m in MASS_PER_MM:
-            held = sum(grasp_run(path, d, scoop_fraction(d) + off, m * d, detail=False)
-                       ['report'].held for off in OFFSETS)
-            cells.append(f'{held}/{len(OFFSETS)}')
-        print(f"| {d * 1e3:.0f} | " + ' | '.join(cells) + ' | |')
+        cells = [sum(grasp_run(path, d, scoop_fraction(d) + off, m * d, detail=False)
+                     ['report'].held for m in MASS_PER_MM) for off in OFFSETS]
+        print(f"| {d * 1e3:.0f} | " + ' | '.join(f'{c}/{len(MASS_PER_MM)}' for c in cells)
+              + ' |')
 
 
 if __name__ == '__main__':

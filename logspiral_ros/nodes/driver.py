@@ -33,7 +33,7 @@ from std_srvs.srv import SetBool
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.driver_core import (
     LEVEL_NAMES, ConfigError, Driver, DriverConfig, MotorConfig)
-from logspiral_ros.tools.ros_msgs import run_nodes
+from logspiral_ros.tools.ros_msgs import run_nodes, stamp_from_seconds
 
 _STATE_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -296,8 +296,7 @@ class DriverNode(Node):
             self._updated.clear()
         sample = self.driver.sample()
         msg = JointState()
-        msg.header.stamp.sec = int(sample.stamp)
-        msg.header.stamp.nanosec = int((sample.stamp % 1.0) * 1e9)
+        msg.header.stamp = stamp_from_seconds(sample.stamp)
         msg.name = list(sample.names)
         msg.position, msg.velocity, msg.effort = (
             list(sample.position), list(sample.velocity), list(sample.effort))
@@ -312,7 +311,9 @@ class DriverNode(Node):
             state = self.plant.state
         msg = JointState(name=self.truth_names,
                          position=state.q.tolist(), velocity=state.qd.tolist())
-        msg.header.stamp = self.get_clock().now().to_msg()
+        # the emulator's clock, as on motor/joint_states (it lags the wall clock when the
+        # plant cannot keep up)
+        msg.header.stamp = stamp_from_seconds(self.emulator.epoch + state.time)
         if self.context.ok():   # a signal may end the context mid-callback
             self.truth_pub.publish(msg)
 

@@ -6,6 +6,7 @@ import sys
 from collections.abc import Callable, Iterable
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, Quaternion
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
@@ -48,6 +49,12 @@ def _declare(node: Node, name: str, default, desc: ParameterDescriptor, allowed:
     if isinstance(default, float) and not math.isfinite(value):
         raise ParamError(f'{name}: must be {allowed}, got {value!r}')
     return value
+
+
+def stamp_from_seconds(seconds: float) -> Time:
+    """builtin_interfaces/Time from float seconds (e.g. a CAN frame's timestamp)."""
+    sec = math.floor(seconds)
+    return Time(sec=int(sec), nanosec=min(int(round((seconds - sec) * 1e9)), 999_999_999))
 
 
 def point(xy: np.ndarray) -> Point:
