@@ -17,3 +17,9 @@
       start_enabled: true
       load: gripper               # gripper (the plant of config/gripper.yaml) | inertia (bare rotor)
       joint_states_rate_hz: 100.0 # load gripper: sim/joint_states = the plant's true joints
+      # A simulated object (not set here, so `-p` on the command line can give them; a
+      # node-specific file entry would win over `-p`):
+      #   object_diameter_m: 0.04       # > 0: a cylinder in the plant (m)
+      #   object_mass_kg: 0.04          # 0: fixed in place; > 0: a free body under gravity
+      #   object_center_m: [x, y]       # unset: placed where the gripper closes on it
+      #   mount_pitch_rad: 0.0859       # half the taper angle levels the curl-side face

@@ -164,19 +164,6 @@ def test_reported_temperature_override(rig):
     assert last_feedback(sniffer).temperature == 95
 
 
-def test_frames_carry_the_simulated_clock(rig):
-    """Stamped epoch + simulated time, not the wall clock: 50 steps run in far less than
-    50 ms of wall time, yet the stamps are 1 ms apart (a controller on them keeps pace
-    with a plant slower than real time)."""
-    build, _ = rig
-    emu, driver_end = build({1: RotorLoad()})
-    emu.advance(50)
-    stamps = [m.timestamp for m in drain(driver_end) if not m.is_error_frame]
-    assert len(stamps) == 50
-    assert stamps[0] == pytest.approx(emu.epoch + emu.period)
-    assert all(b - a == pytest.approx(emu.period, abs=1e-6) for a, b in zip(stamps, stamps[1:]))
-
-
 class _StallingLoad(RotorLoad):
     """A rotor whose 20th step takes 40 ms (a plant stuck on a hard contact)."""
 
@@ -193,7 +180,7 @@ class _StallingLoad(RotorLoad):
 
 def test_real_time_loop_falls_behind_instead_of_bursting(rig):
     """After a 40 ms stall the emulator does not run the missed steps back to back (the
-    plant would advance 40 ms on one stale command): the simulated clock stays behind."""
+    plant would advance 40 ms on one stale command): the simulated time stays behind."""
     build, _ = rig
     load = _StallingLoad()
     emu, _ = build({1: load})

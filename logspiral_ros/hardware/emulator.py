@@ -6,10 +6,7 @@ no-load speed of 320 rpm at 24 V emerges), voltage mode i = (V - Ke w)/R, torque
 Kt i, and a one-node thermal model. The mechanics are the load's: any object with
 ``step(dt, motor_torque) -> state`` where ``state.motor_angle`` (rad) and
 ``state.motor_velocity`` (rad/s) describe the rotor (the gripper plant, or
-:class:`RotorLoad`). It answers every ``period`` with one feedback frame per motor, stamped
-with the emulator's own clock (the wall time it started plus its simulated time), like a
-simulator's /clock: when the plant cannot keep up with real time, the driver's stamps, and
-the controller that runs on them, slow down with it instead of racing ahead of the plant.
+:class:`RotorLoad`). It answers every ``period`` with one feedback frame per motor.
 
 :class:`FaultyBus` is the driver's end of the bus. It behaves like a SocketCAN socket:
 kernel filters (error frames bypass them), a bounded transmit queue that fills while the
@@ -173,7 +170,6 @@ class GM6020Emulator:
             if state is not None:
                 motor.angle, motor.velocity = state.motor_angle, state.motor_velocity
         self.time = 0.0
-        self.epoch = time.time()       # wall time at simulated time 0
         self.feedback_sent = 0
         self.overruns = 0
         self._bus_off_reported = False
@@ -262,17 +258,14 @@ class GM6020Emulator:
             self._bus_off_reported = self.faults.bus_off
             classes = CAN_ERR_BUSOFF if self.faults.bus_off else CAN_ERR_RESTARTED
             self.bus.send(can.Message(arbitration_id=classes, is_error_frame=True,
-                                      is_extended_id=False, data=bytes(8),
-                                      timestamp=self.epoch + self.time))
+                                      is_extended_id=False, data=bytes(8)))
 
     def _send(self, can_id: int, data: bytes) -> None:
-        self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False,
-                                  timestamp=self.epoch + self.time))
+        self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
         self.feedback_sent += 1
 
     # --- real time -----------------------------------------------------------------
     def start(self) -> None:
-        self.epoch = time.time() - self.time
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name='gm6020-emulator', daemon=True)
         self._thread.start()
@@ -288,8 +281,8 @@ class GM6020Emulator:
                 self._stop.wait(delay)
             elif delay < -2 * self.period:
                 # Behind (a loaded machine, a plant slower than real time): the simulated
-                # clock falls behind rather than catching up in a burst, which would run
-                # the plant for tens of ms on one stale command (a grasp lost that way).
+                # time falls behind rather than catching up in a burst, which would run
+                # the plant for tens of ms on one stale command (grasps were lost that way).
                 self.overruns += 1
                 next_time = time.monotonic()
 
@@ -310,7 +303,7 @@ def sim_bus_pair(channel: str, motor_ids, faults: FaultInjector | None = None,
     from logspiral_ros.hardware.bus import feedback_filters
     faults = faults or FaultInjector()
     emulator_end = can.Bus(interface='virtual', channel=channel, receive_own_messages=False,
-                           preserve_timestamps=True, can_filters=[{'can_id': i, 'can_mask': 0x7FF, 'extended': False}
+                           can_filters=[{'can_id': i, 'can_mask': 0x7FF, 'extended': False}
                                         for i in (0x1FE, 0x1FF, 0x2FE, 0x2FF)])
     driver_end = FaultyBus(channel, faults, can_filters=feedback_filters(motor_ids))
     return driver_end, emulator_end, faults

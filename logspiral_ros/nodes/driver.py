@@ -311,9 +311,7 @@ class DriverNode(Node):
             state = self.plant.state
         msg = JointState(name=self.truth_names,
                          position=state.q.tolist(), velocity=state.qd.tolist())
-        # the emulator's clock, as on motor/joint_states (it lags the wall clock when the
-        # plant cannot keep up)
-        msg.header.stamp = stamp_from_seconds(self.emulator.epoch + state.time)
+        msg.header.stamp = self.get_clock().now().to_msg()
         if self.context.ok():   # a signal may end the context mid-callback
             self.truth_pub.publish(msg)
 

@@ -39,12 +39,12 @@ def place_object(design: Design, diameter: float) -> Cylinder:
 # Closing from straight (closure 1.0 through the controller) scoops a movable object lying on
 # the curl-side face, the mount pitched so that face is level, into the spiral when it lies in
 # a window of positions along the body (fraction of the length; bench/bench_grasp.py maps
-# it): 0.2-0.5 for a 20 mm object, smaller than the ~29 mm pocket of the curled tip;
-# 0.575-0.775 for 30-60 mm. Objects of about the pocket's size (22-27 mm) hold only at
-# scattered places. Elsewhere the rolling-up spiral pushes the object ahead of it off the
-# base. The defaults are the middles of the windows.
+# it): for 20 mm, smaller than the ~29 mm pocket of the curled tip, 0.2-0.45 at 1 g per mm
+# and 0.275-0.325 for all of 0.5-2 g per mm; for 30-60 mm 0.575-0.775. Objects of about the
+# pocket's size (22-27 mm) hold only at scattered places. Elsewhere the rolling-up spiral
+# pushes the object ahead of it off the base. The defaults are the middles of the windows.
 SMALL_OBJECT_M = 0.025
-SCOOP_FRACTION_SMALL, SCOOP_FRACTION = 0.35, 0.675
+SCOOP_FRACTION_SMALL, SCOOP_FRACTION = 0.3, 0.675
 MASS_PER_DIAMETER = 1.0   # kg/m: the default object weighs 1 g per mm of diameter
 
 

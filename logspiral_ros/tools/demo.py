@@ -93,8 +93,11 @@ class Progress:
 
 
 def _since(t: np.ndarray, inside: np.ndarray) -> float | None:
-    """First time after which ``inside`` stays true; None if it is false at the end."""
+    """First time after which ``inside`` stays true; None if it is false at the end (or
+    there are no samples)."""
     outside = np.flatnonzero(~inside)
+    if not t.size:
+        return None
     if not outside.size:
         return 0.0
     return float(t[outside[-1] + 1]) if outside[-1] + 1 < len(t) else None
