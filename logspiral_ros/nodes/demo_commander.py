@@ -118,16 +118,22 @@ class DemoCommander:
         return self.reference_moved and self.inside_since is not None and \
             time.monotonic() - self.inside_since >= SETTLE_TIME
 
+    def _recorded(self, topic: str) -> bool:
+        return any(info.node_name == 'bag_recorder'
+                   for info in self.node.get_subscriptions_info_by_topic(topic))
+
     def now(self) -> float:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
     def run_sequence(self, hold: float, progress, alive) -> dict[str, float]:
         """Close (closure 1.0: scoop the object), hold, open; returns the phase start times
         (ROS clock, s)."""
-        topic = self.node.resolve_topic_name('grasp/tip')
+        # what the summary is computed from must be recorded from the command on
+        topics = [self.node.resolve_topic_name(t) for t in
+                  ('grasp/tip', 'grasp/error', 'grasp/tension', 'sim/grasp')]
         self._wait(lambda: self.status.get('running') and self.tip is not None, 60.0,
                    'waiting for the controller', alive, lambda: progress('waiting for the suite'))
-        self._wait(lambda: self.node.count_subscribers(topic) > 0, 30.0,
+        self._wait(lambda: all(self._recorded(t) for t in topics), 30.0,
                    'waiting for the recorder', alive, lambda: progress('waiting for the recorder'))
         self.initial_tip = self.tip.copy()
         phases = {'close': self.now()}

@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from rosbags.highlevel import AnyReaderError
+from rosbags.rosbag2.errors import ReaderError
 
 from logspiral_ros.executables import BRINGUP
 from logspiral_ros.model.design import DesignError, default_params_path, load_design
@@ -185,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
     try:
         summary = run(args)
-    except (DesignError, ValueError, TimeoutError, RuntimeError) as err:
+    except (DesignError, ValueError, TimeoutError, RuntimeError, OSError, ReaderError,
+            AnyReaderError) as err:   # RuntimeError: a suite process stopped
         print(f'demo: error: {err}', file=sys.stderr)
         return 1
     f = _fmt
@@ -200,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     grasp = summary['grasp'] or {}
     print(f"grasp held: {'yes' if summary['grasp_held'] else 'no'} "
           f"({grasp.get('contacts', 0)} segments on the object, hold tension "
-          f"{summary['hold_tension_n'] or 0.0:.2f} N)")
+          f"{_fmt(summary['hold_tension_n'], 1, 'N', 2)})")
     print(f'wrote {args.out}/summary.json, {len(summary["plots"])} plots and the bag')
     return 0
 
