@@ -28,8 +28,9 @@ has no friction unless motor_viscous is set.
 
 A Cylinder with a mass is a free body: z grows by its (x, y[, phi]), its mass block joins M,
 gravity (-y, or rotated by the mount's pitch) joins f, and the same contact rows (normal and
-bristle) get its columns, so the contact pushes it equally and oppositely in the same implicit solve. Nothing else holds
-it: no palm or table, so a grasp is held by the segments alone.
+bristle) get its columns, so the contact pushes it equally and oppositely in the same
+implicit solve. Nothing else holds it: no palm or table, so a grasp is held by the segments
+alone.
 """
 from __future__ import annotations
 

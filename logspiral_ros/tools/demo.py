@@ -157,6 +157,7 @@ def run(args: argparse.Namespace) -> dict:
     progress('starting the simulated suite', f'object {args.diameter * 1e3:.0f} mm, '
              f'{cylinder.mass * 1e3:.0f} g, lying at ({cylinder.center[0] * 1e3:.1f}, '
              f'{cylinder.center[1] * 1e3:.1f}) mm', True)
+    # 500 Hz motor feedback: five processes (suite, recorder, this one) share two cores
     suite = _spawn_suite(['-p', 'publish_rate_hz:=500.0',
                           '-p', f'sim.object_diameter_m:={args.diameter!r}',
                           '-p', f'sim.object_mass_kg:={cylinder.mass!r}',
