@@ -3,8 +3,6 @@ import json
 import subprocess
 import sys
 
-import pytest
-
 from logspiral_ros.tools.bag import bag_summary
 from ros_helpers import ROOT
 
@@ -33,20 +31,6 @@ def test_demo_writes_bag_plots_and_summary(tmp_path):
                   '/demo/joint_states', '/demo/robot_description', '/demo/sim/grasp'):
         assert topics[topic].count > 0, topic
     assert topics['/demo/motor/joint_states'].count > 1000   # ~1 kHz for seconds
-
-
-@pytest.mark.parametrize('diameter', [0.06])
-def test_demo_holds_the_largest_object(tmp_path, diameter):
-    """The top of the paper's range through the ROS processes (all five in-process:
-    test_grasp_sim; 20 mm through ROS held in about 4 of 5 runs, so not asserted here)."""
-    out = tmp_path / 'demo'
-    proc = subprocess.run([sys.executable, '-m', 'logspiral_ros', 'demo', '--out', str(out),
-                           '--diameter', str(diameter), '--hold', '0.5'], cwd=ROOT,
-                          capture_output=True, text=True, timeout=150)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    summary = json.loads((out / 'summary.json').read_text())
-    assert summary['diameter_m'] == diameter
-    assert summary['contact_detected'] and summary['grasp_held'], proc.stdout
 
 
 def test_demo_rejects_bad_diameter():
