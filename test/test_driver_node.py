@@ -225,6 +225,31 @@ def test_sigterm_sends_zero_frames_and_exits_cleanly(tmp_path):
     assert 'Traceback' not in err
 
 
+def test_a_signal_between_check_and_publish_is_not_an_error(tmp_path):
+    """motor/joint_states is published from the CAN receive thread, which outlives the ROS
+    context at shutdown: a signal can end the context right before that publish (once a
+    SIGTERM printed a traceback). Forced here: the publish itself ends the context first."""
+    from logspiral_ros.nodes.driver import DriverNode
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    node = DriverNode(context=context, cli_args=['--ros-args', '--params-file',
+                                                 str(params_file(tmp_path))])
+    node.driver.canbus.stop()          # this test is the only caller of the callback now
+    publish = node.joint_pub.publish
+
+    def signal_first(msg):
+        rclpy.shutdown(context=context)
+        publish(msg)
+    node.joint_pub.publish = signal_first
+    try:
+        node._next_publish = 0.0
+        node._on_feedback(node.config.motors[0].name)   # must not raise
+        assert not context.ok()                           # the race really happened
+    finally:
+        node.stop_output()
+        node.destroy_node()
+
+
 @pytest.mark.parametrize('extra, name', [
     ({'command_timeout_s': 20.0}, 'command_timeout_s'),
     ({'control_mode': 'torque'}, 'control_mode'),

@@ -300,8 +300,13 @@ class DriverNode(Node):
         msg.name = list(sample.names)
         msg.position, msg.velocity, msg.effort = (
             list(sample.position), list(sample.velocity), list(sample.effort))
-        if self.context.ok():   # the receive thread outlives the context at shutdown
+        try:
             self.joint_pub.publish(msg)
+        except RuntimeError:    # RCLError, InvalidHandle
+            # the receive thread outlives the context at shutdown: a signal can end it
+            # between any check and this publish (a SIGTERM test printed a traceback once)
+            if self.context.ok():
+                raise
 
     def _publish_truth(self) -> None:
         # The emulator thread replaces (never mutates) the plant's state arrays, and
