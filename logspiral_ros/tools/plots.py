@@ -31,33 +31,32 @@ def _suffix(topic: str, table: dict) -> str | None:
                  or topic == key), None)
 
 
+def _samples(topic: str, msg) -> list[tuple[str, object]]:
+    """The (series name, value) pairs one recorded message contributes."""
+    if (name := _suffix(topic, _SCALARS)) is not None:
+        return [(name, msg.data)]
+    if (name := _suffix(topic, _POINTS)) is not None:
+        return [(name, (msg.point.x, msg.point.y))]
+    if topic.endswith('sim/grasp'):
+        report = json.loads(msg.data)
+        return [('object', (*report['center_m'], report['diameter_m'])),
+                ('held', report['held'])]
+    if topic.endswith('sim/joint_states'):
+        return [('q_true', tuple(msg.position))]
+    if topic.endswith('/joint_states') and not topic.endswith('motor/joint_states'):
+        return [('q', tuple(msg.position))]
+    return []
+
+
 def series_from_bag(bag: str | Path) -> dict[str, Series]:
     """Time series of the controller's telemetry, the estimated and (simulation) true
     joints, and the simulated object (x, y, diameter in m; held) from sim/grasp, by name."""
     raw: dict[str, tuple[list, list]] = {}
     for message in read_messages(bag):
-        topic, msg = message.topic, message.msg
-        if (name := _suffix(topic, _SCALARS)) is not None:
-            value = msg.data
-        elif (name := _suffix(topic, _POINTS)) is not None:
-            value = (msg.point.x, msg.point.y)
-        elif topic.endswith('sim/grasp'):
-            report = json.loads(msg.data)
-            for name, value in (('object', (*report['center_m'], report['diameter_m'])),
-                                ('held', report['held'])):
-                times, values = raw.setdefault(name, ([], []))
-                times.append(message.t_ns * 1e-9)
-                values.append(value)
-            continue
-        elif topic.endswith('sim/joint_states'):
-            name, value = 'q_true', tuple(msg.position)
-        elif topic.endswith('/joint_states') and not topic.endswith('motor/joint_states'):
-            name, value = 'q', tuple(msg.position)
-        else:
-            continue
-        times, values = raw.setdefault(name, ([], []))
-        times.append(message.t_ns * 1e-9)
-        values.append(value)
+        for name, value in _samples(message.topic, message.msg):
+            times, values = raw.setdefault(name, ([], []))
+            times.append(message.t_ns * 1e-9)
+            values.append(value)
     return {name: Series(np.array(t), np.array(v)) for name, (t, v) in raw.items()}
 
 
