@@ -102,20 +102,15 @@ def test_wrapped_grasp_holds_with_friction_and_lets_go_on_release(design, diamet
     assert released.contacts == 0 and not released.held
 
 
-def _closed_loop(design, path, plant, closure, seconds, contact=ContactThresholds()):
-    from logspiral_ros.control.grasp_loop import GraspLoop
-    loop = GraspLoop(path, contact=contact)
-    state, torque, h = plant.state, 0.0, 1e-3
-    loop.feedback(state.motor_angle, state.motor_velocity, 0.0)
-    loop.start(0.0)
-    loop.command_closure(0.0, closure)
+def _closed_loop(path, obstacle, closure, seconds):
+    """sim.closed_loop.grasp from straight (command at t = 0): the loop, the final plant
+    state and when contact was first felt."""
+    from logspiral_ros.sim.closed_loop import grasp
+    loop, run = grasp(path, obstacle, seconds, closure)
     contact_time = None
-    for k in range(int(seconds / h)):
-        state = plant.step(h, torque)
-        loop.feedback(state.motor_angle, state.motor_velocity, state.motor_torque)
-        torque = loop.step((k + 1) * h, h).torque
+    for t, _, state in run:
         if loop.in_contact and contact_time is None:
-            contact_time = (k + 1) * h
+            contact_time = t
     return loop, state, contact_time
 
 
@@ -128,9 +123,8 @@ def path(design):
 def test_controller_detects_contact_from_the_motor_and_holds_tension(design, path):
     """The object stops the tip: the loop sees it only through the motor (angle, effort),
     then holds the tension at contact plus the grip tension against the object."""
-    cylinder = place_object(design, 0.04)
-    plant = GripperPlant(design, obstacle=cylinder)
-    loop, state, contact_time = _closed_loop(design, path, plant, path.wrap_closure(0.04), 3.0)
+    loop, state, contact_time = _closed_loop(path, place_object(design, 0.04),
+                                             path.wrap_closure(0.04), 3.0)
     assert contact_time is not None and loop.smc.frozen
     assert state.obstacle_forces.sum() > 0.05                # really pressing on it
     assert state.tension == pytest.approx(loop.hold_tension, abs=0.1)
@@ -140,7 +134,7 @@ def test_controller_detects_contact_from_the_motor_and_holds_tension(design, pat
 
 
 def test_no_false_contact_in_free_space(design, path):
-    loop, state, contact_time = _closed_loop(design, path, GripperPlant(design), 1.0, 3.0)
+    loop, state, contact_time = _closed_loop(path, None, 1.0, 3.0)
     assert contact_time is None
     assert path.p_to_closure(path.p_of_x(loop.observer.x)) > 0.99
 

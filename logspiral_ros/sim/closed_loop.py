@@ -47,11 +47,11 @@ def step_response(path: CurlPath, closure: float, seconds: float | None = None,
     return end, _run(loop, plant, int((seconds or end + 1.5) / h), h)
 
 
-def grasp(path: CurlPath, obstacle: Cylinder, seconds: float = 4.0, closure: float = 1.0,
+def grasp(path: CurlPath, obstacle: Cylinder | None, seconds: float = 4.0, closure: float = 1.0,
           wait: float = 0.0, pitch: float = 0.0, h: float = 1e-3
           ) -> tuple[GraspLoop, Iterator[tuple[float, LoopSample, PlantState]]]:
-    """Hold straight for ``wait`` s, then close on the object (one closure command, contact
-    detection on); the mount pitched by ``pitch`` rad. The loop (contact state, hold
+    """Hold straight for ``wait`` s, then close on the object (None: free space; one closure
+    command, contact detection on); the mount pitched by ``pitch`` rad. The loop (contact state, hold
     tension) and the run per period."""
     plant = GripperPlant(path.design, obstacle=obstacle, pitch=pitch)
     loop = GraspLoop(path)
