@@ -9,7 +9,6 @@ sequence per topic is known exactly and the bag must equal it.
 from __future__ import annotations
 
 import collections
-import importlib
 import json
 import signal
 import threading
@@ -22,6 +21,7 @@ from rosbags.rosbag2 import Reader
 from std_msgs.msg import Float64, String
 
 from logspiral_ros.executables import BRINGUP
+from logspiral_ros.nodes.bringup import node_class
 from logspiral_ros.nodes.recorder import message_class
 from ros_helpers import ROOT, sim_driver_file
 from test_record_replay import snapshot_count, start, wait_line, wait_until
@@ -69,10 +69,9 @@ def _suite(context, tmp_path) -> list:
         paths = [config / f for f in files]
         if executable == 'driver':
             paths += [config / 'driver_sim.yaml', sim_driver_file(tmp_path)]
-        module, name = target.split(':')
-        cls = getattr(importlib.import_module(module), name)
-        nodes.append(cls(context=context, cli_args=['--ros-args', '-r', f'__ns:=/{NS}', *[
-            a for p in paths for a in ('--params-file', str(p))]]))
+        args = [a for p in paths for a in ('--params-file', str(p))]
+        nodes.append(node_class(target)(context=context,
+                                        cli_args=['--ros-args', '-r', f'__ns:=/{NS}', *args]))
     return nodes
 
 

@@ -62,13 +62,17 @@ def driver_overrides(args: argparse.Namespace) -> list[Parameter]:
             Parameter('channel', value=args.can_channel)]
 
 
+def node_class(target: str) -> type[Node]:
+    """'package.module:Class' of the BRINGUP table -> the class."""
+    module_name, class_name = target.split(':')
+    return getattr(importlib.import_module(module_name), class_name)
+
+
 def create_nodes(args: argparse.Namespace) -> Iterator[Node]:
     """Instantiate the nodes of BRINGUP in order; the driver gets the interface override."""
     for executable, _, target, _ in BRINGUP:
-        module_name, class_name = target.split(':')
-        cls = getattr(importlib.import_module(module_name), class_name)
         overrides = driver_overrides(args) if executable == 'driver' else []
-        yield cls(parameter_overrides=overrides)
+        yield node_class(target)(parameter_overrides=overrides)
 
 
 def stop_output(node: Node) -> None:
