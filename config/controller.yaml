@@ -1,32 +1,9 @@
 # smc_controller (executable `controller`): integral sliding-mode grasp control.
-# Gains (smc.*) can be changed at run time: ros2 param set /smc_controller smc.ks_n 15.0
+# Every parameter has its default in the node's table: `ros2 run logspiral_ros controller
+# --help` lists them with their ranges. Set here only what differs for your gripper, e.g.
+#   smc:
+#     ks_n: 15.0
+# Gains (smc.*) can also be changed at run time: ros2 param set /smc_controller smc.ks_n 15.0
+# (A node-specific entry here wins over `-p` on the command line.)
 /**/smc_controller:   # any namespace
-  ros__parameters:
-    motor_name: gm6020
-    control_rate_hz: 1000.0       # steps run on each new motor sample, decimated to this rate
-    telemetry_rate_hz: 200.0      # grasp/* plots (reference/actual tip, error, s, tension)
-    feedback_timeout_s: 0.1       # older motor feedback -> stop commanding, freeze integral
-    smc:
-      lambda_per_s: 20.0          # s = de/dt + lambda e + Ki int(e)  (ours)
-      ki_per_s2: 2.0              # paper
-      ks_n: 20.0                  # paper
-      phi_m_s: 0.1                # paper
-      implicit_discretization: true
-      delay_steps: 1.0
-    contact:                      # contact from the motor current -> hold a tension
-      enabled: true
-      tension_margin_n: 0.3       # tension above the free quasi-static model ...
-      lag_m: 0.0015               # ... while the tip is this far short of the stopped reference
-      dwell_s: 0.1                # ... for this long
-      grip_tension_n: 2.0         # then hold the tension at contact plus this
-    tension_min_n: 0.05           # cable stays taut
-    tension_max_n: 40.0           # 1.0 N*m on the 25 mm drum
-    trajectory:
-      max_velocity_m_s: 0.3       # tip speed along the curl path
-      max_acceleration_m_s2: 2.0
-      min_duration_s: 0.5
-    diameter_min_m: 0.02
-    diameter_max_m: 0.06
-    cable_stiffness_n_per_m: 20000.0
-    observer_bandwidth_rad_s: 50.0
-    gripper_params_file: ''
+  ros__parameters: {}

@@ -21,3 +21,4 @@
       gravity_m_s2: 9.81          # along -y in the base frame
       pulley_radius_m: 0.025      # cable drum on the GM6020
       joint_velocity_limit_rad_s: 20.0
+      cable_stiffness_n_per_m: 2.0e+4  # braided line, about 0.3 m free length (estimate)

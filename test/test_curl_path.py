@@ -123,8 +123,8 @@ def test_wrap_rejects_bad_diameters(path):
 # --- motor angle -> joints -----------------------------------------------------------
 def test_joint_estimator_inverts_the_cable_stretch(path):
     design = path.design
-    k_c = 2.0e4
-    est = JointEstimator(design, k_c)
+    k_c = design.params.cable_stiffness
+    est = JointEstimator(design)
     statics = QuasiStatic(design)
     for closure in (0.0, 0.3, 0.8):
         x = path.x_of_p(closure * path.p_max)

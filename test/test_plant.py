@@ -9,7 +9,7 @@ from logspiral_ros.model.design import load_design
 from logspiral_ros.model.motor import GM6020
 from logspiral_ros.model.statics import QuasiStatic
 from logspiral_ros.sim.plant import (Cylinder, GripperPlant, PlantOptions, PlantState,
-                                     load_plant_options, plant_options_from_dict,
+                                     plant_options_from_dict,
                                      segment_contacts)
 
 DESIGN = load_design()
@@ -34,7 +34,7 @@ def test_constant_tension_settles_on_the_quasi_static_equilibrium(tension):
     assert isinstance(state, PlantState)
     assert state.tension == pytest.approx(tension, rel=1e-4)
     np.testing.assert_allclose(state.q, expected.q, atol=1e-4)
-    stretch = tension / plant.options.cable_stiffness          # the cable spring
+    stretch = tension / plant.cable_stiffness          # the cable spring
     assert state.motor_angle * R == pytest.approx(expected.displacement + stretch, abs=1e-6)
 
 
@@ -125,10 +125,10 @@ def test_cylinder_stays_outside_the_segments():
     assert Cable(DESIGN).displacement(state.q) < free.displacement   # the object blocks
 
 
-def test_sim_yaml_matches_the_defaults_and_bad_keys_are_named():
-    options = load_plant_options()
-    assert PlantOptions(**options) == PlantOptions(supply_voltage=GM6020.rated_voltage)
-    assert GripperPlant(DESIGN, **options).options.cable_stiffness == 2.0e4
+def test_plant_options_by_parameter_name_and_bad_keys_are_named():
+    options = plant_options_from_dict({'obstacle_friction': 0.5, 'max_substep_s': 5e-4})
+    assert PlantOptions(**options) == PlantOptions(obstacle_friction=0.5, max_substep=5e-4)
+    assert GripperPlant(DESIGN).cable_stiffness == DESIGN.params.cable_stiffness
     with pytest.raises(ValueError, match='plant.cable_stiffness_nm'):
         plant_options_from_dict({'cable_stiffness_nm': 1.0})
     with pytest.raises(ValueError, match='plant.max_substep_s'):

@@ -151,12 +151,11 @@ class JointEstimator:
     A slack cable (x <= 0) leaves the gripper straight; beyond full curl it stays curled.
     """
 
-    def __init__(self, design: Design, cable_stiffness: float = 2.0e4,
-                 statics: QuasiStatic | None = None) -> None:
+    def __init__(self, design: Design, statics: QuasiStatic | None = None) -> None:
         self.design = design
         self.statics = statics or QuasiStatic(design)
         self.radius = design.params.pulley_radius
-        self.cable_stiffness = cable_stiffness
+        self.cable_stiffness = design.params.cable_stiffness
         self._tension = 0.0
 
     def displacement(self, motor_angle: float) -> float:

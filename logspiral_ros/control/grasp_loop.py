@@ -62,20 +62,25 @@ class PathObserver:
         return self.x, self.v
 
 
+# The loop's defaults (the controller node's parameter table refers to these).
+DEFAULT_TRAJECTORY = Limits(max_velocity=0.3, max_acceleration=2.0, min_duration=0.5)
+DEFAULT_OBSERVER_BANDWIDTH = 50.0   # rad/s
+DEFAULT_GRIP_TENSION = 2.0          # N above the tension at contact
+
+
 class GraspLoop:
     """Reference, estimate and control law for the tip on the curl path."""
 
     def __init__(self, path: CurlPath, gains: Gains = Gains(),
                  tension_limits: TensionLimits = TensionLimits(),
-                 trajectory: Limits = Limits(max_velocity=0.3, max_acceleration=2.0,
-                                             min_duration=0.5),
-                 cable_stiffness: float = 2.0e4, observer_bandwidth: float = 50.0,
+                 trajectory: Limits = DEFAULT_TRAJECTORY,
+                 observer_bandwidth: float = DEFAULT_OBSERVER_BANDWIDTH,
                  implicit: bool = True, delay_steps: float = 1.0,
                  contact: ContactThresholds | None = ContactThresholds(),
-                 grip_tension: float = 2.0) -> None:
+                 grip_tension: float = DEFAULT_GRIP_TENSION) -> None:
         self.path = path
         self.radius = path.cable.pulley_radius
-        self.cable_stiffness = cable_stiffness
+        self.cable_stiffness = path.design.params.cable_stiffness
         self.smc = IntegralSmc(path.model_terms, gains, tension_limits, implicit, delay_steps)
         self.reference = Reference(trajectory)
         self.observer = PathObserver(observer_bandwidth)

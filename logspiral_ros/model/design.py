@@ -48,6 +48,7 @@ class DesignParams:
     gravity: float
     pulley_radius: float
     joint_velocity_limit: float
+    cable_stiffness: float
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -75,6 +76,7 @@ _YAML_FIELDS = {
     'gravity_m_s2': ('gravity', 1.0),
     'pulley_radius_m': ('pulley_radius', 1.0),
     'joint_velocity_limit_rad_s': ('joint_velocity_limit', 1.0),
+    'cable_stiffness_n_per_m': ('cable_stiffness', 1.0),
 }
 
 # field -> (low, high, low_open, high_open), checked in SI
@@ -95,6 +97,7 @@ _RANGES = {
     'gravity': (0.0, 100.0, False, False),
     'pulley_radius': (0.0, 1.0, True, False),
     'joint_velocity_limit': (0.0, 1e3, True, False),
+    'cable_stiffness': (0.0, 1e9, True, False),
 }
 
 
@@ -158,6 +161,12 @@ def params_from_dict(values: dict) -> DesignParams:
 
 def load_params(path: str | Path | None = None) -> DesignParams:
     """Read the ``gripper`` parameters of the first node section in a ROS parameter file."""
+    return params_from_dict(load_values(path))
+
+
+def load_values(path: str | Path | None = None) -> dict:
+    """The ``gripper:`` mapping of the first node section of a ROS parameter file, as
+    written (YAML units; default config/gripper.yaml). Not yet validated."""
     path = Path(path) if path is not None else default_params_path()
     try:
         document = yaml.safe_load(path.read_text())
@@ -168,7 +177,7 @@ def load_params(path: str | Path | None = None) -> DesignParams:
     for section in (document or {}).values() if isinstance(document, dict) else ():
         values = (section or {}).get('ros__parameters', {}).get('gripper')
         if isinstance(values, dict):
-            return params_from_dict(values)
+            return values
     raise DesignError(f'params file {path}: no <node>: ros__parameters: gripper: section')
 
 

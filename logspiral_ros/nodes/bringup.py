@@ -4,7 +4,8 @@
 
 Same nodes, parameter files and arguments as ``launch/bringup.launch.py`` (which runs them
 as separate processes), for machines without ``ros2 launch``. Everything after
-``--ros-args`` is passed to rclpy (e.g. ``-p sim.load:=inertia``).
+``--ros-args`` is passed to rclpy; each ``-p NAME:=VALUE`` goes to the nodes that have
+that parameter (``gripper.*`` to all three), and one no node has is refused.
 """
 from __future__ import annotations
 
@@ -14,19 +15,22 @@ import re
 import sys
 from collections.abc import Iterator
 
+import yaml
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from logspiral_ros.executables import BRINGUP
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.model.design import default_params_path
+from logspiral_ros.ros.params import ParamError, unknown_error
+from logspiral_ros.ros.runtime import run_nodes, split_args
 from logspiral_ros.tools.cli import OneLineParser
-from logspiral_ros.tools.ros_msgs import ParamError, run_nodes
 
 _NAMESPACE = re.compile(r'^(/?[A-Za-z][A-Za-z0-9_]*)*/?$')
 
 
 def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
+    split_args('bringup', argv)          # a malformed --ros-args part: one line, exit 2
     ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
     own = argv[:len(argv) - len(ros_args)]
     parser = OneLineParser(prog='bringup', description=__doc__.split('\n\n')[0])
@@ -43,8 +47,39 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     return args, ros_args
 
 
+def split_overrides(ros_args: list[str]) -> tuple[list[str], dict[str, object]]:
+    """The user's ``-p NAME:=VALUE`` rules (values parsed as rcl does: YAML) apart from the
+    rest of the ROS arguments."""
+    rest, overrides = [], {}
+    i = 0
+    while i < len(ros_args):
+        arg = ros_args[i]
+        if arg in ('-p', '--param') and i + 1 < len(ros_args) and ':=' in ros_args[i + 1]:
+            name, value = ros_args[i + 1].split(':=', 1)
+            overrides[name] = yaml.safe_load(value)
+            i += 2
+            continue
+        rest.append(arg)
+        i += 1
+    return rest, overrides
+
+
+def route_overrides(overrides: dict[str, object]) -> dict[str, list[Parameter]]:
+    """executable -> the user's overrides its node has; ParamError for a name no node has."""
+    tables = {exe: {p.name for p in node_class(target).parameter_table()}
+              for exe, _, target, _ in BRINGUP}
+    routed: dict[str, list[Parameter]] = {exe: [] for exe in tables}
+    for name, value in overrides.items():
+        owners = [exe for exe, names in tables.items() if name in names]
+        if not owners:
+            raise unknown_error(name, sorted(set().union(*tables.values())), 'any node')
+        for exe in owners:
+            routed[exe].append(Parameter(name, value=value))
+    return routed
+
+
 def rclpy_args(args: argparse.Namespace, ros_args: list[str]) -> list[str]:
-    """Every node's parameter file, the namespace remap, then the user's own --ros-args."""
+    """Every node's parameter file, the namespace remap, then the user's other --ros-args."""
     config = default_params_path().parent
     files = dict.fromkeys(f for *_, node_files in BRINGUP for f in node_files)
     out = ['bringup', '--ros-args']
@@ -68,10 +103,15 @@ def node_class(target: str) -> type[Node]:
     return getattr(importlib.import_module(module_name), class_name)
 
 
-def create_nodes(args: argparse.Namespace) -> Iterator[Node]:
-    """Instantiate the nodes of BRINGUP in order; the driver gets the interface override."""
+def create_nodes(args: argparse.Namespace, routed: dict[str, list[Parameter]]
+                 ) -> Iterator[Node]:
+    """Instantiate the nodes of BRINGUP in order, each with the user's overrides it has;
+    the driver's interface follows --sim/--hardware unless the user set it."""
     for executable, _, target, _ in BRINGUP:
-        overrides = driver_overrides(args) if executable == 'driver' else []
+        overrides = list(routed.get(executable, []))
+        if executable == 'driver':
+            given = {p.name for p in overrides}
+            overrides = [p for p in driver_overrides(args) if p.name not in given] + overrides
         yield node_class(target)(parameter_overrides=overrides)
 
 
@@ -83,8 +123,15 @@ def stop_output(node: Node) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args, ros_args = parse(sys.argv[1:] if argv is None else argv)
-    return run_nodes(lambda: create_nodes(args), 'bringup', (ConfigError, ParamError),
-                     rclpy_args(args, ros_args), on_exit=stop_output)
+    ros_args, overrides = split_overrides(ros_args)
+    try:
+        routed = route_overrides(overrides)
+    except ParamError as err:
+        print(f'bringup: {err}', file=sys.stderr)
+        return 1
+    return run_nodes(lambda: create_nodes(args, routed), 'bringup',
+                     rclpy_args(args, ros_args), on_exit=stop_output,
+                     config_errors=(ConfigError,))
 
 
 if __name__ == '__main__':

@@ -38,12 +38,13 @@ from std_srvs.srv import Trigger
 
 from logspiral_ros.control.contact import ContactThresholds
 from logspiral_ros.control.curl_path import CurlPath
-from logspiral_ros.control.grasp_loop import GraspLoop, LoopSample
+from logspiral_ros.control.grasp_loop import (
+    DEFAULT_GRIP_TENSION, DEFAULT_OBSERVER_BANDWIDTH, DEFAULT_TRAJECTORY, GraspLoop, LoopSample)
 from logspiral_ros.control.smc import Gains, TensionLimits
 from logspiral_ros.control.trajectory import Limits
-from logspiral_ros.model.design import DesignError, load_design
-from logspiral_ros.tools.ros_msgs import (
-    ParamError, declare_float, declare_value, point, run_nodes)
+from logspiral_ros.ros.msgs import point
+from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
+from logspiral_ros.ros.runtime import node_args, run_nodes
 
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Only the newest motor sample matters: a controller that fell behind skips the backlog.
@@ -55,13 +56,54 @@ _HARMLESS_REASONS = {'command_timeout', 'position_uncertain'}
 # still counts as due.
 _STAMP_TOLERANCE_S = 0.6e-3
 
-# ROS name -> (Gains field, default, low, high, description); settable at run time.
-GAIN_PARAMS = {
-    'smc.lambda_per_s': ('lam', Gains.lam, 0.0, 200.0, 'weight of e in s (ours)'),
-    'smc.ki_per_s2': ('ki', Gains.ki, 0.0, 100.0, 'integral weight Ki (paper: 2)'),
-    'smc.ks_n': ('ks', Gains.ks, 0.0, 200.0, 'switching gain Ks (paper: 20 N)'),
-    'smc.phi_m_s': ('phi', Gains.phi, 1e-4, 10.0, 'boundary layer phi (paper: 0.1 m/s)'),
-}
+# ROS name -> Gains field; settable at run time.
+GAIN_PARAMS = {'smc.lambda_per_s': 'lam', 'smc.ki_per_s2': 'ki', 'smc.ks_n': 'ks',
+               'smc.phi_m_s': 'phi'}
+
+PARAMS = (
+    Param('motor_name', 'gm6020', "the driver's motor.names entry to command"),
+    Param('control_rate_hz', 1000.0, "steps run on new motor samples, so at most the "
+          "driver's publish_rate_hz", range=(10.0, 1000.0)),
+    Param('telemetry_rate_hz', 200.0, 'rate of the grasp/* telemetry', range=(1.0, 1000.0)),
+    Param('feedback_timeout_s', 0.1, 'no motor feedback for longer: stop commanding, '
+          'freeze the integral', range=(0.002, 1.0), dynamic=True),
+    Param('smc.lambda_per_s', Gains.lam, 'weight of e in s (ours)', range=(0.0, 200.0),
+          dynamic=True),
+    Param('smc.ki_per_s2', Gains.ki, 'integral weight Ki (paper: 2)', range=(0.0, 100.0),
+          dynamic=True),
+    Param('smc.ks_n', Gains.ks, 'switching gain Ks (paper: 20 N)', range=(0.0, 200.0),
+          dynamic=True),
+    Param('smc.phi_m_s', Gains.phi, 'boundary layer phi (paper: 0.1 m/s)',
+          range=(1e-4, 10.0), dynamic=True),
+    Param('smc.implicit_discretization', True,
+          'implicit (backward-Euler) sampling of the switching term'),
+    Param('smc.delay_steps', 1.0, 'loop delay (periods) the implicit layer allows for',
+          range=(0.0, 10.0)),
+    Param('contact.enabled', True, 'detect contact from the motor current and switch to '
+          'holding a tension'),
+    Param('contact.tension_margin_n', ContactThresholds.tension_margin_n,
+          'tension above the free model that means contact', range=(0.01, 20.0)),
+    Param('contact.lag_m', ContactThresholds.lag_m,
+          'tip short of the stopped reference that means contact', range=(1e-4, 0.05)),
+    Param('contact.dwell_s', ContactThresholds.dwell_s, 'both for this long: contact',
+          range=(0.001, 2.0)),
+    Param('contact.grip_tension_n', DEFAULT_GRIP_TENSION,
+          'held tension = tension at contact + this', range=(0.0, 20.0)),
+    Param('tension_min_n', TensionLimits.t_min,
+          'lowest commanded cable tension (> 0 keeps it taut)', range=(0.0, 10.0)),
+    Param('tension_max_n', TensionLimits.t_max,
+          'highest tension (48 N = 1.2 N*m continuous on the 25 mm drum)', range=(0.1, 48.0)),
+    Param('trajectory.max_velocity_m_s', DEFAULT_TRAJECTORY.max_velocity,
+          'tip speed limit along the path', range=(0.005, 3.0)),
+    Param('trajectory.max_acceleration_m_s2', DEFAULT_TRAJECTORY.max_acceleration,
+          'tip acceleration limit', range=(0.01, 50.0)),
+    Param('trajectory.min_duration_s', DEFAULT_TRAJECTORY.min_duration, 'shortest reference',
+          range=(0.0, 10.0)),
+    Param('diameter_min_m', 0.02, 'smallest object for grasp/diameter', range=(0.001, 0.2)),
+    Param('diameter_max_m', 0.06, 'largest object for grasp/diameter', range=(0.001, 0.2)),
+    Param('observer_bandwidth_rad_s', DEFAULT_OBSERVER_BANDWIDTH, 'velocity observer',
+          range=(1.0, 5000.0)),
+)
 
 
 def check_command(value: float, low: float, high: float, name: str) -> str | None:
@@ -115,21 +157,21 @@ class LoopStats:
 
 
 class SmcController(Node):
+    @staticmethod
+    def parameter_table() -> tuple[Param, ...]:
+        return PARAMS + tuple(gripper_table())
+
     def __init__(self, **kwargs) -> None:
-        super().__init__('smc_controller', **kwargs)
+        super().__init__('smc_controller',
+                         automatically_declare_parameters_from_overrides=True, **kwargs)
         self.p = self._declare()
-        try:
-            design = load_design(self.p['gripper_params_file'] or None)
-        except DesignError as err:
-            raise ParamError(f'gripper_params_file: {err}') from None
-        self.path = CurlPath(design)
+        self.path = CurlPath(design_from(self.p))
         self.loop = GraspLoop(
             self.path, self._gains(), TensionLimits(self.p['tension_min_n'],
                                                     self.p['tension_max_n']),
             Limits(self.p['trajectory.max_velocity_m_s'],
                    self.p['trajectory.max_acceleration_m_s2'],
                    self.p['trajectory.min_duration_s']),
-            cable_stiffness=self.p['cable_stiffness_n_per_m'],
             observer_bandwidth=self.p['observer_bandwidth_rad_s'],
             implicit=self.p['smc.implicit_discretization'],
             delay_steps=self.p['smc.delay_steps'],
@@ -167,78 +209,15 @@ class SmcController(Node):
 
     # --- parameters -----------------------------------------------------------------------
     def _declare(self) -> dict:
-        f = lambda *a, **k: declare_float(self, *a, **k)  # noqa: E731
-        p = {
-            'gripper_params_file': declare_value(self, 'gripper_params_file', '',
-                                                 'design YAML; empty = config/gripper.yaml',
-                                                 'a path'),
-            'motor_name': declare_value(self, 'motor_name', 'gm6020', 'joint name of the motor',
-                                        'a string'),
-            'control_rate_hz': f('control_rate_hz', 1000.0, 10.0, 1000.0,
-                                 'control rate; steps run on new motor samples, so at most '
-                                 "the driver's publish_rate_hz", read_only=True),
-            'telemetry_rate_hz': f('telemetry_rate_hz', 200.0, 1.0, 1000.0,
-                                   'rate of the grasp/* telemetry', read_only=True),
-            'feedback_timeout_s': f('feedback_timeout_s', 0.1, 0.002, 1.0,
-                                    'no motor feedback for longer: stop commanding, '
-                                    'freeze the integral'),
-            'tension_min_n': f('tension_min_n', TensionLimits.t_min, 0.0, 10.0,
-                               'lowest commanded cable tension (> 0 keeps it taut)',
-                               read_only=True),
-            'tension_max_n': f('tension_max_n', TensionLimits.t_max, 0.1, 48.0,
-                               'highest tension (48 N = 1.2 N*m continuous)', read_only=True),
-            'trajectory.max_velocity_m_s': f('trajectory.max_velocity_m_s', 0.3, 0.005, 3.0,
-                                             'tip speed limit along the path', read_only=True),
-            'trajectory.max_acceleration_m_s2': f('trajectory.max_acceleration_m_s2', 2.0, 0.01,
-                                                  50.0, 'tip acceleration limit',
-                                                  read_only=True),
-            'trajectory.min_duration_s': f('trajectory.min_duration_s', 0.5, 0.0, 10.0,
-                                           'shortest reference', read_only=True),
-            'diameter_min_m': f('diameter_min_m', 0.02, 0.001, 0.2, 'smallest object',
-                                read_only=True),
-            'diameter_max_m': f('diameter_max_m', 0.06, 0.001, 0.2, 'largest object',
-                                read_only=True),
-            'cable_stiffness_n_per_m': f('cable_stiffness_n_per_m', 2.0e4, 1.0e2, 1.0e7,
-                                         'cable stretch model', read_only=True),
-            'observer_bandwidth_rad_s': f('observer_bandwidth_rad_s', 50.0, 1.0, 5000.0,
-                                          'velocity observer', read_only=True),
-            'smc.implicit_discretization': declare_value(
-                self, 'smc.implicit_discretization', True,
-                'implicit (backward-Euler) sampling of the switching term', 'true or false'),
-            'contact.enabled': declare_value(
-                self, 'contact.enabled', True, 'detect contact from the motor current and '
-                'switch to holding a tension', 'true or false'),
-            'contact.tension_margin_n': f('contact.tension_margin_n', 0.3, 0.01, 20.0,
-                                          'tension above the free model that means contact',
-                                          read_only=True),
-            'contact.lag_m': f('contact.lag_m', 1.5e-3, 1e-4, 0.05,
-                               'tip short of the stopped reference that means contact',
-                               read_only=True),
-            'contact.dwell_s': f('contact.dwell_s', 0.1, 0.001, 2.0,
-                                 'both for this long: contact', read_only=True),
-            'contact.grip_tension_n': f('contact.grip_tension_n', 2.0, 0.0, 20.0,
-                                        'held tension = tension at contact + this',
-                                        read_only=True),
-            'smc.delay_steps': f('smc.delay_steps', 1.0, 0.0, 10.0,
-                                 'loop delay (periods) the implicit layer allows for',
-                                 read_only=True),
-        }
-        for name, (_, default, low, high, text) in GAIN_PARAMS.items():
-            p[name] = f(name, default, low, high, text)
+        p = declare(self, self.parameter_table())
         if p['diameter_min_m'] > p['diameter_max_m']:
             raise ParamError('diameter_min_m: must be <= diameter_max_m')
         if p['tension_min_n'] >= p['tension_max_n']:
             raise ParamError('tension_min_n: must be < tension_max_n')
-        for name in ('gripper_params_file', 'motor_name'):
-            if not isinstance(p[name], str):
-                raise ParamError(f'{name}: must be a string')
-        for name in ('smc.implicit_discretization', 'contact.enabled'):
-            if not isinstance(p[name], bool):
-                raise ParamError(f'{name}: must be true or false')
         return p
 
     def _gains(self) -> Gains:
-        return Gains(**{field: self.p[name] for name, (field, *_) in GAIN_PARAMS.items()})
+        return Gains(**{field: self.p[name] for name, field in GAIN_PARAMS.items()})
 
     def _on_params_set(self, params) -> None:
         # Ranges were enforced by the descriptors before this runs (bad values are refused).
@@ -404,7 +383,9 @@ class SmcController(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_nodes(lambda: [SmcController()], 'smc_controller', (ParamError,), args)
+    args = node_args('controller', __doc__.split('\n\n')[0],
+                     (SmcController.parameter_table(),), args)
+    return run_nodes(lambda: [SmcController()], 'smc_controller', args)
 
 
 if __name__ == '__main__':

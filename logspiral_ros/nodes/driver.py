@@ -18,12 +18,7 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (
-    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult)
-from rclpy.exceptions import (
-    InvalidParameterTypeException, InvalidParameterValueException,
-    ParameterUninitializedException)
-from rclpy.parameter import Parameter
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
@@ -33,141 +28,103 @@ from std_srvs.srv import SetBool
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.driver_core import (
     LEVEL_NAMES, ConfigError, Driver, DriverConfig, MotorConfig)
-from logspiral_ros.tools.ros_msgs import run_nodes, stamp_from_seconds
+from logspiral_ros.ros.msgs import stamp_from_seconds
+from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
+from logspiral_ros.ros.runtime import node_args, run_nodes
+from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions, plant_options_from_dict
 
 _STATE_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-# name -> (default, description, (low, high) range or tuple of choices or None)
-_PARAMS = {
-    'interface': ('socketcan', 'python-can interface: socketcan (hardware) or sim (emulator '
-                  'on an in-process virtual bus)', ('socketcan', 'sim')),
-    'channel': ('can0', 'CAN channel (sim: name of the virtual channel)', None),
-    'bitrate': (1000000, 'bit/s; must match `ip link` on socketcan', (10000, 1000000)),
-    'motor.ids': ([1], 'GM6020 IDs 1..7, one per motor', None),
-    'motor.names': (['gm6020'], 'joint name per motor', None),
-    'motor.directions': ([1], '+1 or -1 per motor: joint = direction * (rotor - offset)', None),
-    'motor.zero_offsets_rad': ([0.0], 'rotor angle (rad) that is joint zero, per motor', None),
-    'reserved_can_ids': (Parameter.Type.INTEGER_ARRAY,
-                         'CAN IDs used by other devices on the bus (collisions rejected)', None),
-    'control_mode': ('current', 'current (0x1FE/0x2FE) or voltage (0x1FF/0x2FF)',
-                     ('current', 'voltage')),
-    'torque_constant_nm_per_a': (0.741, 'N*m/A', (0.01, 5.0)),
-    'effort_limit_nm': (1.2, 'largest |effort| accepted (N*m)', (0.0, 10.0)),
-    'clamp_commands': (False, 'true: saturate commands beyond effort_limit_nm; false: reject',
-                       None),
-    'voltage_limit_raw': (25000, 'voltage mode: largest |raw| sent', (0, 30000)),
-    'voltage_full_scale_raw': (25000, 'raw value equal to supply_voltage_v (25000 current '
-                               'firmware, 30000 old)', (25000, 30000)),
-    'supply_voltage_v': (24.0, 'V', (6.0, 30.0)),
-    'winding_resistance_ohm': (1.8, 'voltage mode feed-forward (estimate)', (0.01, 100.0)),
-    'back_emf_constant_v_s_per_rad': (round(24.0 / (320 * math.pi / 30), 6),
-                                      'voltage mode feed-forward', (0.01, 10.0)),
-    'command_timeout_s': (0.1, 'zero output when no command for longer', (0.005, 10.0)),
-    'feedback_timeout_s': (0.1, 'ERROR and zero output when no feedback for longer',
-                           (0.005, 10.0)),
-    'max_temperature_c': (70.0, 'zero output above', (20.0, 125.0)),
-    'temperature_hysteresis_c': (10.0, 'resume below max_temperature_c minus this', (0.5, 50.0)),
-    'publish_rate_hz': (1000.0, 'motor/joint_states rate, up to the 1 kHz feedback rate',
-                        (1.0, 1000.0)),
-    'output_rate_hz': (500.0, 'command frame refresh rate (commands are also sent at once)',
-                       (10.0, 1000.0)),
-    'start_enabled': (False, 'hardware: start with output enabled', None),
-    'sim.start_enabled': (True, 'sim: start with output enabled', None),
-    'sim.load': ('gripper', 'sim: first motor drives the gripper plant, or a bare rotor',
-                 ('gripper', 'inertia')),
-    'sim.gripper_params_file': ('', 'sim: design file (empty: gripper.* parameters if given, '
-                                'else config/gripper.yaml)', None),
-    'sim.object_diameter_m': (0.0, 'sim, load gripper: diameter of a cylinder in the '
-                              'plant (m); 0 = no object', (0.0, 0.2)),
-    'sim.object_center_m': (Parameter.Type.DOUBLE_ARRAY, 'sim: the cylinder center (x, y) in '
-                            'the base frame (m); unset: a fixed one where the wrap closes on '
-                            'it, a movable one laid on the curl-side face to be scooped', None),
-    'sim.object_mass_kg': (0.0, 'sim: 0 = the cylinder is fixed in place; > 0 = a free body '
-                           'of this mass under gravity', (0.0, 100.0)),
-    'sim.mount_pitch_rad': (0.0, 'sim: mount tilted tip-up by this angle (gravity rotated); '
-                            'half the taper angle levels the curl-side face', (-1.5708, 1.5708)),
-    'sim.joint_states_rate_hz': (100.0, 'sim, load gripper: rate of sim/joint_states (the '
-                                 "plant's true joints, URDF names); 0 = off", (0.0, 1000.0)),
-}
-# TEST-ONLY fault injection, declared only with interface sim (dynamic, set at run time).
-SIM_FAULT_PARAMS = {
-    'sim_fault.drop_feedback': (False, 'TEST ONLY: the emulated motors stop answering', None),
-    'sim_fault.corrupt_feedback': (False, 'TEST ONLY: malformed feedback frames', None),
-    'sim_fault.bus_off': (False, 'TEST ONLY: bus-off (error frame, tx queue fills)', None),
-    'sim_fault.enobufs': (False, 'TEST ONLY: every send fails with ENOBUFS', None),
-    'sim_fault.temperature_c': (-1.0, 'TEST ONLY: reported temperature, -1 = model',
-                                (-1.0, 200.0)),
-}
+_BACK_EMF = round(24.0 / (320 * math.pi / 30), 6)   # V s/rad: 24 V at 320 rpm no-load
+
+PARAMS = (
+    Param('interface', 'socketcan', 'python-can interface: socketcan (hardware) or sim '
+          '(emulator on an in-process virtual bus)', choices=('socketcan', 'sim')),
+    Param('channel', 'can0', 'CAN channel (sim: name of the virtual channel)'),
+    Param('bitrate', 1000000, 'bit/s; must match `ip link` on socketcan',
+          range=(10000, 1000000)),
+    Param('motor.ids', [1], 'GM6020 IDs, one per motor', range=(1, 7)),
+    Param('motor.names', ['gm6020'], 'joint name per motor'),
+    Param('motor.directions', [1], '+1 or -1 per motor: joint = direction * (rotor - offset)',
+          range=(-1, 1)),
+    Param('motor.zero_offsets_rad', [0.0], 'rotor angle (rad) that is joint zero, per motor'),
+    Param('reserved_can_ids', [], 'CAN IDs used by other devices on the bus (collisions '
+          'rejected)', kind='int_list', range=(0, 0x7FF)),
+    Param('control_mode', 'current', 'current (0x1FE/0x2FE) or voltage (0x1FF/0x2FF)',
+          choices=('current', 'voltage')),
+    Param('torque_constant_nm_per_a', 0.741, 'N*m/A', range=(0.01, 5.0)),
+    Param('effort_limit_nm', 1.2, 'largest |effort| accepted (N*m)', range=(0.0, 10.0)),
+    Param('clamp_commands', False, 'true: saturate commands beyond effort_limit_nm; '
+          'false: reject'),
+    Param('voltage_limit_raw', 25000, 'voltage mode: largest |raw| sent', range=(0, 30000)),
+    Param('voltage_full_scale_raw', 25000, 'raw value equal to supply_voltage_v (25000 '
+          'current firmware, 30000 old)', range=(25000, 30000)),
+    Param('supply_voltage_v', 24.0, 'V', range=(6.0, 30.0)),
+    Param('winding_resistance_ohm', 1.8, 'voltage mode feed-forward (estimate)',
+          range=(0.01, 100.0)),
+    Param('back_emf_constant_v_s_per_rad', _BACK_EMF, 'voltage mode feed-forward',
+          range=(0.01, 10.0)),
+    Param('command_timeout_s', 0.1, 'zero output when no command for longer',
+          range=(0.005, 10.0)),
+    Param('feedback_timeout_s', 0.1, 'ERROR and zero output when no feedback for longer',
+          range=(0.005, 10.0)),
+    Param('max_temperature_c', 70.0, 'zero output above', range=(20.0, 125.0)),
+    Param('temperature_hysteresis_c', 10.0, 'resume below max_temperature_c minus this',
+          range=(0.5, 50.0)),
+    Param('publish_rate_hz', 1000.0, 'motor/joint_states rate, up to the 1 kHz feedback rate',
+          range=(1.0, 1000.0)),
+    Param('output_rate_hz', 500.0, 'command frame refresh rate (commands are also sent at '
+          'once)', range=(10.0, 1000.0)),
+    Param('start_enabled', False, 'hardware: start with output enabled'),
+)
+# The simulator (interface sim). Declared on hardware too, so one parameter file serves both.
+SIM_PARAMS = (
+    Param('sim.start_enabled', True, 'sim: start with output enabled'),
+    Param('sim.load', 'gripper', 'sim: first motor drives the gripper plant, or a bare rotor',
+          choices=('gripper', 'inertia')),
+    Param('sim.gripper_params_file', '', "sim: a parameter file whose gripper.* overlay the "
+          "simulated plant's design only (a printed part differs from its model); empty: "
+          'the plant is the design every node uses'),
+    Param('sim.object_diameter_m', 0.0, 'sim, load gripper: diameter of a cylinder in the '
+          'plant (m); 0 = no object', range=(0.0, 0.2)),
+    Param('sim.object_center_m', [], 'sim: the cylinder center (x, y) in the base frame (m); '
+          'empty: a fixed one where the wrap closes on it, a movable one laid on the '
+          'curl-side face to be scooped', kind='float_list', range=(-1.0, 1.0)),
+    Param('sim.object_mass_kg', 0.0, 'sim: 0 = the cylinder is fixed in place; > 0 = a free '
+          'body of this mass under gravity', range=(0.0, 100.0)),
+    Param('sim.mount_pitch_rad', 0.0, 'sim: mount tilted tip-up by this angle (gravity '
+          'rotated); half the taper angle levels the curl-side face', range=(-1.5708, 1.5708)),
+    Param('sim.joint_states_rate_hz', 100.0, "sim, load gripper: rate of sim/joint_states "
+          "(the plant's true joints, URDF names); 0 = off", range=(0.0, 1000.0)),
+) + tuple(
+    Param(f'plant.{key}', getattr(PlantOptions, field), f'sim: plant option {field}',
+          range=(0.0, 1e12)) for key, field in PLANT_OPTION_KEYS.items())
+# TEST-ONLY fault injection, declared only with interface sim (settable at run time).
+SIM_FAULT_PARAMS = (
+    Param('sim_fault.drop_feedback', False, 'TEST ONLY: the emulated motors stop answering',
+          dynamic=True),
+    Param('sim_fault.corrupt_feedback', False, 'TEST ONLY: malformed feedback frames',
+          dynamic=True),
+    Param('sim_fault.bus_off', False, 'TEST ONLY: bus-off (error frame, tx queue fills)',
+          dynamic=True),
+    Param('sim_fault.enobufs', False, 'TEST ONLY: every send fails with ENOBUFS', dynamic=True),
+    Param('sim_fault.temperature_c', -1.0, 'TEST ONLY: reported temperature, -1 = model',
+          range=(-1.0, 200.0), dynamic=True),
+)
 
 
-def _allowed(default, allowed) -> str:
-    if isinstance(allowed, tuple) and allowed and isinstance(allowed[0], str):
-        return 'one of ' + ', '.join(allowed)
-    kind = type(default).__name__ if not isinstance(default, Parameter.Type) \
-        else {Parameter.Type.DOUBLE_ARRAY: 'float list'}.get(default, 'int list')
-    if isinstance(default, list):
-        kind = f'{type(default[0]).__name__} list'
-    return f'{kind} in [{allowed[0]}, {allowed[1]}]' if allowed else kind
-
-
-def _descriptor(default, description: str, allowed, dynamic: bool) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, read_only=not dynamic)
-    if isinstance(allowed, tuple) and isinstance(allowed[0], str):
-        d.additional_constraints = 'one of: ' + ', '.join(allowed)
-    elif allowed and isinstance(default, float):
-        d.floating_point_range = [FloatingPointRange(from_value=float(allowed[0]),
-                                                     to_value=float(allowed[1]))]
-    elif allowed and isinstance(default, int):
-        d.integer_range = [IntegerRange(from_value=allowed[0], to_value=allowed[1], step=1)]
-    return d
-
-
-def _declare(node: Node, table: dict, dynamic: bool = False) -> dict:
-    values = {}
-    for name, (default, description, allowed) in table.items():
-        overrides = getattr(node, '_parameter_overrides', {})
-        given = overrides[name].value if name in overrides else default
+def plant_design(p: dict):
+    """The simulated plant's design: every node's gripper.*, overlaid by the gripper: values
+    of sim.gripper_params_file if one is given."""
+    from logspiral_ros.model.design import DesignError, load_values
+    values = dict(p)
+    if p['sim.gripper_params_file']:
         try:
-            node.declare_parameter(name, default, _descriptor(default, description, allowed,
-                                                              dynamic))
-            value = node.get_parameter(name).value
-        except ParameterUninitializedException:
-            value = []
-        except (InvalidParameterValueException, InvalidParameterTypeException, TypeError):
-            raise ConfigError(f'{name}: allowed {_allowed(default, allowed)}, '
-                              f'got {given!r}') from None
-        if isinstance(allowed, tuple) and isinstance(allowed[0], str) and value not in allowed:
-            raise ConfigError(f'{name}: allowed {_allowed(default, allowed)}, got {value!r}')
-        values[name] = list(value) if isinstance(value, (list, tuple)) or \
-            type(value).__name__ == 'array' else value
-    return values
-
-
-def declare_driver_params(node: Node) -> dict:
-    """Declare and read every parameter; ConfigError (one line) on a bad or unknown one."""
-    values = _declare(node, _PARAMS)
-    known = set(_PARAMS) | set(SIM_FAULT_PARAMS) | {'use_sim_time'}
-    for name in getattr(node, '_parameter_overrides', {}):
-        if name not in known and not name.startswith(('gripper.', 'qos_overrides.')):
-            raise ConfigError(f'{name}: unknown parameter; allowed: ' + ', '.join(sorted(_PARAMS)))
-    if values['interface'] == 'sim':
-        _declare(node, SIM_FAULT_PARAMS, dynamic=True)
-    return values
-
-
-def design_for_sim(node: Node):
-    """The plant's design: sim.gripper_params_file, else gripper.* overrides, else default."""
-    from logspiral_ros.model.design import DesignError, load_design, params_from_dict, derive
-    path = node.get_parameter('sim.gripper_params_file').value
-    overrides = getattr(node, '_parameter_overrides', {})
-    values = {k[len('gripper.'):]: p.value for k, p in overrides.items()
-              if k.startswith('gripper.')}
-    try:
-        if path:
-            return load_design(path)
-        return derive(params_from_dict(values)) if values else load_design()
-    except DesignError as err:
-        raise ConfigError(f'sim.gripper_params_file: {err}') from None
+            overlay = load_values(p['sim.gripper_params_file'])
+        except DesignError as err:
+            raise ParamError(f'sim.gripper_params_file: {err}') from None
+        values.update({f'gripper.{k}': v for k, v in overlay.items()})
+    return design_from(values)
 
 
 def sim_fault_update(faults, name: str, value) -> None:
@@ -184,9 +141,19 @@ def sim_fault_update(faults, name: str, value) -> None:
 class DriverNode(Node):
     """Thin adapter: parameters -> :class:`Driver`, ROS messages <-> driver calls."""
 
+    @staticmethod
+    def parameter_table(interface: str = 'sim') -> tuple[Param, ...]:
+        """Every parameter; the TEST-ONLY fault injection exists only in sim."""
+        base = PARAMS + SIM_PARAMS + tuple(gripper_table())
+        return base + SIM_FAULT_PARAMS if interface == 'sim' else base
+
     def __init__(self, **kwargs) -> None:
-        super().__init__('gm6020_driver', **kwargs)
-        self.p = declare_driver_params(self)          # raises ConfigError, nothing opened yet
+        super().__init__('gm6020_driver',
+                         automatically_declare_parameters_from_overrides=True, **kwargs)
+        # the user's interface decides the table; declare() checks it with the rest
+        interface = self.get_parameter('interface').value if self.has_parameter('interface') \
+            else PARAMS[0].default
+        self.p = declare(self, self.parameter_table(interface))   # nothing opened yet
         self.config = _driver_config(self.p)
         self.emulator = None
         self.plant = None                             # sim, load gripper: the ground truth
@@ -241,9 +208,12 @@ class DriverNode(Node):
         loads = {m: RotorLoad() for m in ids}
         if self.p['sim.load'] == 'gripper':
             from logspiral_ros.sim.plant import GripperPlant
-            design = design_for_sim(self)
+            design = plant_design(self.p)
+            options = plant_options_from_dict(
+                {k[len('plant.'):]: v for k, v in self.p.items() if k.startswith('plant.')})
             self.plant = GripperPlant(design, obstacle=self._sim_object(design),
-                                      pitch=self.p['sim.mount_pitch_rad'])
+                                      pitch=self.p['sim.mount_pitch_rad'],
+                                      supply_voltage=self.p['supply_voltage_v'], **options)
             loads[ids[0]] = self.plant
         self.emulator = GM6020Emulator(
             emulator_end, loads, faults=self.faults,
@@ -275,7 +245,7 @@ class DriverNode(Node):
 
     def _on_set_fault(self, params) -> SetParametersResult:
         for param in params:
-            if param.name in SIM_FAULT_PARAMS:
+            if param.name.startswith('sim_fault.'):
                 sim_fault_update(self.faults, param.name, param.value)
         return SetParametersResult(successful=True)
 
@@ -433,8 +403,9 @@ def _driver_config(p: dict) -> DriverConfig:
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_nodes(lambda: [DriverNode()], 'gm6020_driver', (ConfigError,), args,
-                     on_exit=DriverNode.stop_output)
+    args = node_args('driver', __doc__.split('\n\n')[0], (DriverNode.parameter_table(),), args)
+    return run_nodes(lambda: [DriverNode()], 'gm6020_driver', args,
+                     on_exit=DriverNode.stop_output, config_errors=(ConfigError,))
 
 
 if __name__ == '__main__':

@@ -25,15 +25,27 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from rclpy.validate_full_topic_name import validate_full_topic_name
+
 from logspiral_ros.control.curl_path import JointEstimator
-from logspiral_ros.model.design import Design, DesignError, load_design
+from logspiral_ros.model.design import Design
 from logspiral_ros.model.kinematics import geometric_fk, segment_frames, segment_outlines
 from logspiral_ros.model.statics import StaticsError
 from logspiral_ros.model.urdf import generate_urdf
-from logspiral_ros.tools.ros_msgs import (
-    ParamError, declare_float, declare_value, planar_pose, point, run_nodes)
+from logspiral_ros.ros.msgs import planar_pose, point
+from logspiral_ros.ros.params import Param, declare, design_from, gripper_table
+from logspiral_ros.ros.runtime import node_args, run_nodes
 
-SOURCES = ('motor', 'joint_states')
+PARAMS = (
+    Param('source', 'motor', 'motor: quasi-static estimate from motor/joint_states; '
+          'joint_states: the joints of source_topic', choices=('motor', 'joint_states')),
+    Param('source_topic', 'sim/joint_states', 'joint-state topic for source joint_states '
+          '(the simulator\'s ground truth, a tracker)', kind='topic'),
+    Param('motor_name', 'gm6020', "the driver's motor.names entry"),
+    Param('frame_id', 'base_link', 'base frame of every published pose'),
+    Param('publish_rate_hz', 50.0, 'joint_states, segment_poses, tip_pose, markers',
+          range=(1.0, 1000.0)),
+)
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
@@ -63,16 +75,19 @@ def outline_markers(design: Design, q: np.ndarray, frame_id: str, stamp: Time) -
 
 
 class KinematicsNode(Node):
+    @staticmethod
+    def parameter_table() -> tuple[Param, ...]:
+        return PARAMS + tuple(gripper_table())
+
     def __init__(self, **kwargs) -> None:
-        super().__init__('kinematics', **kwargs)
-        p = self._declare()
-        self.p = p
-        try:
-            self.design = load_design(p['gripper_params_file'] or None)
-        except DesignError as err:
-            raise ParamError(f'gripper_params_file: {err}') from None
+        super().__init__('kinematics', automatically_declare_parameters_from_overrides=True,
+                         **kwargs)
+        p = self.p = declare(self, self.parameter_table(),
+                             lambda topic: validate_full_topic_name(
+                                 self.resolve_topic_name(topic)))
+        self.design = design_from(p)
         self.joint_names = self.design.joint_names()
-        self.estimator = JointEstimator(self.design, p['cable_stiffness_n_per_m'])
+        self.estimator = JointEstimator(self.design)
         self.lock = threading.Lock()
         self.q: np.ndarray | None = None
         self._motor_angle: float | None = None
@@ -93,32 +108,6 @@ class KinematicsNode(Node):
             self.create_subscription(JointState, p['source_topic'], self._on_joints, 10)
         self.create_timer(1.0 / p['publish_rate_hz'], self._publish)
         self.get_logger().info(f"source {p['source']}, publishing at {p['publish_rate_hz']:g} Hz")
-
-    def _declare(self) -> dict:
-        p = {
-            'gripper_params_file': declare_value(self, 'gripper_params_file', '',
-                                                 'design YAML; empty = config/gripper.yaml',
-                                                 'a path'),
-            'source': declare_value(self, 'source', 'motor', 'motor | joint_states',
-                                    'one of ' + ', '.join(SOURCES)),
-            'source_topic': declare_value(self, 'source_topic', 'sim/joint_states',
-                                          'joint-state topic for source joint_states',
-                                          'a topic name'),
-            'motor_name': declare_value(self, 'motor_name', 'gm6020', 'joint name of the motor',
-                                        'a string'),
-            'frame_id': declare_value(self, 'frame_id', 'base_link', 'base frame', 'a string'),
-            'publish_rate_hz': declare_float(self, 'publish_rate_hz', 50.0, 1.0, 1000.0,
-                                             'output rate', read_only=True),
-            'cable_stiffness_n_per_m': declare_float(self, 'cable_stiffness_n_per_m', 2.0e4,
-                                                     1.0e2, 1.0e7, 'cable stretch model',
-                                                     read_only=True),
-        }
-        if p['source'] not in SOURCES:
-            raise ParamError(f"source: must be one of {', '.join(SOURCES)}, got {p['source']!r}")
-        for key in ('gripper_params_file', 'source_topic', 'motor_name', 'frame_id'):
-            if not isinstance(p[key], str):
-                raise ParamError(f'{key}: must be a string')
-        return p
 
     def _on_motor(self, raw: bytes) -> None:
         with self.lock:
@@ -181,7 +170,9 @@ class KinematicsNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_nodes(lambda: [KinematicsNode()], 'kinematics', (ParamError,), args)
+    args = node_args('kinematics', __doc__.split('\n\n')[0],
+                     (KinematicsNode.parameter_table(),), args)
+    return run_nodes(lambda: [KinematicsNode()], 'kinematics', args)
 
 
 if __name__ == '__main__':

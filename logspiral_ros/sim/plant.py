@@ -99,7 +99,6 @@ class PlantState:
 
 @dataclasses.dataclass(frozen=True)
 class PlantOptions:
-    cable_stiffness: float = 2.0e4        # N/m: braided line, ~0.3 m free length (stated)
     cable_damping_ratio: float = 0.5      # of the drum-on-cable mode (J_m/r^2 on k_c)
     face_stiffness: float = 1.0e9         # N/m: numerical stiffness of touching faces
     contact_damping_ratio: float = 1.0
@@ -111,9 +110,8 @@ class PlantOptions:
     supply_voltage: float | None = None   # V; None = the motor's rated voltage
 
 
-# YAML key (config/sim.yaml, unit in the name) -> PlantOptions field
-_YAML_OPTIONS = {
-    'cable_stiffness_n_per_m': 'cable_stiffness',
+# ROS parameter name under plant.* (unit in the name) -> PlantOptions field
+PLANT_OPTION_KEYS = {
     'cable_damping_ratio': 'cable_damping_ratio',
     'face_stiffness_n_per_m': 'face_stiffness',
     'contact_damping_ratio': 'contact_damping_ratio',
@@ -122,34 +120,21 @@ _YAML_OPTIONS = {
     'obstacle_friction': 'obstacle_friction',
     'max_substep_s': 'max_substep',
     'motor_viscous_nm_s_per_rad': 'motor_viscous',
-    'supply_voltage_v': 'supply_voltage',
 }
 
 
 def plant_options_from_dict(values: dict) -> dict:
-    """GripperPlant keyword options from the ``plant:`` mapping of config/sim.yaml."""
+    """GripperPlant keyword options from a ``plant:`` mapping (ROS parameter names)."""
     out = {}
     for key, value in values.items():
-        if key not in _YAML_OPTIONS:
+        if key not in PLANT_OPTION_KEYS:
             raise ValueError(f'plant.{key}: unknown option; allowed: '
-                             + ', '.join(sorted(_YAML_OPTIONS)))
+                             + ', '.join(sorted(PLANT_OPTION_KEYS)))
         if isinstance(value, bool) or not isinstance(value, (int, float)) \
                 or not math.isfinite(value) or value < 0:
             raise ValueError(f'plant.{key}: must be a finite number >= 0, got {value!r}')
-        out[_YAML_OPTIONS[key]] = float(value)
+        out[PLANT_OPTION_KEYS[key]] = float(value)
     return out
-
-
-def load_plant_options(path: str | Path | None = None) -> dict:
-    """Read ``plant:`` from the first node section of a parameter file (default
-    config/sim.yaml in the source tree)."""
-    path = Path(path) if path is not None else PACKAGE_ROOT / 'config' / 'sim.yaml'
-    document = yaml.safe_load(path.read_text()) or {}
-    for section in document.values():
-        values = (section or {}).get('ros__parameters', {}).get('plant')
-        if isinstance(values, dict):
-            return plant_options_from_dict(values)
-    raise ValueError(f'params file {path}: no <node>: ros__parameters: plant: section')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -207,12 +192,13 @@ class GripperPlant:
 
     def _setup_constants(self) -> None:
         o, n = self.options, self.n
+        self.cable_stiffness = self.design.params.cable_stiffness
         mass0 = self.dynamics.mass_matrix(np.zeros(n))
         self.limit_stiffness = o.face_stiffness * (0.5 * self.design.width) ** 2
         self.limit_damping = 2 * o.contact_damping_ratio * np.sqrt(
             self.limit_stiffness * np.diag(mass0))
         drum_mass = self.motor.rotor_inertia / self.r ** 2
-        self.cable_damping = 2 * o.cable_damping_ratio * math.sqrt(o.cable_stiffness * drum_mass)
+        self.cable_damping = 2 * o.cable_damping_ratio * math.sqrt(self.cable_stiffness * drum_mass)
         voltage = o.supply_voltage if o.supply_voltage is not None else self.motor.rated_voltage
         self.emf_gain = self.motor.torque_constant / self.motor.winding_resistance
         self.emf_torque = self.emf_gain * voltage                       # N m at w = 0
@@ -291,7 +277,7 @@ class GripperPlant:
         if stretch <= 0.0:
             return 0.0, stretch, False
         rate = self.r * omega - arms @ qd
-        tension = self.options.cable_stiffness * stretch + self.cable_damping * rate
+        tension = self.cable_stiffness * stretch + self.cable_damping * rate
         return max(tension, 0.0), stretch, tension > 0.0
 
     def motor_torque_limits(self, omega: float) -> tuple[float, float]:
@@ -371,7 +357,7 @@ class GripperPlant:
         stretch = self.r * self.theta - (self.cable.rest_length - length)
         if stretch > 0.0:
             # the moment arm grows with q: geometric stiffness -T dG_c/dq (destabilising)
-            tension = max(self.options.cable_stiffness * stretch + self.cable_damping
+            tension = max(self.cable_stiffness * stretch + self.cable_damping
                           * (self.r * self.omega - arms @ qd), 0.0)
             stiffness[self._diag] -= tension * slopes
         obstacle = None
@@ -393,7 +379,7 @@ class GripperPlant:
         """
         n, o = self.n, self.options
         k_l, c_l = self.limit_stiffness, self.limit_damping
-        k_c, c_c = o.cable_stiffness, self.cable_damping
+        k_c, c_c = self.cable_stiffness, self.cable_damping
         # warm start: last step's active set (a contact is mostly still closed)
         on_l = (el.limit_p0 > 0.0) | (self._active_limits & (el.limit_side == self._active_side))
         on_c = el.cable_p0 > 0.0 or self._active_cable
@@ -448,7 +434,7 @@ class GripperPlant:
         dyn, q = self.dynamics, self.q
         total = dyn.energy(q, self.qd) + 0.5 * self.motor.rotor_inertia * self.omega ** 2
         stretch = self.r * self.theta - self.cable.displacement(q)
-        total += 0.5 * self.options.cable_stiffness * max(stretch, 0.0) ** 2
+        total += 0.5 * self.cable_stiffness * max(stretch, 0.0) ** 2
         over = np.maximum(q - self.upper, 0.0) + np.maximum(self.lower - q, 0.0)
         if self._object_dof:
             v = self.object_velocity

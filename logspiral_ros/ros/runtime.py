@@ -1,0 +1,103 @@
+"""How every executable runs its nodes: arguments checked before anything opens, one
+single-threaded executor, one-line errors, and a clean exit on the signals a terminal and
+``ros2 launch`` send (Ctrl-C reaches the whole process group, launch forwards a second
+SIGINT)."""
+from __future__ import annotations
+
+import argparse
+import re
+import signal
+import sys
+from collections.abc import Callable, Iterable, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.utilities import remove_ros_args
+
+from logspiral_ros.ros.params import Param, ParamError, help_table
+from logspiral_ros.tools.cli import OneLineParser
+
+
+def ros_args_error(err: Exception) -> str:
+    """rcl's argument error without its source locations, on one line."""
+    text = str(err).split('arguments: ', 1)[-1]
+    text = re.sub(r',? at /\S+:\d+', '', text).replace(' Error: error not set', '')
+    return ' '.join(text.split()).rstrip('.')
+
+
+def split_args(prog: str, argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(our own flags, the full argument list for rclpy). A malformed ``--ros-args`` part
+    is one line and exit code 2, before rclpy starts (rcl would log and raise)."""
+    full = [prog, *argv]
+    try:
+        own = remove_ros_args(full)[1:]
+    except _rclpy.RCLError as err:
+        print(f'{prog}: error: --ros-args: {ros_args_error(err)}', file=sys.stderr)
+        sys.exit(2)
+    return own, full
+
+
+def node_parser(prog: str, doc: str, tables: Sequence[Sequence[Param]]) -> OneLineParser:
+    """A parser whose ``--help`` lists every parameter of the node (from its tables)."""
+    params = '\n'.join(help_table(t) for t in tables)
+    return OneLineParser(
+        prog=prog, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter,
+        usage=f'{prog} [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE ...]',
+        epilog=f'parameters (give with -p NAME:=VALUE or a --params-file):\n{params}')
+
+
+def node_args(prog: str, doc: str, tables: Sequence[Sequence[Param]],
+              argv: Sequence[str] | None) -> list[str]:
+    """A single-node executable's command line: ``--help`` prints usage and the parameter
+    table and exits 0, any other own flag is one line and exit 2; returns rclpy's args."""
+    own, full = split_args(prog, sys.argv[1:] if argv is None else argv)
+    node_parser(prog, doc, tables).parse_args(own)
+    return full
+
+
+def _quiet_repeat_signals() -> None:
+    # rclpy's own handler shuts the context down and then calls the Python-level handler
+    # it replaced: the default one raises KeyboardInterrupt, which a second SIGINT (launch
+    # forwards one after the terminal's) delivers in the middle of the clean-up. Ours does
+    # nothing: rclpy's handler alone ends the executor.
+    signal.signal(signal.SIGINT, lambda signum, frame: None)
+
+
+def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
+              on_exit: Callable[[Node], object] = lambda node: None,
+              config_errors: tuple[type[Exception], ...] = ()) -> int:
+    """An executable's main(): the nodes ``create`` yields, on one single-threaded executor
+    (a multi-threaded one starves the 1 kHz loops: GIL). A bad parameter (ParamError or
+    ``config_errors``) is one line on stderr and exit code 1. SIGINT/SIGTERM end it with
+    0, also while the nodes are being built or a callback publishes; ``on_exit`` runs for
+    every node built, last first."""
+    _quiet_repeat_signals()
+    rclpy.init(args=args)
+    executor = SingleThreadedExecutor()   # before the nodes: a signal may end the context
+    nodes: list[Node] = []
+    code = 0
+    try:
+        for node in create():
+            nodes.append(node)
+            executor.add_node(node)
+        executor.spin()
+    except (ParamError, *config_errors) as err:
+        print(f'{name}: {err}', file=sys.stderr)
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except _rclpy.RCLError:
+        if rclpy.ok():                    # not the context a signal ended: a real fault
+            raise
+    finally:
+        for node in reversed(nodes):
+            on_exit(node)
+            node.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown()
+        # The clean-up is done: a late second signal must not turn the exit code into
+        # "killed by SIGINT" while the interpreter finalises (it restores SIG_DFL).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return code
