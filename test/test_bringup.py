@@ -10,6 +10,8 @@ from std_msgs.msg import Float64, String
 
 from ros_helpers import LATCHED, ROOT, Recorder, stop_nodes
 
+pytestmark = pytest.mark.ros
+
 
 def start_bringup(*args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, '-m', 'logspiral_ros', 'bringup', *args],

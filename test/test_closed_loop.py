@@ -14,6 +14,8 @@ from logspiral_ros.sim.closed_loop import step_response
 
 from ros_helpers import LATCHED, ROOT, Recorder, sim_driver_file, start_node, stop_nodes
 
+pytestmark = pytest.mark.ros
+
 
 
 @pytest.fixture(scope='module')

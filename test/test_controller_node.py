@@ -16,6 +16,8 @@ from std_msgs.msg import Float64, String
 from logspiral_ros.nodes.controller import SmcController, driver_block_reason
 from ros_helpers import LATCHED
 
+pytestmark = pytest.mark.ros
+
 OK_STATE = {'enabled': True, 'active': False, 'level': 'WARN',
             'motors': {'gm6020': {'active': False, 'level': 'WARN',
                                   'reasons': ['command_timeout']}}}

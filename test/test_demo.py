@@ -3,8 +3,11 @@ import json
 import subprocess
 import sys
 
+import pytest
 from logspiral_ros.tools.bag import bag_summary
 from ros_helpers import ROOT
+
+pytestmark = pytest.mark.ros
 
 
 def test_demo_writes_bag_plots_and_summary(tmp_path):

@@ -20,6 +20,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import SetBool
 
+pytestmark = pytest.mark.ros
+
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT = 0.1          # command_timeout_s and feedback_timeout_s in the test file
 MARGIN = 0.06          # s, scheduling margin on a loaded 2-core machine

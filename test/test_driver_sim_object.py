@@ -4,12 +4,15 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from std_msgs.msg import String
 
 from logspiral_ros.model.design import load_design
 from logspiral_ros.sim.grasp import level_pitch, place_on_top
 
 from ros_helpers import ROOT, Recorder, sim_driver_file, start_node, stop_nodes
+
+pytestmark = pytest.mark.ros
 
 
 def _object_file(tmp_path, *lines: str):

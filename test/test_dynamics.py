@@ -114,6 +114,7 @@ def test_elastic_and_damping_convention():
     np.testing.assert_allclose(alpha / (2 * w) + beta * w / 2, DESIGN.params.damping_ratio)
 
 
+@pytest.mark.slow
 def test_free_swing_conserves_energy():
     """Undamped, unstiffened, no limits: 2 s of an 18-link whip from near-horizontal."""
     q0 = np.full(N, 0.1)

@@ -14,6 +14,8 @@ from logspiral_ros.sim.plant import GripperPlant, segment_contacts
 
 DIAMETERS = [0.02, 0.03, 0.04, 0.05, 0.06]
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope='module')
 def design():

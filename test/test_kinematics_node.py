@@ -18,6 +18,8 @@ from logspiral_ros.model.kinematics import PinocchioFK, batch_tip
 from logspiral_ros.nodes.kinematics import KinematicsNode
 from ros_helpers import ROOT, Recorder, sim_driver_file, start_node, stop_nodes
 
+pytestmark = pytest.mark.ros
+
 # Bounds measured on this machine (see the report): tip error of the motor-only estimate.
 QUASI_STATIC_TIP_M = 0.5e-3
 CURL_TIP_MAX_M, CURL_TIP_RMS_M = 12e-3, 4e-3      # 265 mm of tip travel in 1 s

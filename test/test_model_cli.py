@@ -14,6 +14,8 @@ from logspiral_ros.model.urdf import generate_urdf
 
 REPO = Path(__file__).resolve().parents[1]
 
+pytestmark = pytest.mark.slow
+
 
 def run_model(*args, check=True):
     proc = subprocess.run([sys.executable, '-m', 'logspiral_ros', 'model', *args],

@@ -10,6 +10,8 @@ import pytest
 
 from logspiral_ros.executables import EXECUTABLES
 
+pytestmark = pytest.mark.ros
+
 REPO = Path(__file__).resolve().parents[1]
 COLCON = Path(sys.executable).with_name('colcon')
 

@@ -3,6 +3,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from geometry_msgs.msg import PointStamped
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
@@ -12,6 +13,8 @@ from logspiral_ros.model.design import load_design
 from logspiral_ros.tools.bag import BagWriter
 from logspiral_ros.tools.plots import series_from_bag
 from ros_helpers import ROOT
+
+pytestmark = pytest.mark.slow
 
 
 def write_run(path, steps=50):

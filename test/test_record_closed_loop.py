@@ -13,6 +13,7 @@ import json
 import signal
 import threading
 
+import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -25,6 +26,8 @@ from logspiral_ros.nodes.bringup import node_class
 from logspiral_ros.nodes.recorder import message_class
 from ros_helpers import ROOT, sim_driver_file
 from test_record_replay import snapshot_count, start, wait_line, wait_until
+
+pytestmark = pytest.mark.ros
 
 NS = 'bagrun'
 

@@ -39,6 +39,8 @@ ENV = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED='1')
 DEEP = QoSProfile(depth=2000)  # publisher history: nothing dropped before it is acked
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+pytestmark = pytest.mark.ros
+
 
 def wait_until(cond, timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
