@@ -68,7 +68,7 @@ class CurlPath:
         if np.any(np.diff(ps) <= 0.0):
             raise CurlPathError('design: the tip path is not monotonic in the cable displacement')
         self.p_max = float(ps[-1])
-        self._ps = ps
+        self._ps, self._tips = ps, tips
         splines = {'x_of_p': (ps, xs), 'p_of_x': (xs, ps), 'tip_of_p': (ps, tips),
                    'q_of_p': (ps, self._qs), 'tension_of_p': (ps, tensions),
                    'mass_of_p': (ps, np.array([self._cable_mass(q) for q in self._qs]))}
@@ -110,6 +110,23 @@ class CurlPath:
 
     def tension_of_p(self, p: float) -> float:
         return float(self._tension_of_p(self.clip_p(p)))
+
+    def project(self, tips: np.ndarray) -> np.ndarray:
+        """Path position p (m) of the path point nearest each tip position ((M, 2) -> (M,)).
+
+        How a tip that is not on the path (measured, simulated, pressed by an object) reads
+        along it: the tabulated polyline's nearest segment, then the foot of the
+        perpendicular on it (exact for the polyline; within ~1 um of the spline)."""
+        tips = np.atleast_2d(np.asarray(tips, dtype=float))
+        start, end = self._tips[:-1], self._tips[1:]
+        chord = end - start
+        rel = tips[:, None, :] - start[None, :, :]
+        u = np.clip(np.einsum('mkd,kd->mk', rel, chord) / np.einsum('kd,kd->k', chord, chord),
+                    0.0, 1.0)
+        gap = rel - u[..., None] * chord[None, :, :]
+        k = np.argmin(np.einsum('mkd,mkd->mk', gap, gap), axis=1)
+        rows = np.arange(len(tips))
+        return self._ps[k] + u[rows, k] * (self._ps[k + 1] - self._ps[k])
 
     def point(self, p: float) -> PathPoint:
         p = self.clip_p(p)

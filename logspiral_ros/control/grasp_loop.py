@@ -4,7 +4,15 @@ Feedback is the motor only (angle and velocity of the GM6020, ~1 kHz): the cable
 displacement is x = r*theta - T/k_c (drum angle less the cable stretch under the
 commanded tension), the tip's path position is p(x) on the quasi-static curl path. A
 small observer smooths the quantised velocity (1 rpm = 2.6 mm/s of cable): it predicts
-with the model (m_x x'' = T - T_s(x)) and corrects with the measured angle and speed.
+with the model (m_x x'' = T - T_s(x)) plus an estimated unmodelled force, and corrects
+with the measured angle and speed.
+
+What the estimates mean: p, the tip and pdot are the free-space quasi-static pose of the
+measured cable displacement. Free of contact that is the gripper's pose (to the body's own
+dynamics). Pressing on an object it is not: the object stops part of the body, so the
+same cable displacement gives another shape. Each sample says which case it is in
+(``LoopSample.estimate``: ``FREE_SPACE``, or ``CONTACT`` once the loop has detected the
+contact and holds a tension; until the next command).
 """
 from __future__ import annotations
 
@@ -17,6 +25,10 @@ from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.contact import ContactDetector, ContactThresholds
 from logspiral_ros.control.smc import Gains, IntegralSmc, Output, TensionLimits
 from logspiral_ros.control.trajectory import Limits, Reference
+
+
+FREE_SPACE = 'free_space'   # the estimate is the gripper's pose (no contact detected)
+CONTACT = 'contact'         # holding against an object: the free-space pose of the cable
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,32 +45,60 @@ class LoopSample:
     tip_error: float       # m, signed distance between actual and reference tip (+ = ahead)
     smc: Output
     torque: float          # N*m on the motor shaft
+    estimate: str = FREE_SPACE   # what p, v and tip mean (FREE_SPACE or CONTACT)
 
 
 class PathObserver:
-    """Alpha-beta observer of (x, xdot) with the model's acceleration as input."""
+    """Observer of the cable's (x, xdot) and, with ``disturbance``, an unmodelled
+    acceleration b.
 
-    def __init__(self, bandwidth: float, velocity_weight: float = 0.1) -> None:
+    Model per period h: x'' = a + b, with a = (T - T_s(x)) / m_x the free-space model's
+    acceleration (input) and b constant (an extended state) or absent. b takes up what
+    the model leaves out: the object's reaction in contact, friction, the lumped mass.
+    Without it a constant model error a_e biases the velocity by ~7 h a_e (where the
+    corrections settle: see the README), e.g. 0.23 m/s of cable for the ~10 N an object
+    takes at 1 kHz; with it the only rest state is b = -a_e, v = 0.
+
+    Corrections: the position innovation with the gains of the critically damped
+    alpha-beta(-gamma) filter (the two or three error poles at exp(-bandwidth h) for
+    position measurements alone), then the measured velocity with ``velocity_weight``
+    into v and ``disturbance_weight`` / h into b (the velocity blend alone would leave
+    the b mode nearly undamped, a pole at 0.994 per step at 1 kHz).
+    """
+
+    def __init__(self, bandwidth: float, velocity_weight: float = 0.1,
+                 disturbance: bool = True, disturbance_weight: float = 0.01) -> None:
         self.bandwidth = bandwidth            # rad/s
         self.velocity_weight = velocity_weight
-        self.x = self.v = 0.0
+        self.disturbance = disturbance
+        self.disturbance_weight = disturbance_weight if disturbance else 0.0
+        self.x = self.v = self.b = 0.0        # m, m/s, m/s^2
         self.started = False
 
     def reset(self, x: float, v: float) -> None:
-        self.x, self.v, self.started = x, v, True
+        self.x, self.v, self.b, self.started = x, v, 0.0, True
+
+    def gains(self, h: float) -> tuple[float, float, float]:
+        """Position-innovation gains (x, v, b) for a step h (dimensionless, 1/s, 1/s^2)."""
+        lam = math.exp(-self.bandwidth * h)
+        keep = 1.0 - self.velocity_weight     # the velocity blend acts after the correction
+        if not self.disturbance:
+            return 1.0 - lam * lam, keep * (1.0 - lam) ** 2 / h, 0.0
+        return (1.0 - lam ** 3, keep * 1.5 * (1.0 - lam) ** 2 * (1.0 + lam) / h,
+                (1.0 - lam) ** 3 / (h * h))
 
     def update(self, h: float, x_meas: float, v_meas: float, accel: float) -> tuple[float, float]:
         if not self.started:
             self.reset(x_meas, v_meas)
             return self.x, self.v
-        lam = math.exp(-self.bandwidth * h)
-        alpha, beta = 1.0 - lam * lam, (1.0 - lam) ** 2
-        x_pred = self.x + h * self.v + 0.5 * h * h * accel
-        v_pred = self.v + h * accel
-        innovation = x_meas - x_pred
-        self.x = x_pred + alpha * innovation
-        self.v = v_pred + beta / h * innovation
-        self.v += self.velocity_weight * (v_meas - self.v)
+        a = accel + self.b
+        x_pred = self.x + h * self.v + 0.5 * h * h * a
+        v_pred = self.v + h * a
+        r_x, r_v = x_meas - x_pred, v_meas - v_pred
+        k_x, k_v, k_b = self.gains(h)
+        self.x = x_pred + k_x * r_x
+        self.v = v_pred + k_v * r_x + self.velocity_weight * r_v
+        self.b += k_b * r_x + self.disturbance_weight / h * r_v
         return self.x, self.v
 
 
@@ -78,7 +118,13 @@ class GraspLoop:
         self.cable_stiffness = cable_stiffness
         self.smc = IntegralSmc(path.model_terms, gains, tension_limits, implicit, delay_steps)
         self.reference = Reference(trajectory)
-        self.observer = PathObserver(observer_bandwidth)
+        # Two observers of the same measurements. ``observer`` feeds the control law and
+        # the contact detector: without the disturbance state, as the gains and the grasp
+        # behaviour were tuned (the model-error bias it carries while pressing on an object
+        # softens the law; fed the unbiased velocity, the law flings 60 mm objects off,
+        # measured). ``estimator`` (with it) is the published estimate: p, v, tip.
+        self.observer = PathObserver(observer_bandwidth, disturbance=False)
+        self.estimator = PathObserver(observer_bandwidth)
         self.tension = tension_limits.t_min
         self._meas: tuple[float, float] | None = None
         self._measured_tension = math.nan
@@ -102,11 +148,12 @@ class GraspLoop:
         return self.contact is not None and self.contact.in_contact
 
     def command_p(self, t: float, p_goal: float) -> None:
-        """A new goal. After a contact hold, tracking restarts from where the object
-        stopped the tip (the reference ran on to the unreachable goal meanwhile)."""
+        """A new goal, from the reference's current state. After a contact hold that is
+        where the object stopped the tip (the reference went back there, see _holding)."""
         if self.in_contact:
+            # The reference already holds where the object stopped the tip (_holding):
+            # the new segment starts there, without a jump.
             self.contact.reset()
-            self.reference.hold(t, self.path.p_of_x(self.observer.x))
             self.smc.reset()
             self.smc.frozen = not self.running
         self.reference.command(t, self.path.clip_p(p_goal))
@@ -125,6 +172,7 @@ class GraspLoop:
             raise RuntimeError('start: no motor feedback yet')
         x, v = self._measured_x()
         self.observer.reset(x, v)
+        self.estimator.reset(x, v)
         self.reference.hold(t, self.path.p_of_x(x))
         self.smc.reset()
         self.smc.frozen = False
@@ -139,12 +187,17 @@ class GraspLoop:
         stretch = self.path.tension_of_p(self.path.p_of_x(self.observer.x)) / self.cable_stiffness
         return self.radius * angle - stretch, self.radius * velocity
 
-    def estimate(self, h: float) -> tuple[float, float]:
-        """(p, pdot) from the latest feedback through the observer."""
+    def estimate(self, h: float) -> tuple[float, float, float, float]:
+        """(p, pdot) of the control law's observer and of the published estimate, from
+        the latest feedback."""
         x_meas, v_meas = self._measured_x()
         terms = self.path.model_terms(self.path.p_of_x(self.observer.x))
         accel = (self.tension - terms.tension) / terms.mass
-        x, v = self.observer.update(h, x_meas, v_meas, accel)
+        control = self.observer.update(h, x_meas, v_meas, accel)
+        published = self.estimator.update(h, x_meas, v_meas, accel)
+        return (*self._on_path(*control), *self._on_path(*published))
+
+    def _on_path(self, x: float, v: float) -> tuple[float, float]:
         return self.path.p_of_x(x), self.path.dp_dx(x) * v if x > 0.0 else v
 
     def _holding(self, t: float, h: float, p: float, p_ref: float) -> bool:
@@ -158,6 +211,11 @@ class GraspLoop:
             # the tension the cable really carries (motor current), plus the grip
             self.hold_tension = min(self._measured_tension + self.grip_tension,
                                     self.limits.t_max)
+            # The reference ran on to the unreachable goal: bring it back to where the
+            # tip stopped, within the trajectory limits (no jump at the next command).
+            self.reference.command(t, p)
+        elif now and self.reference.done(t):
+            self.reference.follow(t, h, p)  # the tip settles a little as the grip builds
         return now
 
     def _hold_output(self, p: float, v: float, p_ref: float, v_ref: float) -> Output:
@@ -166,14 +224,16 @@ class GraspLoop:
         return Output(tension, tension, tension, p - p_ref, v - v_ref, 0.0, 0.0, False)
 
     def step(self, t: float, h: float) -> LoopSample:
-        p, v = self.estimate(h)
+        p_c, v_c, p, v = self.estimate(h)
+        holding = self._holding(t, h, p_c, self.reference.sample(t)[0])
         p_ref, v_ref, a_ref = self.reference.sample(t)
-        if self._holding(t, h, p, p_ref):
-            out = self._hold_output(p, v, p_ref, v_ref)
+        if holding:
+            out = self._hold_output(p_c, v_c, p_ref, v_ref)
         else:
-            out = self.smc.update(h, p_ref, v_ref, a_ref, p, v)
+            out = self.smc.update(h, p_ref, v_ref, a_ref, p_c, v_c)
         self.tension = out.tension
         tip_ref, tip = self.path.tip_of_p(p_ref), self.path.tip_of_p(p)
         distance = float(np.linalg.norm(tip - tip_ref))
         return LoopSample(t, p_ref, v_ref, p, v, tip_ref, tip,
-                          math.copysign(distance, p - p_ref), out, out.tension * self.radius)
+                          math.copysign(distance, p - p_ref), out, out.tension * self.radius,
+                          CONTACT if holding else FREE_SPACE)

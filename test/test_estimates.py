@@ -1,0 +1,168 @@
+"""Honest estimates: the observer against the simulator's ground truth, the reference's
+continuity over a close-hold-open cycle, and the flag that says what an estimate means.
+
+Truth: the simulator's joints -> FK tip (model.kinematics) -> projected on the curl path
+(CurlPath.project) -> its time derivative: the true tip's velocity along the path."""
+import math
+
+import numpy as np
+import pytest
+
+from logspiral_ros.control.curl_path import CurlPath
+from logspiral_ros.control.grasp_loop import CONTACT, PathObserver
+from logspiral_ros.model.design import load_design
+from logspiral_ros.model.kinematics import batch_tip, geometric_fk
+from logspiral_ros.sim.closed_loop import grasp
+from logspiral_ros.sim.grasp import level_pitch, place_on_top
+
+H = 1e-3
+CLOSE_AT, OPEN_AT, END = 0.5, 4.5, 8.5
+V_MAX = 0.3   # m/s: GraspLoop's default trajectory limit
+
+
+@pytest.fixture(scope='module')
+def path():
+    return CurlPath(load_design())
+
+
+def _cycle(path, obstacle):
+    """Hold straight, close (closure 1.0) at CLOSE_AT, open at OPEN_AT, until END: per
+    period (t, p_ref, v estimate, tip_ref x y, in-contact flag, tip estimate x y) and the
+    true joints."""
+    loop, run = grasp(path, obstacle, END, wait=CLOSE_AT, pitch=level_pitch(path.design))
+    rows, q = [], []
+    for t, sample, state in run:
+        if abs(t - OPEN_AT) < 0.5 * H:
+            loop.command_closure(t, 0.0)
+        rows.append((t, sample.p_ref, sample.v, *sample.tip_ref, sample.estimate == CONTACT,
+                     *sample.tip))
+        q.append(state.q)
+    a = np.array(rows)
+    return a, np.array(q)
+
+
+@pytest.fixture(scope='module')
+def free_cycle(path):
+    return _cycle(path, None)
+
+
+@pytest.fixture(scope='module')
+def held_cycle(path):
+    return _cycle(path, place_on_top(path.design, 0.04))
+
+
+def _true_velocity(path, t, q):
+    return np.gradient(path.project(batch_tip(path.design, q)), t)
+
+
+@pytest.mark.unit
+def test_project_finds_path_points_and_the_foot_of_a_perpendicular(path):
+    ps = np.linspace(0.0, path.p_max, 37)
+    tips = np.array([path.tip_of_p(p) for p in ps])
+    np.testing.assert_allclose(path.project(tips), ps, atol=2e-6)
+    # a point off the path, beside p = 100 mm along the normal, reads as 100 mm
+    p, dp = 0.1, 1e-6
+    tangent = (path.tip_of_p(p + dp) - path.tip_of_p(p - dp)) / (2 * dp)
+    normal = np.array([-tangent[1], tangent[0]]) / np.linalg.norm(tangent)
+    assert path.project(path.tip_of_p(p) + 2e-3 * normal)[0] == pytest.approx(p, abs=2e-5)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('h', [2.5e-4, 1e-3, 1e-2, 5e-2])
+@pytest.mark.parametrize('bandwidth', [10.0, 50.0, 500.0])
+def test_observer_error_dynamics_are_stable_and_the_position_poles_placed(h, bandwidth):
+    """Error e+ = (I - K C) A e with both measurements: stable for every step the node
+    allows; the position-only part has its poles exactly at exp(-bandwidth h)."""
+    obs = PathObserver(bandwidth)
+    A = np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
+    k_x, k_v, k_b = obs.gains(h)
+    K = np.array([[k_x, 0.0], [k_v, obs.velocity_weight], [k_b, obs.disturbance_weight / h]])
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    assert np.abs(np.linalg.eigvals((np.eye(3) - K @ C) @ A)).max() < 1.0
+    lam = math.exp(-bandwidth * h)
+    position_only = PathObserver(bandwidth, velocity_weight=0.0)
+    K1 = np.array(position_only.gains(h))[:, None]
+    M = (np.eye(3) - K1 @ C[:1]) @ A
+    np.testing.assert_allclose(np.poly(M), np.poly([lam] * 3), atol=1e-9)
+
+
+@pytest.mark.unit
+def test_an_unmodelled_force_biases_the_old_observer_not_the_new_one():
+    """At rest (measured x and v constant) with a constant model acceleration a_e that
+    does not happen (an object's reaction): the disturbance-free observer settles on a
+    velocity of ~7.3 h a_e (the fixed point of its corrections, README), the observer
+    with the disturbance state on v = 0 and b = -a_e."""
+    h, a_e = 1e-3, 30.0
+    old, new = PathObserver(50.0, disturbance=False), PathObserver(50.0)
+    for obs in (old, new):
+        obs.reset(0.05, 0.0)
+        for _ in range(3000):
+            obs.update(h, 0.05, 0.0, a_e)
+    lam = math.exp(-50.0 * h)
+    alpha, beta, w = 1 - lam * lam, (1 - lam) ** 2, 0.1
+    fixed_point = (1 - w) * h * a_e * (1 - beta / (2 * alpha)) / (w + (1 - w) * beta / alpha)
+    assert old.v == pytest.approx(fixed_point, rel=1e-6)
+    assert old.v > 0.2
+    assert abs(new.v) < 1e-9 and new.b == pytest.approx(-a_e, rel=1e-9)
+    assert new.x == pytest.approx(0.05, abs=1e-12)
+
+
+@pytest.mark.slow
+def test_free_space_velocity_estimate_against_the_simulators_truth(path, free_cycle):
+    a, q = free_cycle
+    t, v = a[:, 0], a[:, 2]
+    truth = _true_velocity(path, t, q)
+    # the truth differenced over 10 ms: the distal joints land on their stops with
+    # ~1 ms impacts that the motor side cannot see (README, Honest estimates)
+    smooth = np.convolve(truth, np.ones(11) / 11, mode='same')
+    closing = (t >= CLOSE_AT) & (t < 2.5)
+    assert np.sqrt(np.mean((v - smooth)[closing] ** 2)) < 0.020
+    opening = (t >= OPEN_AT) & (t < 6.5)
+    assert np.sqrt(np.mean((v - smooth)[opening] ** 2)) < 0.030
+    for rest in ((t >= 3.5) & (t < OPEN_AT), t >= 8.0):   # curled, and straight again
+        assert np.abs(truth[rest]).max() < 5e-3            # really at rest
+        assert np.abs(v[rest]).max() < 5e-3
+    assert not a[:, 5].any()                                # never flagged as contact
+    k = np.flatnonzero((t >= 3.5) & (t < OPEN_AT))[-1]     # and the pose is the gripper's
+    assert np.linalg.norm(geometric_fk(path.design, q[k])[-1] - a[k, 6:8]) < 1e-3
+
+
+@pytest.mark.slow
+def test_held_grasp_velocity_reads_zero_and_the_estimate_is_flagged(path, held_cycle):
+    a, q = held_cycle
+    t, v, contact = a[:, 0], a[:, 2], a[:, 5].astype(bool)
+    assert contact.any()
+    since = t[np.argmax(contact)]
+    hold = (t >= since + 0.3) & (t < OPEN_AT)
+    assert hold.sum() > 1000
+    assert np.abs(_true_velocity(path, t, q)[hold]).max() < 5e-3    # the tip is at rest
+    assert np.abs(v[hold]).max() < 5e-3
+    assert contact[(t >= since) & (t < OPEN_AT)].all() and not contact[t >= OPEN_AT].any()
+    # the free-space pose of the cable is not the held gripper's shape (hence the flag)
+    k = np.flatnonzero(hold)[-1]
+    assert np.linalg.norm(geometric_fk(path.design, q[k])[-1] - a[k, 6:8]) > 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('case', ['free_cycle', 'held_cycle'])
+def test_reference_never_exceeds_the_velocity_limit_over_a_cycle(case, request):
+    """The reference tip over close-hold-open, the contact hold included (the reference
+    goes back to where the object stopped the tip and follows it there): no re-plan jumps
+    (start() at t = 0 is the only re-plan, before the scan)."""
+    a, _ = request.getfixturevalue(case)
+    speed = np.linalg.norm(np.diff(a[:, 3:5], axis=0), axis=1) / H
+    assert speed.max() <= V_MAX * 1.01
+    assert speed.max() > 0.9 * V_MAX                       # it did move at the limit
+    p_ref = a[:, 1]
+    assert p_ref[-1] == pytest.approx(0.0, abs=1e-9)       # and opened fully
+
+
+@pytest.mark.unit
+def test_follow_moves_the_reference_at_most_at_the_limit():
+    from logspiral_ros.control.trajectory import Limits, Reference
+    ref = Reference(Limits(max_velocity=0.3, max_acceleration=2.0), p=0.1)
+    ref.follow(0.0, 1e-3, 0.2)
+    assert ref.sample(0.0)[0] == pytest.approx(0.1003)
+    ref.follow(1e-3, 1e-3, 0.10031)
+    assert ref.sample(1e-3) == (pytest.approx(0.10031), 0.0, 0.0)
+    assert ref.done(1e-3)
