@@ -119,9 +119,10 @@ def test_free_space_velocity_estimate_against_the_simulators_truth(path, free_cy
     assert np.sqrt(np.mean((v - smooth)[closing] ** 2)) < 0.020
     opening = (t >= OPEN_AT) & (t < 6.5)
     assert np.sqrt(np.mean((v - smooth)[opening] ** 2)) < 0.030
-    for rest in ((t >= 3.5) & (t < OPEN_AT), t >= 8.0):   # curled, and straight again
-        assert np.abs(truth[rest]).max() < 5e-3            # really at rest
-        assert np.abs(v[rest]).max() < 5e-3
+    # at rest curled (straight again, the gripper itself still sways at ~15 mm/s)
+    rest = (t >= 3.5) & (t < OPEN_AT)
+    assert np.abs(truth[rest]).max() < 5e-3
+    assert np.abs(v[rest]).max() < 5e-3
     assert not a[:, 5].any()                                # never flagged as contact
     k = np.flatnonzero((t >= 3.5) & (t < OPEN_AT))[-1]     # and the pose is the gripper's
     assert np.linalg.norm(geometric_fk(path.design, q[k])[-1] - a[k, 6:8]) < 1e-3
@@ -137,7 +138,7 @@ def test_held_grasp_velocity_reads_zero_and_the_estimate_is_flagged(path, held_c
     assert hold.sum() > 1000
     assert np.abs(_true_velocity(path, t, q)[hold]).max() < 5e-3    # the tip is at rest
     assert np.abs(v[hold]).max() < 5e-3
-    assert contact[(t >= since) & (t < OPEN_AT)].all() and not contact[t >= OPEN_AT].any()
+    assert contact[(t >= since) & (t <= OPEN_AT)].all() and not contact[t > OPEN_AT].any()
     # the free-space pose of the cable is not the held gripper's shape (hence the flag)
     k = np.flatnonzero(hold)[-1]
     assert np.linalg.norm(geometric_fk(path.design, q[k])[-1] - a[k, 6:8]) > 0.01

@@ -16,8 +16,11 @@ single-threaded executor: with driver + kinematics + controller in one process, 
 MultiThreadedExecutor(3) gave ~40 Hz and 0.4 s period p99 under the GIL (single: ~500 Hz,
 stable). Telemetry every ``telemetry_rate_hz``: ``grasp/reference_tip``,
 ``grasp/tip`` (PointStamped), ``grasp/error`` (m), ``grasp/tip_velocity`` (m/s),
-``grasp/sliding`` (m/s), ``grasp/tension`` (N, commanded), ``grasp/status`` (String JSON,
-latched); ``/diagnostics`` (1 Hz): achieved rate, period jitter, feedback age, compute time.
+``grasp/sliding`` (m/s), ``grasp/tension`` (N, commanded), ``grasp/estimate_valid`` (Bool:
+false while the loop holds against a detected object, when tip, error and tip_velocity are
+the free-space pose of the measured cable, not the gripper's shape), ``grasp/status``
+(String JSON, latched; ``estimate``: ``free_space`` or ``contact``, the same fact);
+``/diagnostics`` (1 Hz): achieved rate, period jitter, feedback age, compute time.
 """
 from __future__ import annotations
 
@@ -33,12 +36,12 @@ from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Bool, Float64, String
 from std_srvs.srv import Trigger
 
 from logspiral_ros.control.contact import ContactThresholds
 from logspiral_ros.control.curl_path import CurlPath
-from logspiral_ros.control.grasp_loop import GraspLoop, LoopSample
+from logspiral_ros.control.grasp_loop import CONTACT, FREE_SPACE, GraspLoop, LoopSample
 from logspiral_ros.control.smc import Gains, TensionLimits
 from logspiral_ros.control.trajectory import Limits
 from logspiral_ros.model.design import DesignError, load_design
@@ -261,13 +264,15 @@ class SmcController(Node):
         self.tip_pub = self.create_publisher(PointStamped, 'grasp/tip', 10)
         self.scalar_pubs = {name: self.create_publisher(Float64, f'grasp/{name}', 10)
                             for name in ('error', 'tip_velocity', 'sliding', 'tension')}
+        self.estimate_pub = self.create_publisher(Bool, 'grasp/estimate_valid', 10)
 
     def _publish_status(self) -> None:
         goal = self._goal if self._goal is not None else \
             self.path.p_to_closure(self.loop.reference.goal)
         status = {'running': self.loop.running, 'reason': self._reason,
                   'goal_closure': goal, 'integral_frozen': self.loop.smc.frozen,
-                  'contact': self.loop.in_contact}
+                  'contact': self.loop.in_contact,
+                  'estimate': CONTACT if self.loop.in_contact else FREE_SPACE}
         self.status_pub.publish(String(data=json.dumps(status, sort_keys=True)))
 
     def _publish_telemetry(self, s: LoopSample) -> None:
@@ -279,6 +284,7 @@ class SmcController(Node):
         for name, value in (('error', s.tip_error), ('tip_velocity', s.v),
                             ('sliding', s.smc.sliding), ('tension', s.smc.tension)):
             self.scalar_pubs[name].publish(Float64(data=float(value)))
+        self.estimate_pub.publish(Bool(data=s.estimate == FREE_SPACE))
 
     def _publish_diagnostics(self) -> None:
         values = dict(self.stats.summary(), steps=self.steps,

@@ -7,10 +7,14 @@ Publishes at ``publish_rate_hz``: ``joint_states`` (URDF joint names), ``segment
 (PoseArray, segment frames in ``frame_id``), ``tip_pose`` (PoseStamped), ``markers``
 (MarkerArray, segment outlines) and, latched, ``robot_description`` (the URDF).
 Stamps are the source sample's (the motor sample's CAN frame time), so consumers can
-align the estimate with other measurements.
+align the estimate with other measurements. With source ``motor`` it follows the
+controller's latched ``grasp/status``: while that says ``estimate: contact`` (holding an
+object) the joints are the free-space pose of the cable, not the gripper's shape, and the
+outline markers turn orange.
 """
 from __future__ import annotations
 
+import json
 import math
 import sys
 import threading
@@ -26,6 +30,7 @@ from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from logspiral_ros.control.curl_path import JointEstimator
+from logspiral_ros.control.grasp_loop import CONTACT
 from logspiral_ros.model.design import Design, DesignError, load_design
 from logspiral_ros.model.kinematics import geometric_fk, segment_frames, segment_outlines
 from logspiral_ros.model.statics import StaticsError
@@ -35,6 +40,9 @@ from logspiral_ros.tools.ros_msgs import (
 
 SOURCES = ('motor', 'joint_states')
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+FREE_SPACE_COLOR = ColorRGBA(r=0.15, g=0.55, b=0.85, a=1.0)
+# the motor-only estimate while the controller holds an object: not the gripper's shape
+IN_CONTACT_COLOR = ColorRGBA(r=1.0, g=0.55, b=0.0, a=1.0)
 
 
 def pose_messages(design: Design, q: np.ndarray, frame_id: str, stamp: Time
@@ -48,7 +56,8 @@ def pose_messages(design: Design, q: np.ndarray, frame_id: str, stamp: Time
     return poses, tip
 
 
-def outline_markers(design: Design, q: np.ndarray, frame_id: str, stamp: Time) -> MarkerArray:
+def outline_markers(design: Design, q: np.ndarray, frame_id: str, stamp: Time,
+                    color: ColorRGBA = FREE_SPACE_COLOR) -> MarkerArray:
     """One closed LINE_STRIP per segment outline (mid-plane), id = segment index."""
     markers = []
     for i, poly in enumerate(segment_outlines(design, q)):
@@ -56,7 +65,7 @@ def outline_markers(design: Design, q: np.ndarray, frame_id: str, stamp: Time) -
         m.header.frame_id, m.header.stamp = frame_id, stamp
         m.pose.orientation.w = 1.0
         m.scale.x = 0.0005
-        m.color = ColorRGBA(r=0.15, g=0.55, b=0.85, a=1.0)
+        m.color = color
         m.points = [point(v) for v in np.vstack([poly, poly[:1]])]
         markers.append(m)
     return MarkerArray(markers=markers)
@@ -91,6 +100,8 @@ class KinematicsNode(Node):
                                      QoSProfile(depth=1), raw=True)
         else:
             self.create_subscription(JointState, p['source_topic'], self._on_joints, 10)
+        self._in_contact = False   # the controller's grasp/status says estimate: contact
+        self.create_subscription(String, 'grasp/status', self._on_status, _LATCHED)
         self.create_timer(1.0 / p['publish_rate_hz'], self._publish)
         self.get_logger().info(f"source {p['source']}, publishing at {p['publish_rate_hz']:g} Hz")
 
@@ -119,6 +130,12 @@ class KinematicsNode(Node):
             if not isinstance(p[key], str):
                 raise ParamError(f'{key}: must be a string')
         return p
+
+    def _on_status(self, msg: String) -> None:
+        try:
+            self._in_contact = json.loads(msg.data).get('estimate') == CONTACT
+        except (ValueError, AttributeError):
+            self._in_contact = False
 
     def _on_motor(self, raw: bytes) -> None:
         with self.lock:
@@ -177,7 +194,10 @@ class KinematicsNode(Node):
         poses, tip = pose_messages(self.design, q, self.p['frame_id'], stamp)
         self.poses_pub.publish(poses)
         self.tip_pub.publish(tip)
-        self.marker_pub.publish(outline_markers(self.design, q, self.p['frame_id'], stamp))
+        flagged = self._in_contact and self.p['source'] == 'motor'
+        self.marker_pub.publish(outline_markers(self.design, q, self.p['frame_id'], stamp,
+                                                IN_CONTACT_COLOR if flagged else
+                                                FREE_SPACE_COLOR))
 
 
 def main(args: list[str] | None = None) -> int:

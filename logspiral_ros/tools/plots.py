@@ -1,4 +1,14 @@
-"""The paper's run plots (Figs. 13-16) from a recorded bag, with matplotlib (Agg)."""
+"""The paper's run plots (Figs. 13-16) from a recorded bag, with matplotlib (Agg).
+
+With the simulator's joints in the bag (sim/joint_states), Figs. 14-16 draw its ground
+truth beside the controller's motor-only estimate: the true tip = FK of the true joints;
+its path position = the nearest point of the curl path (CurlPath.project); the true tip
+velocity = the time derivative of that path position (header stamps, 10 ms differences),
+the true error =
+the true path position less the reference's. Intervals where the controller flagged its
+estimate as a free-space pose while holding an object (grasp/estimate_valid false) are
+shaded.
+"""
 from __future__ import annotations
 
 import dataclasses
@@ -8,13 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from logspiral_ros.model.design import Design
-from logspiral_ros.model.kinematics import segment_outlines
+from logspiral_ros.model.kinematics import batch_tip, segment_outlines
 from logspiral_ros.tools.bag import read_messages
 
 # topic suffix -> series name; the suite's topics under any namespace
 _SCALARS = {'grasp/error': 'error', 'grasp/tip_velocity': 'tip_velocity',
             'grasp/sliding': 'sliding', 'grasp/tension': 'tension'}
 _POINTS = {'grasp/tip': 'tip', 'grasp/reference_tip': 'reference'}
+_TRUTH = {'error': 'error_true', 'tip_velocity': 'tip_velocity_true'}
 
 
 @dataclasses.dataclass
@@ -41,8 +52,11 @@ def _samples(topic: str, msg) -> list[tuple[str, object]]:
         report = json.loads(msg.data)
         return [('object', (*report['center_m'], report['diameter_m'])),
                 ('held', report['held'])]
+    if topic.endswith('grasp/estimate_valid'):
+        return [('estimate_valid', msg.data)]
     if topic.endswith('sim/joint_states'):
-        return [('q_true', tuple(msg.position))]
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        return [('q_true', tuple(msg.position)), ('q_true_stamp', stamp)]
     if topic.endswith('/joint_states') and not topic.endswith('motor/joint_states'):
         return [('q', tuple(msg.position))]
     return []
@@ -87,6 +101,41 @@ def plot_configurations(design: Design, q: Series, path: Path, title: str,
     return _save(fig, path)
 
 
+def ground_truth(design: Design, series: dict[str, Series]) -> dict[str, Series]:
+    """'tip_true', 'error_true' and 'tip_velocity_true' from the simulator's joints (see
+    the module docstring); {} without them."""
+    q = series.get('q_true')
+    if q is None or len(q.t) < 3:
+        return {}
+    from logspiral_ros.control.curl_path import CurlPath
+    path = CurlPath(design)
+    tips = batch_tip(design, q.values)
+    p = path.project(tips)
+    stamps = series['q_true_stamp'].values
+    clock = stamps if np.all(np.diff(stamps) > 0.0) else q.t
+    # differenced on a 10 ms grid: stamps a fraction of a ms apart would amplify jitter
+    grid = np.arange(clock[0], clock[-1], 0.01)
+    velocity = np.interp(clock, grid, np.gradient(np.interp(grid, clock, p), grid)) \
+        if grid.size >= 3 else np.zeros_like(p)
+    out = {'tip_true': Series(q.t, tips), 'tip_velocity_true': Series(q.t, velocity)}
+    ref = series.get('reference')
+    if ref is not None and len(ref.t) >= 2:
+        p_ref = np.interp(q.t, ref.t, path.project(ref.values))
+        out['error_true'] = Series(q.t, p - p_ref)
+    return out
+
+
+def _shade_contact(ax, series: dict[str, Series]) -> None:
+    valid = series.get('estimate_valid')
+    if valid is None or not len(valid.t):
+        return
+    flagged = ~valid.values.astype(bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], flagged, [False]]).astype(int)))
+    for k, (start, stop) in enumerate(zip(edges[::2], edges[1::2])):
+        ax.axvspan(valid.t[start], valid.t[stop - 1], color='tab:orange', alpha=0.15,
+                   label='holding: free-space estimate' if k == 0 else None)
+
+
 def plot_tracking(series: dict[str, Series], out_dir: Path) -> list[Path]:
     """Figs. 14-16: tip position vs reference, position error, tip velocity; plus the
     sliding variable and the commanded tension."""
@@ -97,7 +146,12 @@ def plot_tracking(series: dict[str, Series], out_dir: Path) -> list[Path]:
         for k, label in enumerate(('x', 'y')):
             axes[k].plot(series['reference'].t, series['reference'].values[:, k] * 1e3,
                          '--', label='reference')
-            axes[k].plot(series['tip'].t, series['tip'].values[:, k] * 1e3, label='actual')
+            axes[k].plot(series['tip'].t, series['tip'].values[:, k] * 1e3,
+                         label='estimate (motor only)')
+            if 'tip_true' in series:
+                axes[k].plot(series['tip_true'].t, series['tip_true'].values[:, k] * 1e3,
+                             ':', label='true (simulator)')
+            _shade_contact(axes[k], series)
             axes[k].set_ylabel(f'tip {label} (mm)')
             axes[k].grid(alpha=0.3)
         axes[0].legend()
@@ -112,9 +166,16 @@ def plot_tracking(series: dict[str, Series], out_dir: Path) -> list[Path]:
         if name not in series:
             continue
         fig, ax = plt.subplots(figsize=(8, 3))
-        ax.plot(series[name].t, series[name].values * scale)
+        truth = series.get(_TRUTH.get(name, ''))
+        ax.plot(series[name].t, series[name].values * scale,
+                label='estimate (motor only)' if truth is not None else None)
+        if truth is not None:
+            ax.plot(truth.t, truth.values * scale, ':', label='true (simulator)')
+        _shade_contact(ax, series)
         ax.set(xlabel='time (s)', ylabel=label)
         ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
         paths.append(_save(fig, out_dir / file))
     return paths
 
@@ -132,6 +193,7 @@ def plot_bag(design: Design, bag: str | Path, out_dir: str | Path) -> list[Path]
         raise ValueError(f'bag {bag}: no grasp/* or joint_states messages to plot')
     start = min(s.t[0] for s in series.values() if len(s.t))
     series = {name: s.since(start) for name, s in series.items()}
+    series.update(ground_truth(design, series))
     paths = plot_tracking(series, out_dir)
     for name, title in (('q_true', 'Gripper configurations over time (simulator)'),
                         ('q', 'Gripper configurations over time (estimated joints)')):
