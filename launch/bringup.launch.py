@@ -9,7 +9,7 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, Shutdown
 from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
@@ -20,9 +20,12 @@ CONFIG = os.path.join(get_package_share_directory('logspiral_ros'), 'config')
 
 
 def _node(executable, name, files, namespace, overrides, condition=None):
+    # A node that exits (the driver refusing its parameters or finding no CAN device, a
+    # crash, Ctrl-C) ends the whole launch: the others must not wait forever without it.
     return Node(package='logspiral_ros', executable=executable, name=name,
                 namespace=namespace, output='screen', condition=condition,
-                parameters=[os.path.join(CONFIG, f) for f in files] + [overrides])
+                parameters=[os.path.join(CONFIG, f) for f in files] + [overrides],
+                on_exit=Shutdown(reason=f'{name} exited'))
 
 
 def generate_launch_description():

@@ -20,7 +20,7 @@ class _Recorder:
 def launch_description(monkeypatch):
     fakes = {
         'launch': {'LaunchDescription': _Recorder},
-        'launch.actions': {'DeclareLaunchArgument': _Recorder},
+        'launch.actions': {'DeclareLaunchArgument': _Recorder, 'Shutdown': type('Shutdown', (_Recorder,), {})},
         'launch.conditions': {'IfCondition': _Recorder, 'UnlessCondition': _Recorder},
         'launch.substitutions': {'LaunchConfiguration': _Recorder},
         'launch_ros': {}, 'launch_ros.actions': {'Node': _Recorder},
@@ -52,3 +52,12 @@ def test_launch_starts_the_suite_with_installed_config(launch_description):
             assert Path(path).is_file(), path
     drivers = [n for n in nodes if n.kwargs['executable'] == 'driver']
     assert {d.kwargs['parameters'][-1]['interface'] for d in drivers} == {'sim', 'socketcan'}
+
+
+def test_a_node_that_exits_ends_the_launch(launch_description):
+    """A driver that cannot start (no CAN device, a bad parameter) must not leave the
+    kinematics and controller waiting forever: every node's exit shuts the launch down."""
+    nodes = [a for a in launch_description.args[0] if 'executable' in a.kwargs]
+    for node in nodes:
+        action = node.kwargs['on_exit']
+        assert type(action).__name__ == 'Shutdown' and 'exited' in action.kwargs['reason']

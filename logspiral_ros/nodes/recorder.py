@@ -20,7 +20,6 @@ import time
 from collections.abc import Sequence
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -28,10 +27,23 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from rosbags.rosbag2 import WriterError
 
+from logspiral_ros.ros.params import Param, ParamError, declare
 from logspiral_ros.tools.cli import OneLineParser
 from logspiral_ros.tools.bag import BagWriter, QosChoice, qos_from_values, reconcile_qos
 
 INFRASTRUCTURE = ('/rosout', '/parameter_events')
+PARAMS = (
+    Param('output', '', 'bag directory to create (must not exist); empty: rosbag2_<time>'),
+    Param('storage', 'mcap', 'bag storage', choices=('mcap', 'sqlite3')),
+    Param('topics', [], 'fnmatch patterns; empty = the namespace default set',
+          kind='str_list'),
+    Param('all', False, 'record every topic'),
+    Param('rosout', False, 'also record /rosout'),
+    Param('namespace', '', 'the suite namespace the default set covers'),
+    Param('flush_period_s', 0.5, 'bag flush period, bounds kill -9 loss', range=(0.01, 60.0)),
+    Param('rescan_period_s', 1.0, 'graph re-scan period', range=(0.05, 60.0)),
+    Param('queue_depth', 1000, 'subscription history depth', range=(1, 100000)),
+)
 
 
 def message_class(msgtype: str):
@@ -74,17 +86,6 @@ def wanted(topic: str, patterns: Sequence[str], record_all: bool, rosout: bool) 
     return any(fnmatch.fnmatchcase(topic, p) for p in patterns)
 
 
-def _descriptor(text: str, *, floats: tuple[float, float] | None = None,
-                ints: tuple[int, int] | None = None) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=text, read_only=True)
-    if floats:
-        d.floating_point_range = [FloatingPointRange(
-            from_value=floats[0], to_value=floats[1], step=0.0)]
-    if ints:
-        d.integer_range = [IntegerRange(from_value=ints[0], to_value=ints[1], step=1)]
-    return d
-
-
 class BagRecorder(Node):
     """Records topics to a bag; usable in-process (``close()`` when done) or via main()."""
 
@@ -92,10 +93,9 @@ class BagRecorder(Node):
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         if output is not None:
             overrides.append(Parameter('output', value=output))
-        super().__init__('bag_recorder', parameter_overrides=overrides)
-        p = self._declare()
-        if p['storage'] not in ('mcap', 'sqlite3'):
-            raise ValueError("parameter 'storage' must be 'mcap' or 'sqlite3'")
+        super().__init__('bag_recorder', parameter_overrides=overrides,
+                         automatically_declare_parameters_from_overrides=True)
+        p = declare(self, PARAMS)
         ns = p['namespace']
         topics = list(p['topics'])
         self._record_all = p['all']
@@ -119,27 +119,6 @@ class BagRecorder(Node):
         if topic.startswith('/'):
             return topic
         return '/' + '/'.join(x for x in (ns.strip('/'), topic) if x)
-
-    def _declare(self) -> dict:
-        table = {
-            'output': ('', _descriptor('bag directory to create (must not exist)')),
-            'storage': ('mcap', _descriptor('mcap or sqlite3')),
-            'topics': (Parameter.Type.STRING_ARRAY,
-                       _descriptor('fnmatch patterns; empty = the namespace default set')),
-            'all': (False, _descriptor('record every topic')),
-            'rosout': (False, _descriptor('also record /rosout')),
-            'namespace': ('', _descriptor('the suite namespace the default set covers')),
-            'flush_period_s': (0.5, _descriptor('bag flush period, bounds kill -9 loss',
-                                                floats=(0.01, 60.0))),
-            'rescan_period_s': (1.0, _descriptor('graph re-scan period', floats=(0.05, 60.0))),
-            'queue_depth': (1000, _descriptor('subscription history depth',
-                                              ints=(1, 100000))),
-        }
-        values = {}
-        for name, (default, descriptor) in table.items():
-            param = self.declare_parameter(name, default, descriptor)
-            values[name] = param.value if param.value is not None else []
-        return values
 
     @property
     def counts(self) -> dict[str, int]:
@@ -215,8 +194,7 @@ def main(args: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (rclpy.exceptions.InvalidParameterValueException, ValueError, OSError,
-            WriterError) as err:
+    except (ParamError, ValueError, OSError, WriterError) as err:
         print(f'record: {_one_line(err)}', file=sys.stderr)
         return 1
     finally:
