@@ -147,8 +147,22 @@ class GraspLoop:
         x, v = self.observer.update(h, x_meas, v_meas, accel)
         return self.path.p_of_x(x), self.path.dp_dx(x) * v if x > 0.0 else v
 
+    def hold(self, tension: float) -> None:
+        """Hold ``tension`` (N) on an object as if contact had just been detected (latched
+        until the next command): a hold re-acquired after a fault or a controller restart."""
+        if self.contact is None:
+            raise RuntimeError('hold: contact detection is off (contact.enabled false)')
+        self.contact.in_contact = True
+        self.hold_tension = self.limits.clamp(tension)
+        self.tension = self.hold_tension      # re-applied at once: it was just there
+        self.smc.frozen = True
+
     def _holding(self, t: float, h: float, p: float, p_ref: float) -> bool:
-        if self.contact is None or not math.isfinite(self._measured_tension):
+        if self.contact is None:
+            return False
+        if self.contact.in_contact:
+            return True                     # latched: needs no tension reading
+        if not math.isfinite(self._measured_tension):
             return False
         was = self.contact.in_contact
         now = self.contact.update(h, self._measured_tension, self.path.tension_of_p(p),

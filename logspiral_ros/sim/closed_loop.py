@@ -1,17 +1,21 @@
 """The grasp control loop on the simulated plant in one process, without ROS or CAN.
 
 What the step-response and grasp benchmarks and the in-process tests share: the paper's
-gains (GraspLoop defaults), feedback quantised like the GM6020 (8192 counts per turn, 1 rpm,
-torque current 3 A / 16384) and one period of command delay (a step's torque drives the
-plant's next step).
+gains (GraspLoop defaults), the node's supervision (:class:`Supervisor`, fed the plant
+time as stamp and receive time), feedback quantised like the GM6020 (8192 counts per
+turn, 1 rpm, torque current 3 A / 16384) and one period of command delay (a step's
+torque drives the plant's next step). No command (the supervisor holds) = zero torque,
+as the driver's command timeout gives.
 """
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterator
 
 from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import GraspLoop, LoopSample
+from logspiral_ros.control.supervisor import Decision, Supervisor, SupervisorConfig
 from logspiral_ros.hardware.gm6020 import CURRENT_FULL_SCALE, CURRENT_FULL_SCALE_A
 from logspiral_ros.model.motor import GM6020
 from logspiral_ros.sim.plant import Cylinder, GripperPlant, PlantState
@@ -20,47 +24,65 @@ COUNTS = 8192 / (2 * math.pi)     # per rad
 RPM = 60 / (2 * math.pi)          # per rad/s
 CURRENT = CURRENT_FULL_SCALE / (CURRENT_FULL_SCALE_A * GM6020.torque_constant)   # per N*m
 
+Row = tuple[float, LoopSample | None, PlantState]
 
-def _run(loop: GraspLoop, plant: GripperPlant, steps: int,
-         h: float) -> Iterator[tuple[float, LoopSample, PlantState]]:
-    state, torque = plant.state, 0.0
+
+def measure(state: PlantState, offset: float = 0.0) -> tuple[float, float, float]:
+    """(angle, velocity, effort) as the GM6020 reports them; ``offset`` (rad) is added to
+    the angle (a wrong zero, a lost turn)."""
+    return (round((state.motor_angle + offset) * COUNTS) / COUNTS,
+            round(state.motor_velocity * RPM) / RPM,
+            round(state.motor_torque * CURRENT) / CURRENT)
+
+
+def supervised(loop: GraspLoop, h: float, **config) -> Supervisor:
+    return Supervisor(loop, SupervisorConfig(control_rate=1.0 / h, **config))
+
+
+def step(sup: Supervisor, plant: GripperPlant, t: float, torque: float,
+         offset: float = 0.0) -> tuple[Decision, PlantState]:
+    """One period: the supervisor decides on the plant's state (stamp = receive time = t),
+    then the plant runs with the previous period's torque."""
+    decision = sup.sample(t, t, *measure(plant.state, offset))
+    return decision, plant.step(sup.period, torque)
+
+
+def run(sup: Supervisor, plant: GripperPlant, steps: int, h: float) -> Iterator[Row]:
+    torque = 0.0
     for k in range(steps):
-        loop.feedback(round(state.motor_angle * COUNTS) / COUNTS,
-                      round(state.motor_velocity * RPM) / RPM,
-                      round(state.motor_torque * CURRENT) / CURRENT)
-        sample = loop.step(k * h, h)
-        state = plant.step(h, torque)
-        torque = sample.torque
-        yield k * h, sample, state
+        t = k * h
+        decision, state = step(sup, plant, t, torque)
+        torque = decision.torque if decision.torque is not None else 0.0
+        yield t, decision.sample, state
 
 
 def step_response(path: CurlPath, closure: float, seconds: float | None = None,
-                  h: float = 1e-3) -> tuple[float, Iterator[tuple[float, LoopSample, PlantState]]]:
+                  h: float = 1e-3) -> tuple[float, Iterator[Row]]:
     """A closure step from straight: the reference's end time and the run's
     (t, loop sample, plant state) per period, for ``seconds`` (default: end + 1.5 s)."""
     plant = GripperPlant(path.design)
     loop = GraspLoop(path)
-    loop.feedback(plant.state.motor_angle, plant.state.motor_velocity)
-    loop.start(0.0)
-    loop.command_closure(0.0, closure)
+    sup = supervised(loop, h)
+    sup.command_closure(closure)
+    rows = run(sup, plant, 2 ** 62, h)
+    first = next(rows)                  # the first sample starts the loop and the reference
     end = loop.reference.segment.end_time
-    return end, _run(loop, plant, int((seconds or end + 1.5) / h), h)
+    return end, itertools.chain([first], itertools.islice(rows, int((seconds or end + 1.5) / h) - 1))
 
 
 def grasp(path: CurlPath, obstacle: Cylinder | None, seconds: float = 4.0, closure: float = 1.0,
           wait: float = 0.0, pitch: float = 0.0, h: float = 1e-3
-          ) -> tuple[GraspLoop, Iterator[tuple[float, LoopSample, PlantState]]]:
+          ) -> tuple[GraspLoop, Iterator[Row]]:
     """Hold straight for ``wait`` s, then close on the object (None: free space; one closure
     command, contact detection on); the mount pitched by ``pitch`` rad. The loop (contact state, hold
     tension) and the run per period."""
     plant = GripperPlant(path.design, obstacle=obstacle, pitch=pitch)
     loop = GraspLoop(path)
-    loop.feedback(plant.state.motor_angle, plant.state.motor_velocity, 0.0)
-    loop.start(0.0)
+    sup = supervised(loop, h)
 
-    def run() -> Iterator[tuple[float, LoopSample, PlantState]]:
-        for t, sample, state in _run(loop, plant, round(seconds / h), h):
+    def rows() -> Iterator[Row]:
+        for t, sample, state in run(sup, plant, round(seconds / h), h):
             if abs(t - wait) < 0.5 * h:
-                loop.command_closure(t, closure)
+                sup.command_closure(closure)
             yield t, sample, state
-    return loop, run()
+    return loop, rows()
