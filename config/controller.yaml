@@ -30,3 +30,14 @@
     cable_stiffness_n_per_m: 20000.0
     observer_bandwidth_rad_s: 50.0
     gripper_params_file: ''
+    # --- supervision (faults, stamps, homing) ---
+    hold:
+      on_fault: keep              # keep: a held object keeps its tension through faults; release: open
+      reacquire_margin_n: 1.0     # at start, measured tension this far above the free model = holding
+    feedback:
+      stamp_jump_s: 0.01          # stamps out of line with the receive clock by more are skipped
+    position_margin_rad: 0.5      # motor angle beyond [0, full curl] by more: position not valid
+    homing:                       # service grasp/home
+      tension_n: 0.15             # torque cap / r while reeling the cable in
+      speed_rad_s: 1.0            # reel-in speed
+      timeout_s: 20.0

@@ -13,7 +13,7 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
-from logspiral_ros.nodes.controller import SmcController, driver_block_reason
+from logspiral_ros.nodes.controller import SmcController
 from ros_helpers import LATCHED
 
 OK_STATE = {'enabled': True, 'active': False, 'level': 'WARN',
@@ -208,12 +208,3 @@ def test_repeated_samples_are_not_new_steps(h):
     finally:
         h.driver.feeding.set()
     assert h.wait(lambda: h.ctl.steps > steps + 10)         # the fresh ones still run
-
-
-def test_driver_block_reason():
-    assert driver_block_reason(OK_STATE, 'gm6020') == ''
-    assert driver_block_reason(dict(OK_STATE, enabled=False), 'gm6020') == 'driver disabled'
-    hot = dict(OK_STATE, motors={'gm6020': {'reasons': ['over_temperature',
-                                                        'command_timeout']}})
-    assert driver_block_reason(hot, 'gm6020') == 'driver: over_temperature'
-    assert driver_block_reason({'enabled': True, 'level': 'ERROR'}, 'gm6020') != ''

@@ -235,6 +235,10 @@ class Supervisor:
             self._fault(status.reason)
         return self._take()
 
+    def set_feedback_timeout(self, seconds: float) -> None:
+        self.config = dataclasses.replace(self.config, feedback_timeout=seconds)
+        self.clock.stale = seconds
+
     # --- time -----------------------------------------------------------------------------
     def tick(self, now: float) -> Decision:
         """The watchdog (call every few ms): feedback that stopped stops commanding. With
@@ -291,9 +295,8 @@ class Supervisor:
             return Decision('hold', gap=gap, events=self._take())
         if self.mode == 'homing':
             return self._homing_step(h, gap)
-        if self.mode == 'zeroing':      # waiting for the driver's new zero: no position
-            return Decision('step', self.loop.limits.t_min * self.loop.radius, gap=gap,
-                            events=self._take())
+        if self.mode == 'zeroing':      # the motor is at the zero, waiting for the driver
+            return Decision('step', 0.0, gap=gap, events=self._take())
         want = 'track' if self._position_ok() else 'tension'
         if self.mode != want:
             self._enter(want)
@@ -321,8 +324,7 @@ class Supervisor:
         if mode == 'tension':
             self._stop_loop()
             if self.goal == 0.0 and self._goal_new:
-                self.held = None                    # open needs no position: least tension
-                self.tension_hold = self.loop.limits.t_min
+                self._open_by_tension()
             elif self.held is not None:
                 self.tension_hold = self.held
             elif self._valid_p is not None:
@@ -381,8 +383,15 @@ class Supervisor:
         self.status_changed = True
         return self._decide(h, gap)
 
+    def _open_by_tension(self) -> None:
+        """Open without a position: the least tension lets the hinges straighten it."""
+        self.held, self.tension_hold = None, self.loop.limits.t_min
+        if self.loop.contact is not None:
+            self.loop.contact.reset()
+
     # --- stopping -------------------------------------------------------------------------
     def _fault(self, reason: str) -> None:
+        self._stop_loop()                   # a hold in progress is remembered first
         if self.mode == 'homing':
             self.homing = None
             self.homing_result = HomingResult(False, math.nan, math.nan,
@@ -416,7 +425,7 @@ class Supervisor:
         self.goal, self._goal_new = closure, True
         if self.mode == 'tension':
             if closure == 0.0:
-                self.held, self.tension_hold = None, self.loop.limits.t_min
+                self._open_by_tension()
             # other goals wait for a valid position (tracking needs one)
         else:
             self.held = None                 # a new command ends the hold

@@ -5,13 +5,16 @@ Commands: ``grasp/closure`` (Float64, 0..1), ``grasp/diameter`` (Float64, m), se
 ``motor_name``) and ``motor/state`` (the driver's JSON status). Output: ``motor/command``
 (JointState: name + effort in N*m).
 
-The control law runs in the feedback callback, once per NEW motor sample (header stamp =
-CAN frame time; repeated stamps are skipped), with h = the stamp difference, and the
-command is published at once: the loop delay is one transport hop each way, not a
-thread's sampling on top. ``control_rate_hz`` below the driver's publish rate
-decimates the samples. It holds (no commands, integral frozen) while motor/state says the
-driver is disabled or in ERROR, or no sample came for ``feedback_timeout_s``; then it
-restarts from the measured position towards the last accepted goal. Run it in a
+The supervision is :class:`~logspiral_ros.control.supervisor.Supervisor` (pure, injected
+time); this node feeds it and publishes what it decides. The control law runs in the
+feedback callback, once per NEW motor sample (repeated or out-of-line stamps are skipped),
+with h = the stamp difference, and the command is published at once: the loop delay is
+one transport hop each way. ``control_rate_hz`` below the driver's publish rate decimates
+the samples. It holds (no commands, integral frozen) while motor/state says the driver
+cannot be commanded, or no sample came for ``feedback_timeout_s``; a held object keeps its
+tension across these (``hold.on_fault``). Service ``grasp/home`` (Trigger) homes the real
+gripper and calls the driver's ``motor/set_zero``. Events are logged at most once per
+second per kind. Run it in a
 single-threaded executor: with driver + kinematics + controller in one process, a
 MultiThreadedExecutor(3) gave ~40 Hz and 0.4 s period p99 under the GIL (single: ~500 Hz,
 stable). Telemetry every ``telemetry_rate_hz``: ``grasp/reference_tip``,
@@ -32,6 +35,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
+from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
@@ -39,7 +43,10 @@ from std_srvs.srv import Trigger
 from logspiral_ros.control.contact import ContactThresholds
 from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import GraspLoop, LoopSample
+from logspiral_ros.control.homing import HomingConfig
 from logspiral_ros.control.smc import Gains, TensionLimits
+from logspiral_ros.control.supervisor import (
+    ON_FAULT, Decision, Event, EventThrottle, Supervisor, SupervisorConfig, parse_driver_state)
 from logspiral_ros.control.trajectory import Limits
 from logspiral_ros.model.design import DesignError, load_design
 from logspiral_ros.tools.ros_msgs import (
@@ -48,13 +55,6 @@ from logspiral_ros.tools.ros_msgs import (
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Only the newest motor sample matters: a controller that fell behind skips the backlog.
 _FEEDBACK_QOS = QoSProfile(depth=1)
-# Driver reasons that do not stop us: our own silence (command_timeout) and a WARN that
-# keeps the output active.
-_HARMLESS_REASONS = {'command_timeout', 'position_uncertain'}
-# Stamps sit on the GM6020's 1 kHz frame grid (+- jitter): a sample up to this much early
-# still counts as due.
-_STAMP_TOLERANCE_S = 0.6e-3
-
 # ROS name -> (Gains field, default, low, high, description); settable at run time.
 GAIN_PARAMS = {
     'smc.lambda_per_s': ('lam', Gains.lam, 0.0, 200.0, 'weight of e in s (ours)'),
@@ -62,29 +62,6 @@ GAIN_PARAMS = {
     'smc.ks_n': ('ks', Gains.ks, 0.0, 200.0, 'switching gain Ks (paper: 20 N)'),
     'smc.phi_m_s': ('phi', Gains.phi, 1e-4, 10.0, 'boundary layer phi (paper: 0.1 m/s)'),
 }
-
-
-def check_command(value: float, low: float, high: float, name: str) -> str | None:
-    """None if value is a finite number in [low, high], else the warning text."""
-    if not math.isfinite(value) or not low <= value <= high:
-        return f'{name}: rejected {value!r}: must be a finite number in [{low:g}, {high:g}]'
-    return None
-
-
-def driver_block_reason(state: dict, motor: str) -> str:
-    """'' if the driver's motor/state lets us command ``motor``, else why not.
-
-    ``command_timeout`` does not count: it is the driver noticing that *we* are silent
-    (before the first command, or while we hold), and waiting for it to clear would
-    deadlock."""
-    if not state.get('enabled', False):
-        return 'driver disabled'
-    entry = state.get('motors', {}).get(motor)
-    if entry is None:
-        ok = state.get('active', True) and state.get('level') != 'ERROR'
-        return '' if ok else f"driver level {state.get('level')}"
-    blocking = set(entry.get('reasons', ())) - _HARMLESS_REASONS
-    return 'driver: ' + ', '.join(sorted(blocking)) if blocking else ''
 
 
 def stamp_seconds(stamp) -> float:
@@ -118,6 +95,7 @@ class SmcController(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('smc_controller', **kwargs)
         self.p = self._declare()
+        self.p.update(self._declare_supervision())
         try:
             design = load_design(self.p['gripper_params_file'] or None)
         except DesignError as err:
@@ -137,18 +115,10 @@ class SmcController(Node):
                                       self.p['contact.lag_m'], self.p['contact.dwell_s'])
             if self.p['contact.enabled'] else None,
             grip_tension=self.p['contact.grip_tension_n'])
-        self._was_in_contact = False
-        self.period = 1.0 / self.p['control_rate_hz']
+        self.sup = Supervisor(self.loop, self._supervisor_config(), self._homing_config())
         self._every = max(1, round(self.p['control_rate_hz'] / self.p['telemetry_rate_hz']))
-        self._last_stamp: float | None = None   # newest motor sample (CAN frame time, s)
-        self._last_step: float | None = None    # stamp of the last control step
-        self._last_rx: float | None = None      # monotonic receive time of the newest sample
-        self._driver_reason = ''                # '' = ok (or no motor/state seen yet)
-        self._reason = 'waiting for motor feedback'
-        self._goal: float | None = None         # last accepted closure (kept across holds)
-        self._goal_new = False
-        self.steps = 0
-        self.repeated_samples = 0
+        self._throttle = EventThrottle(1.0)     # one line per event kind per second
+        self._homing_done = None                # Future while grasp/home waits
         self.stats = LoopStats()
         self._pubs()
         self.create_subscription(JointState, 'motor/joint_states', self._on_joint_state,
@@ -157,6 +127,8 @@ class SmcController(Node):
         self.create_subscription(Float64, 'grasp/closure', self._on_closure, 10)
         self.create_subscription(Float64, 'grasp/diameter', self._on_diameter, 10)
         self.create_service(Trigger, 'grasp/open', self._on_open)
+        self.create_service(Trigger, 'grasp/home', self._on_home)
+        self.set_zero = self.create_client(Trigger, 'motor/set_zero')
         self.add_post_set_parameters_callback(self._on_params_set)
         self.create_timer(0.01, self._watchdog)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -237,6 +209,52 @@ class SmcController(Node):
                 raise ParamError(f'{name}: must be true or false')
         return p
 
+    # --- supervision parameters (issues 11/12): a separate block, to port to the schema -----
+    def _declare_supervision(self) -> dict:
+        f = lambda *a, **k: declare_float(self, *a, **k)  # noqa: E731
+        d, hc = SupervisorConfig(), HomingConfig()
+        p = {
+            'hold.on_fault': declare_value(
+                self, 'hold.on_fault', d.on_fault, 'a held object on a fault: keep (the '
+                'same tension, re-applied after it) or release (open when commandable)',
+                ' or '.join(ON_FAULT)),
+            'hold.reacquire_margin_n': f('hold.reacquire_margin_n', d.reacquire_margin, 0.1,
+                                         20.0, 'tension above the free model found at start '
+                                         'that means an object is held', read_only=True),
+            'feedback.stamp_jump_s': f('feedback.stamp_jump_s', d.stamp_jump, 0.002, 1.0,
+                                       'a stamp ahead of the receive clock by more is '
+                                       'out of line (skipped; resync if it persists)',
+                                       read_only=True),
+            'position_margin_rad': f('position_margin_rad', d.position_margin, 0.05, 10.0,
+                                     'motor angle beyond [0, full curl] by more: position '
+                                     'not valid', read_only=True),
+            'homing.tension_n': f('homing.tension_n', hc.tension, 0.02, 2.0,
+                                  'torque cap / r while homing reels the cable in',
+                                  read_only=True),
+            'homing.speed_rad_s': f('homing.speed_rad_s', hc.speed, 0.05, 10.0,
+                                    'homing reel-in speed', read_only=True),
+            'homing.timeout_s': f('homing.timeout_s', hc.timeout, 1.0, 120.0,
+                                  'homing gives up after', read_only=True),
+        }
+        if p['hold.on_fault'] not in ON_FAULT:
+            raise ParamError(f"hold.on_fault: must be {' or '.join(ON_FAULT)}, "
+                             f"got {str(p['hold.on_fault'])[:40]!r}")
+        return p
+
+    def _supervisor_config(self) -> SupervisorConfig:
+        p = self.p
+        return SupervisorConfig(
+            control_rate=p['control_rate_hz'], feedback_timeout=p['feedback_timeout_s'],
+            on_fault=p['hold.on_fault'], stamp_jump=p['feedback.stamp_jump_s'],
+            reacquire_margin=p['hold.reacquire_margin_n'],
+            position_margin=p['position_margin_rad'], diameter_min=p['diameter_min_m'],
+            diameter_max=p['diameter_max_m'])
+
+    def _homing_config(self) -> HomingConfig:
+        return HomingConfig(tension=self.p['homing.tension_n'],
+                            speed=self.p['homing.speed_rad_s'],
+                            timeout=self.p['homing.timeout_s'])
+
     def _gains(self) -> Gains:
         return Gains(**{field: self.p[name] for name, (field, *_) in GAIN_PARAMS.items()})
 
@@ -248,6 +266,7 @@ class SmcController(Node):
             if param.name in GAIN_PARAMS or param.name == 'feedback_timeout_s':
                 self.p[param.name] = float(param.value)
                 changed = changed or param.name in GAIN_PARAMS
+        self.sup.set_feedback_timeout(self.p['feedback_timeout_s'])
         if changed:
             self.loop.smc.set_gains(self._gains())
             self.get_logger().info(f'gains now {self._gains()}')
@@ -263,12 +282,8 @@ class SmcController(Node):
                             for name in ('error', 'tip_velocity', 'sliding', 'tension')}
 
     def _publish_status(self) -> None:
-        goal = self._goal if self._goal is not None else \
-            self.path.p_to_closure(self.loop.reference.goal)
-        status = {'running': self.loop.running, 'reason': self._reason,
-                  'goal_closure': goal, 'integral_frozen': self.loop.smc.frozen,
-                  'contact': self.loop.in_contact}
-        self.status_pub.publish(String(data=json.dumps(status, sort_keys=True)))
+        self.sup.status_changed = False
+        self.status_pub.publish(String(data=json.dumps(self.sup.status(), sort_keys=True)))
 
     def _publish_telemetry(self, s: LoopSample) -> None:
         stamp = self.get_clock().now().to_msg()
@@ -281,11 +296,12 @@ class SmcController(Node):
             self.scalar_pubs[name].publish(Float64(data=float(value)))
 
     def _publish_diagnostics(self) -> None:
-        values = dict(self.stats.summary(), steps=self.steps,
-                      repeated_samples=self.repeated_samples, running=self.loop.running)
+        running = self.sup.mode is not None
+        values = dict(self.stats.summary(), **self.sup.counts, running=running,
+                      repeated_samples=self.sup.counts['repeated'])
         status = DiagnosticStatus(
-            level=DiagnosticStatus.OK if self.loop.running else DiagnosticStatus.WARN,
-            name='smc_controller: loop', message=self._reason or 'commanding',
+            level=DiagnosticStatus.OK if running else DiagnosticStatus.WARN,
+            name='smc_controller: loop', message=self.sup.reason or 'commanding',
             hardware_id=self.p['motor_name'],
             values=[KeyValue(key=k, value=f'{v:.6g}' if isinstance(v, float) else str(v))
                     for k, v in values.items()])
@@ -294,41 +310,62 @@ class SmcController(Node):
         self.diag_pub.publish(array)
 
     # --- commands -------------------------------------------------------------------------
-    def _set_goal(self, closure: float, source: str) -> None:
-        self._goal, self._goal_new = closure, True
-        self.get_logger().info(f'{source}: closure {closure:.4f} '
-                               f'(tip path {closure * self.path.p_max * 1e3:.1f} mm)')
+    @property
+    def steps(self) -> int:
+        return self.sup.counts['steps']
+
+    @property
+    def repeated_samples(self) -> int:
+        return self.sup.counts['repeated']
 
     def _on_closure(self, msg: Float64) -> None:
-        warning = check_command(msg.data, 0.0, 1.0, 'grasp/closure')
-        if warning:
-            self.get_logger().warning(warning + ' (0 = open straight, 1 = fully curled)')
-            return
-        self._set_goal(float(msg.data), 'grasp/closure')
+        self._after(self.sup.command_closure(msg.data))
 
     def _on_diameter(self, msg: Float64) -> None:
-        warning = check_command(msg.data, self.p['diameter_min_m'], self.p['diameter_max_m'],
-                                'grasp/diameter')
-        if warning:
-            self.get_logger().warning(warning + ' m (object diameter)')
-            return
-        self._set_goal(self.path.wrap_closure(float(msg.data)),
-                       f'grasp/diameter {msg.data * 1e3:.1f} mm')
+        self._after(self.sup.command_diameter(msg.data))
 
     def _on_open(self, request: Trigger.Request, response: Trigger.Response):
-        self._set_goal(0.0, 'grasp/open')
-        response.success, response.message = True, 'opening (closure 0)'
+        self._after(self.sup.open())
+        response.success = self.sup.goal == 0.0
+        response.message = 'opening (closure 0)' if response.success else self.sup.reason
         return response
+
+    async def _on_home(self, request: Trigger.Request, response: Trigger.Response):
+        """Runs the homing procedure, then asks the driver to set its zero there."""
+        if self._homing_done is not None:
+            response.success, response.message = False, 'homing is already running'
+            return response
+        self._homing_done = Future()
+        self._after(self.sup.start_homing(time.monotonic()))
+        try:
+            await self._homing_done
+            result = self.sup.homing_result
+            if not result.success:
+                response.success, response.message = False, result.message
+                return response
+            zero_ok, zero_text = await self._request_zero()
+            self._after(self.sup.zero_set(zero_ok))
+            response.success = zero_ok
+            response.message = f'{result.message}; motor/set_zero: {zero_text}'
+            return response
+        finally:
+            self._homing_done = None
+
+    async def _request_zero(self) -> tuple[bool, str]:
+        if not self.set_zero.service_is_ready():
+            return False, ('not available (is the driver running?); set motor.zero_offsets_rad '
+                           'by the angle found instead')
+        reply = await self.set_zero.call_async(Trigger.Request())
+        return bool(reply.success), reply.message or ('done' if reply.success else 'refused')
 
     # --- feedback and the loop --------------------------------------------------------------
     def _on_motor_state(self, msg: String) -> None:
         try:
-            state = json.loads(msg.data)
-            self._driver_reason = driver_block_reason(state, self.p['motor_name'])
+            status = parse_driver_state(json.loads(msg.data), self.p['motor_name'])
         except (ValueError, AttributeError, TypeError):
+            self._log((Event('driver', 'motor/state: not the driver\'s JSON, ignored', True),))
             return
-        if self._driver_reason:
-            self._hold(self._driver_reason)
+        self._after(self.sup.driver_state(status))
 
     def _on_joint_state(self, msg: JointState) -> None:
         received = time.time()
@@ -339,68 +376,41 @@ class SmcController(Node):
         except (ValueError, IndexError):
             return
         stamp = stamp_seconds(msg.header.stamp)
-        if not (math.isfinite(angle) and math.isfinite(velocity)):
-            return
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            self.repeated_samples += 1      # the same CAN frame again: no new information
-            return
-        self._last_stamp, self._last_rx = stamp, time.monotonic()
-        self.loop.feedback(angle, velocity, effort)
-        gap = math.inf if self._last_step is None else stamp - self._last_step
-        if gap < self.period - _STAMP_TOLERANCE_S:
-            return                          # decimation to control_rate_hz
-        self._last_step = stamp
-        if math.isfinite(gap) and gap > self.p['feedback_timeout_s']:
-            self._hold(f'motor feedback gap {gap:.3f} s')   # restart on the measured state
-        # A loaded machine delays samples by tens of ms now and then: the step uses the
-        # true gap (the observer predicts over it), bounded against a wild stamp.
-        self._step(stamp, min(max(gap, 0.25 * self.period), 0.05))
-        self.stats.add(stamp, gap, received - stamp, time.time() - received)
-
-    def _step(self, stamp: float, h: float) -> None:
-        if self._driver_reason:
-            self._hold(self._driver_reason)
-            return
-        if not self.loop.running:
-            self.loop.start(stamp)
-            self._goal_new = self._goal is not None   # resume towards the last goal
-            self._reason = ''
-            self.get_logger().info('commanding: from the measured position'
-                                   + (f' to closure {self._goal:.4f}' if self._goal_new else ''))
-            self._publish_status()
-        if self._goal_new:
-            self.loop.command_closure(stamp, self._goal)
-            self._goal_new = False
-            self._publish_status()
-        sample = self.loop.step(stamp, h)
-        if self.loop.in_contact != self._was_in_contact:
-            self._was_in_contact = self.loop.in_contact
-            if self.loop.in_contact:
-                self.get_logger().info(f'contact detected: holding '
-                                       f'{self.loop.hold_tension:.2f} N')
-            self._publish_status()
-        cmd = JointState(name=[self.p['motor_name']], effort=[sample.torque])
-        cmd.header.stamp = self.get_clock().now().to_msg()
-        self.cmd_pub.publish(cmd)
-        self.steps += 1
-        if self.steps % self._every == 0:
-            self._publish_telemetry(sample)
-
-    def _hold(self, reason: str) -> None:
-        """Stop commanding and freeze the integral (the driver zeroes after its timeout)."""
-        if self.loop.running:
-            self.loop.stop()
-        if reason != self._reason:
-            self._reason = reason
-            self.get_logger().warning(f'not commanding, integral frozen: {reason}')
-            self._publish_status()
+        decision = self.sup.sample(stamp, time.monotonic(), angle, velocity, effort)
+        self._apply(decision)
+        if decision.action == 'step' and math.isfinite(decision.gap):
+            self.stats.add(stamp, decision.gap, received - stamp, time.time() - received)
 
     def _watchdog(self) -> None:
-        if self._last_rx is None:
-            return
-        age = time.monotonic() - self._last_rx
-        if age > self.p['feedback_timeout_s'] and self.loop.running:
-            self._hold(f'motor feedback stopped ({age:.3f} s old)')
+        self._apply(self.sup.tick(time.monotonic()))
+
+    def _apply(self, decision: Decision) -> None:
+        if decision.torque is not None:
+            cmd = JointState(name=[self.p['motor_name']], effort=[decision.torque])
+            cmd.header.stamp = self.get_clock().now().to_msg()
+            self.cmd_pub.publish(cmd)
+            if decision.sample is not None and self.steps % self._every == 0:
+                self._publish_telemetry(decision.sample)
+        self._after(decision.events)
+        if self._homing_done is not None and self.sup.mode != 'homing' \
+                and not self._homing_done.done():
+            self._homing_done.set_result(True)
+
+    def _after(self, events: tuple[Event, ...]) -> None:
+        self._log(events)
+        if self.sup.status_changed:
+            self._publish_status()
+
+    def _log(self, events: tuple[Event, ...]) -> None:
+        logger, now = self.get_logger(), time.monotonic()
+        for event in events:
+            line = self._throttle.admit(event, now)
+            if line is None:
+                continue
+            if event.warning:        # rclpy: one severity per call site
+                logger.warning(line)
+            else:
+                logger.info(line)
 
 
 def main(args: list[str] | None = None) -> int:

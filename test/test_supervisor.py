@@ -1,0 +1,314 @@
+"""Supervisor (pure, injected time): stamps, decimation, faults, held objects, homing."""
+import math
+
+import numpy as np
+import pytest
+
+from logspiral_ros.control.curl_path import CurlPath
+from logspiral_ros.control.grasp_loop import GraspLoop
+from logspiral_ros.control.supervisor import (
+    DriverStatus, Event, EventThrottle, Supervisor, SupervisorConfig, parse_driver_state)
+from logspiral_ros.model.design import load_design
+from logspiral_ros.sim.closed_loop import measure
+from logspiral_ros.sim.grasp import place_object
+from logspiral_ros.sim.plant import GripperPlant
+
+pytestmark = pytest.mark.unit
+WALL, MONO = 1.7e9, 500.0        # the stamp clock (wall) and the receive clock differ
+H = 1e-3
+OK_STATE = {'enabled': True, 'active': False, 'level': 'WARN',
+            'motors': {'gm6020': {'active': False, 'level': 'WARN',
+                                  'reasons': ['command_timeout']}}}
+
+
+@pytest.fixture(scope='module')
+def path():
+    return CurlPath(load_design())
+
+
+def make(path, **config) -> Supervisor:
+    return Supervisor(GraspLoop(path), SupervisorConfig(**config))
+
+
+def feed(sup, k0, n, angle=1.0, stamp_shift=0.0, effort=0.0):
+    """n samples at 1 kHz from sample k0; returns the decisions."""
+    return [sup.sample(WALL + (k0 + k) * H + stamp_shift, MONO + (k0 + k) * H, angle, 0.0,
+                       effort) for k in range(n)]
+
+
+def actions(decisions):
+    return [d.action for d in decisions]
+
+
+# --- the driver contract -----------------------------------------------------------------
+def test_parse_driver_state_by_levels():
+    assert parse_driver_state(OK_STATE, 'gm6020') == DriverStatus(True, True, '')
+    off = parse_driver_state(dict(OK_STATE, enabled=False), 'gm6020')
+    assert not off.commandable and off.reason == 'driver disabled'
+    hot = parse_driver_state(dict(OK_STATE, motors={'gm6020': {
+        'level': 'ERROR', 'reasons': ['over_temperature', 'command_timeout']}}), 'gm6020')
+    assert not hot.commandable and hot.reason == 'driver: over_temperature'
+    lost = parse_driver_state(dict(OK_STATE, motors={'gm6020': {
+        'level': 'WARN', 'reasons': ['command_timeout', 'position_uncertain']}}), 'gm6020')
+    assert lost.commandable and not lost.position_valid and 'uncertain' in lost.reason
+    explicit = parse_driver_state(dict(OK_STATE, motors={'gm6020': {
+        'level': 'WARN', 'reasons': [], 'commandable': False, 'position_valid': True}}),
+        'gm6020')
+    assert not explicit.commandable
+    assert not parse_driver_state({'enabled': True, 'level': 'ERROR'}, 'gm6020').commandable
+
+
+# --- time ----------------------------------------------------------------------------------
+def test_a_far_future_stamp_is_skipped_and_the_loop_goes_on(path):
+    sup = make(path)
+    assert actions(feed(sup, 0, 50)) == ['step'] * 50
+    wild = sup.sample(2147483647.0, MONO + 50 * H, 1.0, 0.0, 0.0)
+    assert wild.action == 'skip' and sup.counts['stamp_jumps'] == 1
+    assert any(e.kind == 'stamp' for e in wild.events)
+    assert actions(feed(sup, 51, 100)) == ['step'] * 100       # was: frozen for good
+    assert sup.t == pytest.approx(150 * H, abs=1e-5)           # the loop clock never jumped
+
+
+@pytest.mark.parametrize('shift', [-10.0, -0.5, 0.5, 3600.0])
+def test_a_stamp_clock_step_resynchronises(path, shift):
+    sup = make(path)
+    feed(sup, 0, 50)
+    after = feed(sup, 50, 100, stamp_shift=shift)          # every later stamp moved by shift
+    first = actions(after).index('step')
+    assert first < sup.config.resync_samples                # a few samples, never a freeze
+    assert actions(after)[first:] == ['step'] * (100 - first)
+    assert sup.counts['resyncs'] == 1
+    assert sup.t == pytest.approx((49 + 100 - first) * H, abs=1e-5)   # no jump in the loop's time
+
+
+def test_repeated_and_old_samples_are_skipped(path):
+    sup = make(path)
+    feed(sup, 0, 10)
+    again = sup.sample(WALL + 9 * H, MONO + 10 * H, 1.0, 0.0, 0.0)
+    old = sup.sample(1.0, MONO + 10.5 * H, 1.0, 0.0, 0.0)
+    assert again.action == old.action == 'skip' and sup.counts['repeated'] == 2
+    assert actions(feed(sup, 11, 5)) == ['step'] * 5
+
+
+def test_decimation_to_the_control_rate(path):
+    sup = make(path, control_rate=250.0)
+    decisions = feed(sup, 0, 40)
+    assert actions(decisions) == ['step', 'skip', 'skip', 'skip'] * 10
+    assert sup.t == pytest.approx(9 * 4 * H, abs=1e-5)                 # h = 4 ms per step
+    assert sup.counts['decimated'] == 30
+
+
+def test_h_is_the_stamp_difference_bounded(path):
+    sup = make(path, feedback_timeout=0.5)
+    feed(sup, 0, 10)
+    t0 = sup.t
+    feed(sup, 40, 1)                                          # 31 ms later
+    assert sup.t - t0 == pytest.approx(0.031, abs=1e-5)
+    feed(sup, 240, 1)                                         # 200 ms later: bounded
+    assert sup.t - t0 == pytest.approx(0.031 + sup.config.max_step, abs=1e-5)
+
+
+def test_feedback_stop_holds_and_restarts_from_the_measured_position(path):
+    sup = make(path)
+    feed(sup, 0, 10)
+    sup.command_closure(0.5)
+    feed(sup, 10, 10)
+    quiet = sup.tick(MONO + 19 * H + 0.15)
+    assert quiet.action == 'hold' and quiet.torque is None   # no object held: nothing sent
+    assert sup.mode is None and 'feedback stopped' in sup.reason and sup.loop.smc.frozen
+    back = feed(sup, 200, 3, angle=1.2)
+    assert actions(back) == ['step'] * 3 and sup.mode == 'track'
+    assert sup.path.x_of_p(sup.loop.reference.sample(sup.t)[0]) > 0.025   # from 1.2 rad
+
+
+def test_per_message_warnings_are_throttled(path):
+    sup, throttle = make(path), EventThrottle(1.0)
+    lines = []
+    for k in range(30000):                                     # 10 kHz of bad commands, 3 s
+        for event in sup.command_closure(1.5):
+            line = throttle.admit(event, k * 1e-4)
+            if line:
+                lines.append(line)
+    assert len(lines) == 3 and 'more like it' in lines[1]
+    assert throttle.admit(Event('other', 'x'), 2.9999) == 'x'    # per kind
+
+
+# --- faults with an object, on the plant -----------------------------------------------------
+class Rig:
+    """A supervisor on the plant at 1 kHz; ``feeding`` False drops the feedback (and the
+    driver zeroes its output, the conservative case); ``offset`` is added to the angle."""
+
+    def __init__(self, sup, plant, offset=0.0) -> None:
+        self.sup, self.plant, self.offset = sup, plant, offset
+        self.k, self.torque = 0, 0.0
+
+    def run(self, seconds, feeding=True, keep_torque=False):
+        out = []
+        for _ in range(round(seconds / H)):
+            t = self.k * H
+            if feeding:
+                d = self.sup.sample(WALL + t, MONO + t, *measure(self.plant.state, self.offset))
+            else:
+                d = self.sup.tick(MONO + t)
+            out.append(d)
+            if d.torque is not None:
+                self.torque = d.torque
+            elif not keep_torque:
+                self.torque = 0.0
+            if not feeding and not keep_torque:
+                self.torque = 0.0
+            self.plant.step(H, self.torque)
+            self.k += 1
+        return out
+
+
+@pytest.fixture(scope='module')
+def design():
+    return load_design()
+
+
+def holding_rig(path, design, **config) -> Rig:
+    """Closed on a fixed 40 mm object until contact is held."""
+    plant = GripperPlant(design, obstacle=place_object(design, 0.04))
+    rig = Rig(make(path, **config), plant)
+    rig.run(0.01)
+    rig.sup.command_diameter(0.04)
+    for _ in range(40):
+        rig.run(0.1)
+        if rig.sup.held is not None:
+            rig.run(0.5)
+            return rig
+    raise AssertionError('never held')
+
+
+@pytest.mark.slow        # ~3 s of plant with an object
+def test_a_feedback_gap_during_a_hold_keeps_the_same_tension(path, design):
+    rig = holding_rig(path, design)
+    held = rig.sup.held
+    assert rig.plant.state.tension == pytest.approx(held, abs=0.2)
+    quiet = rig.run(0.2, feeding=False)                       # 0.2 s gap, output zeroed
+    assert all(d.torque == pytest.approx(held * rig.sup.loop.radius)
+               for d in quiet[int(rig.sup.config.feedback_timeout / H) + 10:])   # kept sending
+    back = rig.run(0.5)
+    assert rig.sup.loop.in_contact and rig.sup.loop.hold_tension == held   # the same tension
+    assert back[0].torque == pytest.approx(held * rig.sup.loop.radius)
+    assert rig.plant.state.tension == pytest.approx(held, abs=0.2)
+    assert rig.plant.state.obstacle_forces.sum() > 0.05
+
+
+@pytest.mark.slow        # ~3 s of plant with an object
+def test_on_fault_release_opens_after_the_gap(path, design):
+    rig = holding_rig(path, design, on_fault='release')
+    quiet = rig.run(0.2, feeding=False)
+    assert all(d.torque is None for d in quiet)
+    d = rig.run(0.05)[-1]
+    assert not rig.sup.loop.in_contact and rig.sup.goal == 0.0 and rig.sup.held is None
+    # opening: tracking closure 0, or (the frictionless drum of the plant spun off the
+    # range while the output was zero) the least tension, which needs no position
+    assert rig.sup.loop.reference.goal == pytest.approx(0.0, abs=1e-9) if rig.sup.mode == 'track' \
+        else d.torque == pytest.approx(rig.sup.loop.limits.t_min * rig.sup.loop.radius)
+
+
+@pytest.mark.slow        # ~3 s of plant with an object
+def test_driver_disable_and_enable_keeps_the_hold(path, design):
+    rig = holding_rig(path, design)
+    held = rig.sup.held
+    rig.sup.driver_state(DriverStatus(False, True, 'driver disabled'))
+    assert all(d.torque is None for d in rig.run(0.05))
+    rig.sup.driver_state(DriverStatus())
+    rig.run(0.3)
+    assert rig.sup.loop.in_contact and rig.sup.held == held
+    assert rig.plant.state.tension == pytest.approx(held, abs=0.2)
+
+
+@pytest.mark.slow        # ~3 s of plant with an object
+def test_position_uncertain_stops_position_commanding_but_keeps_the_tension(path, design):
+    rig = holding_rig(path, design)
+    held = rig.sup.held
+    rig.sup.driver_state(DriverStatus(True, False, 'position uncertain'))
+    rig.offset = 128.0                                       # the driver's angle is off by turns
+    decisions = rig.run(0.3)
+    assert all(d.sample is None and d.torque == pytest.approx(held * rig.sup.loop.radius)
+               for d in decisions)
+    assert rig.sup.mode == 'tension' and rig.plant.state.obstacle_forces.sum() > 0.05
+    rig.sup.command_closure(0.3)                              # needs a position: waits
+    assert rig.run(0.01)[-1].torque == pytest.approx(held * rig.sup.loop.radius)
+    rig.sup.open()                                            # open needs none: least tension
+    assert rig.run(0.01)[-1].torque == pytest.approx(rig.sup.loop.limits.t_min
+                                                     * rig.sup.loop.radius)
+    rig.offset = 0.0
+    rig.sup.driver_state(DriverStatus())                      # re-established
+    d = rig.run(0.01)[-1]
+    assert rig.sup.mode == 'track' and d.sample is not None
+    assert rig.sup.loop.reference.goal == pytest.approx(0.0, abs=1e-9)
+
+
+def test_an_angle_outside_the_physical_range_is_not_a_position(path):
+    sup = make(path)
+    feed(sup, 0, 5)
+    sup.command_closure(0.5)
+    feed(sup, 5, 100)
+    tension = sup.path.tension_of_p(sup.loop.reference.sample(sup.t)[0])
+    d = feed(sup, 105, 5, angle=128.0)
+    assert all(x.sample is None for x in d) and sup.mode == 'tension'
+    assert d[-1].torque == pytest.approx(tension * sup.loop.radius, rel=0.2)
+
+
+@pytest.mark.slow        # ~3 s of plant with an object
+def test_a_new_controller_reacquires_the_hold(path, design):
+    rig = holding_rig(path, design)
+    held = rig.sup.held
+    rig.sup = make(path)                                      # restart; the driver keeps the torque
+    rig.run(0.5, keep_torque=True)
+    assert rig.sup.loop.in_contact and rig.sup.held == pytest.approx(held, abs=0.3)
+    assert rig.plant.state.tension == pytest.approx(held, abs=0.3)
+    assert rig.plant.state.obstacle_forces.sum() > 0.05
+    # in free space at rest there is nothing to re-acquire
+    free = Rig(make(path), GripperPlant(design))
+    free.run(0.05)
+    assert not free.sup.loop.in_contact and free.sup.held is None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('command', ['open', 'closure'])
+def test_only_a_new_command_ends_the_hold(path, design, command):
+    rig = holding_rig(path, design)
+    rig.sup.open() if command == 'open' else rig.sup.command_closure(0.2)
+    rig.run(0.01)
+    assert not rig.sup.loop.in_contact and rig.sup.held is None
+    assert rig.sup.loop.reference.goal == pytest.approx(0.0 if command == 'open'
+                                                        else 0.2 * path.p_max)
+
+
+# --- homing ----------------------------------------------------------------------------------
+@pytest.mark.parametrize('start_rad, offset', [
+    (-1.0, 0.0), (-0.3, 1.234), (0.0, -3.0), (0.15, 2 * math.pi * 3 + 0.5),
+    (-0.6, -2 * math.pi * 20)])
+def test_homing_finds_the_zero_from_wrong_offsets(path, design, start_rad, offset):
+    plant = GripperPlant(design)
+    plant.reset(motor_angle=start_rad)          # slack (< 0), just taut, or curled a little
+    rig = Rig(make(path), plant, offset)        # measured = true + offset (lost turns too)
+    rig.run(0.01)
+    rig.sup.start_homing(MONO + rig.k * H)
+    for _ in range(100):
+        rig.run(0.1)
+        if rig.sup.mode != 'homing':
+            break
+    result = rig.sup.homing_result
+    assert result.success, result.message
+    assert abs(result.zero_angle - offset) < 0.02              # 0.5 mm of cable
+    assert abs(plant.state.motor_angle) < 0.02                  # and the motor is there
+    rig.offset -= result.zero_angle                             # the driver sets its zero
+    rig.sup.zero_set(True)
+    d = rig.run(0.05)[-1]
+    assert rig.sup.mode == 'track' and abs(d.sample.p) < 2e-3
+
+
+def test_homing_without_effort_fails_cleanly(path):
+    sup = make(path)
+    feed(sup, 0, 2)
+    sup.start_homing(MONO)
+    d = sup.sample(WALL + 2 * H, MONO + 2 * H, 1.0, 0.0, math.nan)
+    assert not sup.homing_result.success and 'effort' in sup.homing_result.message
+    assert d.action == 'step' and sup.mode != 'homing'
+    assert np.isnan(sup.homing_result.zero_angle)
