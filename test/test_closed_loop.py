@@ -83,6 +83,19 @@ def command_until_accepted(rec: Recorder, pub, value: float, closure: float) -> 
     return False
 
 
+def acknowledge_position(rec: Recorder) -> None:
+    """The sim driver flags position_uncertain after any feedback gap beyond the unwrap
+    limit (~94 ms, seen at start-up on a loaded machine) and the controller then commands
+    no position. ``motor/enable true`` is the operator's acknowledgement that clears it."""
+    from std_srvs.srv import SetBool
+    client = rec.node.create_client(SetBool, 'motor/enable')
+    assert client.wait_for_service(timeout_sec=20.0), 'no motor/enable'
+    future = client.call_async(SetBool.Request(data=True))
+    assert rec.wait(future.done, 10.0) and future.result().success
+    valid = lambda: rec.rows['grasp/status'][-1][1].get('position_valid')  # noqa: E731
+    assert rec.wait(valid, 10.0), rec.rows['grasp/status'][-1]
+
+
 def test_three_processes_wrap_40mm(path, tmp_path):
     """Driver (sim gripper) + kinematics + controller, 3 processes, the paper's gains:
     0 -> wrap of a 40 mm object. Checked on the plant's ground truth (sim/joint_states)."""
@@ -100,6 +113,7 @@ def test_three_processes_wrap_40mm(path, tmp_path):
         running = lambda: any(r[1]['running'] for r in rec.rows['grasp/status'])  # noqa: E731
         assert rec.wait(running, 40.0), 'controller never started commanding'
         assert rec.wait(lambda: rec.rows['tip'], 20.0), 'no ground truth (sim/joint_states)'
+        acknowledge_position(rec)
         closure = path.wrap_closure(0.04)
         goal = path.tip_of_p(closure * path.p_max)
         pub = rec.node.create_publisher(Float64, 'grasp/diameter', 10)
