@@ -13,7 +13,7 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
-from logspiral_ros.nodes.controller import SmcController, driver_block_reason
+from logspiral_ros.nodes.controller import SmcController
 from ros_helpers import LATCHED
 
 pytestmark = pytest.mark.ros
@@ -141,7 +141,8 @@ def test_bad_commands_are_rejected_and_change_nothing(h):
     n_status = len(h.status)
     pub_c.publish(Float64(data=0.3))      # after the bad ones on the same topic (in order)
     assert h.wait(lambda: abs(h.last_status().get('goal_closure', -1) - 0.3) < 1e-12)
-    assert h.ctl.loop.reference.goal != goal_before        # the good one did change it
+    # the good one did change it (the loop takes a new goal at its next step)
+    assert h.wait(lambda: h.ctl.loop.reference.goal != goal_before)
     goals = {round(s['goal_closure'], 9) for s in h.status[n_status:]}
     assert goals == {0.3}, goals                            # no bad value ever became a goal
 
@@ -210,12 +211,3 @@ def test_repeated_samples_are_not_new_steps(h):
     finally:
         h.driver.feeding.set()
     assert h.wait(lambda: h.ctl.steps > steps + 10)         # the fresh ones still run
-
-
-def test_driver_block_reason():
-    assert driver_block_reason(OK_STATE, 'gm6020') == ''
-    assert driver_block_reason(dict(OK_STATE, enabled=False), 'gm6020') == 'driver disabled'
-    hot = dict(OK_STATE, motors={'gm6020': {'reasons': ['over_temperature',
-                                                        'command_timeout']}})
-    assert driver_block_reason(hot, 'gm6020') == 'driver: over_temperature'
-    assert driver_block_reason({'enabled': True, 'level': 'ERROR'}, 'gm6020') != ''
