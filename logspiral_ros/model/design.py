@@ -163,13 +163,34 @@ def load_params(path: str | Path | None = None) -> DesignParams:
         document = yaml.safe_load(path.read_text())
     except OSError as err:
         raise DesignError(f'params file {path}: cannot read ({err.strerror})') from None
-    except yaml.YAMLError as err:
-        raise DesignError(f'params file {path}: not valid YAML ({err})') from None
-    for section in (document or {}).values() if isinstance(document, dict) else ():
-        values = (section or {}).get('ros__parameters', {}).get('gripper')
-        if isinstance(values, dict):
+    except yaml.YAMLError as err:   # its text spans lines: the place and the problem only
+        mark = getattr(err, 'problem_mark', None)
+        at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = getattr(err, 'problem', None) or 'parse error'
+        raise DesignError(f'params file {path}: not valid YAML{at} ({problem})') from None
+    if document is not None and not isinstance(document, dict):
+        raise DesignError(f'params file {path}: must be a mapping of node sections '
+                          f'(<node>: ros__parameters: ...), got {_kind(document)}')
+    for name, section in (document or {}).items():
+        if not isinstance(section, dict):
+            raise DesignError(f'params file {path}: section {name!r} must be a mapping '
+                              f'with ros__parameters, got {_kind(section)}')
+        params = section.get('ros__parameters')
+        if not isinstance(params, dict):
+            raise DesignError(f'params file {path}: {name}.ros__parameters must be a '
+                              f'mapping, got {_kind(params)}')
+        values = params.get('gripper')
+        if values is not None and not isinstance(values, dict):
+            raise DesignError(f'params file {path}: {name}.ros__parameters.gripper must be '
+                              f'a mapping, got {_kind(values)}')
+        if values is not None:
             return params_from_dict(values)
     raise DesignError(f'params file {path}: no <node>: ros__parameters: gripper: section')
+
+
+def _kind(value: object) -> str:
+    return {list: 'a list', str: 'a string', type(None): 'nothing'}.get(
+        type(value), type(value).__name__)
 
 
 def params_to_yaml_dict(p: DesignParams) -> dict:

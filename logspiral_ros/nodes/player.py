@@ -7,7 +7,8 @@
 Serialized bytes are published as stored, on a monotonic-clock schedule with one origin
 (no cumulative sleeps). QoS from the bag's offered profiles: reliable / transient-local when
 every recorded publisher offered it (``robot_description`` is latched again). A bag that was
-not closed (kill -9) is recovered first (tools/bag.py: recover_bag).
+not closed (kill -9) is recovered first (tools/bag.py: recover_bag); a damaged file plays
+what could be recovered, after one line on stderr saying how much was lost.
 """
 from __future__ import annotations
 
@@ -21,14 +22,18 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.validate_namespace import validate_namespace
 from rosbags.rosbag2 import ReaderError
 
-from logspiral_ros.nodes.recorder import message_class, rclpy_qos
-from logspiral_ros.tools.cli import OneLineParser
 from logspiral_ros.tools.bag import (
     BagSummary, bag_summary, play_schedule, read_raw, reconcile_qos, select)
+from logspiral_ros.tools.bag_ros import message_class, rclpy_qos
+from logspiral_ros.tools.cli import OneLineParser
 
 REPLAY_DEPTH = 1000  # reliable queue that absorbs a slow subscriber at 1 kHz
+RATE_RANGE = (1e-3, 1e3)         # time factor: 1000x slower .. 1000x faster
+START_OFFSET_MAX_S = 1e9         # ~31 years: anything finite a bag can span
+WAIT_TIMEOUT_MAX_S = 3600.0
 
 
 class BagPlayer(Node):
@@ -109,10 +114,21 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument('--wait-timeout', type=float, default=10.0, help='s, default 10')
     ap.add_argument('--info', action='store_true', help='print the bag summary and exit')
     opts = ap.parse_args(argv)
-    if not opts.rate > 0:
-        ap.error('--rate must be > 0')
-    if not opts.start_offset >= 0:
-        ap.error('--start-offset must be >= 0')
+    low, high = RATE_RANGE
+    if not low <= opts.rate <= high:
+        ap.error(f'--rate must be in [{low:g}, {high:g}], got {opts.rate:g}')
+    if not 0 <= opts.start_offset <= START_OFFSET_MAX_S:
+        ap.error(f'--start-offset must be in [0, {START_OFFSET_MAX_S:g}] s, '
+                 f'got {opts.start_offset:g}')
+    if not 0 <= opts.wait_timeout <= WAIT_TIMEOUT_MAX_S:
+        ap.error(f'--wait-timeout must be in [0, {WAIT_TIMEOUT_MAX_S:g}] s, '
+                 f'got {opts.wait_timeout:g}')
+    if opts.namespace.strip('/'):
+        try:
+            validate_namespace('/' + opts.namespace.strip('/'))
+        except Exception as err:  # noqa: BLE001 - rclpy's message, first line only
+            reason = str(err).splitlines()[0].removeprefix('Invalid namespace: ')
+            ap.error(f'--namespace {opts.namespace!r}: {reason}')
     return opts
 
 
@@ -127,12 +143,15 @@ def print_info(summary: BagSummary) -> None:
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv[1:] if args is None else args
     opts = _parse(rclpy.utilities.remove_ros_args(['replay'] + argv)[1:])
+    try:   # before rclpy: a bag that cannot be read is one line, nothing opened
+        summary = bag_summary(opts.bag)
+    except (OSError, ReaderError) as err:
+        print(f'replay: {_one_line(err)}', file=sys.stderr)
+        return 1
+    if summary.damage:
+        print(f'replay: warning: {summary.damage}', file=sys.stderr, flush=True)
     if opts.info:
-        try:
-            print_info(bag_summary(opts.bag))
-        except (OSError, ReaderError) as err:
-            print(f'replay: {opts.bag}: {err}', file=sys.stderr)
-            return 1
+        print_info(summary)
         return 0
     rclpy.init(args=['replay'] + argv)
     player = None
@@ -151,7 +170,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (OSError, ReaderError) as err:
-        print(f'replay: {opts.bag}: {" ".join(str(err).split())}', file=sys.stderr)
+        print(f'replay: {_one_line(err)}', file=sys.stderr)
         return 1
     finally:
         executor.shutdown()  # stop the spinner before the node goes away
@@ -161,6 +180,10 @@ def main(args: list[str] | None = None) -> int:
             player.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _one_line(err: Exception) -> str:
+    return ' '.join(str(err).split())
 
 
 if __name__ == '__main__':

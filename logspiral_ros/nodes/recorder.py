@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
-import importlib
 import sys
 import time
 from collections.abc import Sequence
@@ -24,38 +23,14 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from rosbags.rosbag2 import WriterError
 
 from logspiral_ros.tools.cli import OneLineParser
-from logspiral_ros.tools.bag import BagWriter, QosChoice, qos_from_values, reconcile_qos
+from logspiral_ros.tools.bag import BagWriter, reconcile_qos
+from logspiral_ros.tools.bag_ros import bag_qos, message_class, rclpy_qos
 
 INFRASTRUCTURE = ('/rosout', '/parameter_events')
-
-
-def message_class(msgtype: str):
-    """'pkg/msg/Type' -> the rclpy message class (raises ImportError/AttributeError)."""
-    pkg, kind, name = msgtype.split('/')
-    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
-
-
-def bag_qos(profile: QoSProfile):
-    """rclpy QoSProfile (as reported by the graph) -> rosbags Qos for the bag metadata."""
-    return qos_from_values(
-        int(profile.history), profile.depth, int(profile.reliability),
-        int(profile.durability), profile.deadline.nanoseconds, profile.lifespan.nanoseconds,
-        int(profile.liveliness), profile.liveliness_lease_duration.nanoseconds,
-        profile.avoid_ros_namespace_conventions)
-
-
-def rclpy_qos(choice: QosChoice) -> QoSProfile:
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=choice.depth,
-        reliability=(ReliabilityPolicy.RELIABLE if choice.reliable
-                     else ReliabilityPolicy.BEST_EFFORT),
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if choice.transient_local
-                    else DurabilityPolicy.VOLATILE))
 
 
 def default_patterns(namespace: str, rosout: bool) -> list[str]:

@@ -16,35 +16,46 @@ Kill -9 strategy (what survives):
 - ``recover_bag()`` (called by the readers here when a bag was not closed) cuts a
   partially written MCAP tail, rolls back an SQLite journal and rewrites metadata.yaml with
   the exact counts (what ``ros2 bag reindex`` would do).
+
+Damaged files (truncated or overwritten later, whatever metadata.yaml says): every reader
+here first walks the storage file (tools/bag_salvage.py). A whole file that agrees with
+metadata.yaml is read by rosbags; otherwise the messages that could be recovered are read,
+and ``BagSummary.damage`` is one line saying how many of the metadata count survived.
+A metadata.yaml that cannot be used raises BagError (one line); it is never rewritten.
 """
 from __future__ import annotations
 
 import fnmatch
 import os
 import sqlite3
-from collections.abc import Iterable, Iterator, Sequence
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from io import StringIO
 from pathlib import Path
 from typing import NamedTuple
 
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import (
-    Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime)
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    Connection, ConnectionExtRosbag2, MessageDefinition, MessageDefinitionFormat, Qos,
+    QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime)
+from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import ReaderError
-from rosbags.rosbag2.metadata import dump_qos_v9
+from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 from ruamel.yaml import YAML
+from ruamel.yaml.error import YAMLError
+
+from logspiral_ros.tools.bag_salvage import MCAP_MAGIC, Salvage, salvage_mcap, salvage_sqlite
+from logspiral_ros.tools.outputs import write_atomic
 
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 STATE_KEY = 'logspiral_ros.state'
-MCAP_MAGIC = b'\x89MCAP0\r\n'
 # DataEnd (crc 0) + Footer (no summary) + magic: the tail that makes a flushed file valid.
 MCAP_TRAILER = (b'\x0f' + (4).to_bytes(8, 'little') + bytes(4)
                 + b'\x02' + (20).to_bytes(8, 'little') + bytes(20) + MCAP_MAGIC)
-_MCAP_OPCODES = set(range(0x01, 0x10))
 
 _typestore: Typestore | None = None
 
@@ -133,16 +144,58 @@ def write_metadata(bag: Path, metadata: dict) -> None:
     yaml.width = 4096  # keep the long type hashes on one line
     text = StringIO()
     yaml.dump(metadata, text)
-    tmp = bag / 'metadata.yaml.tmp'
-    tmp.write_text(text.getvalue(), 'utf8')
-    tmp.replace(bag / 'metadata.yaml')
+    write_atomic(bag / 'metadata.yaml', lambda tmp: tmp.write_text(text.getvalue(), 'utf8'))
 
 
 def read_metadata(bag: Path) -> dict | None:
     try:
         return YAML(typ='safe').load((bag / 'metadata.yaml').read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, YAMLError):
         return None
+
+
+class BagError(ReaderError):
+    """A bag that cannot be read at all; the message is one line naming what is wrong."""
+
+
+METADATA_VERSIONS = (1, 9)   # what rosbags reads; Jazzy writes 9
+_REQUIRED = {'storage_identifier': str, 'relative_file_paths': list, 'message_count': int,
+             'topics_with_message_count': list, 'duration': dict, 'starting_time': dict}
+
+
+def load_metadata(bag: Path) -> dict:
+    """The checked ``rosbag2_bagfile_information`` mapping of a bag's metadata.yaml."""
+    path = bag / 'metadata.yaml'
+    try:
+        document = YAML(typ='safe').load(path.read_text())
+    except OSError as err:
+        raise BagError(f'{path}: cannot read ({err.strerror})') from None
+    except (YAMLError, ValueError) as err:
+        mark = getattr(err, 'problem_mark', None)
+        at = f' at line {mark.line + 1}' if mark is not None else ''
+        raise BagError(f'{path}: not valid YAML{at}') from None
+    info = document.get('rosbag2_bagfile_information') if isinstance(document, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(f'{path}: must be a mapping with a rosbag2_bagfile_information '
+                       f'mapping, got {type(document).__name__}')
+    low, high = METADATA_VERSIONS
+    version = info.get('version')
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise BagError(f'{path}: no integer version (truncated?)')
+    if not low <= version <= high:
+        raise BagError(f'{path}: version {version} is not supported '
+                       f'(rosbag2 metadata versions {low} to {high} are read)')
+    for key, kind in _REQUIRED.items():
+        if not isinstance(info.get(key), kind):
+            state = 'missing' if key not in info else f'not a {kind.__name__}'
+            raise BagError(f'{path}: {key} {state} (truncated?)')
+    if info['storage_identifier'] not in STORAGES:
+        raise BagError(f'{path}: storage_identifier must be one of {sorted(STORAGES)}, '
+                       f'got {info["storage_identifier"]!r}')
+    if len(_metadata_topics(document)) != len(info['topics_with_message_count']):
+        raise BagError(f'{path}: every topics_with_message_count entry needs '
+                       'topic_metadata with a name (truncated?)')
+    return info
 
 
 # --- writer --------------------------------------------------------------------------
@@ -263,54 +316,77 @@ class BagWriter:
 # --- recovery ------------------------------------------------------------------------
 
 def storage_file(bag: Path) -> Path:
+    if not bag.is_dir():
+        raise BagError(f'{bag}: not a bag folder (no such directory)')
     files = sorted(bag.glob('*.mcap')) + sorted(bag.glob('*.db3'))
     if not files:
-        raise ReaderError(f'{bag}: no .mcap or .db3 file')
+        raise BagError(f'{bag}: no .mcap or .db3 file')
     return files[0]
 
 
 def needs_recovery(bag: Path) -> bool:
-    """True for a bag that was not closed cleanly (or has no metadata.yaml)."""
-    meta = read_metadata(bag)
-    if not meta:
+    """True for a bag that was not closed cleanly (marked recording, or no metadata.yaml).
+    A metadata.yaml that is present but invalid is the user's to fix: never rewritten."""
+    if not (bag / 'metadata.yaml').exists():
         return True
-    custom = meta.get('rosbag2_bagfile_information', {}).get('custom_data') or {}
-    return custom.get(STATE_KEY) == 'recording'
+    meta = read_metadata(bag)
+    info = meta.get('rosbag2_bagfile_information') if isinstance(meta, dict) else None
+    custom = (info.get('custom_data') if isinstance(info, dict) else None) or {}
+    return isinstance(custom, dict) and custom.get(STATE_KEY) == 'recording'
 
 
-def _mcap_valid_end(path: Path) -> int:
-    """Offset just past the last complete record before any DataEnd/Footer/garbage."""
-    data = path.read_bytes()
-    if not data.startswith(MCAP_MAGIC):
-        raise ReaderError(f'{path}: not an MCAP file')
-    pos = len(MCAP_MAGIC)
-    while pos + 9 <= len(data):
-        op = data[pos]
-        size = int.from_bytes(data[pos + 1:pos + 9], 'little')
-        if op not in _MCAP_OPCODES or op in (0x02, 0x0F) or pos + 9 + size > len(data):
-            break
-        pos += 9 + size
-    return pos
+def _decodes(data: bytes, msgtype: str) -> bool:
+    store = jazzy_typestore()
+    if msgtype not in store.fielddefs:
+        return True    # no definition to check against
+    try:
+        decode_cdr(data, msgtype, store)
+    except Exception:  # noqa: BLE001 - any failure to deserialize means damaged bytes
+        return False
+    return True
 
 
-def _has_summary(path: Path) -> bool:
-    """A cleanly closed MCAP: footer magic and a non-zero summary offset."""
-    with path.open('rb') as f:
-        f.seek(0, os.SEEK_END)
-        if f.tell() < len(MCAP_MAGIC) + len(MCAP_TRAILER):
-            return False
-        f.seek(-37, os.SEEK_END)
-        footer = f.read()
-    return footer.endswith(MCAP_MAGIC) and footer[0] == 0x02 and footer[9:17] != bytes(8)
+_salvage_cache: dict[tuple, Salvage] = {}
+
+
+def salvage(path: Path) -> Salvage:
+    """What is readable of one storage file (cached while the file is unchanged)."""
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+    if key not in _salvage_cache:
+        reader = salvage_mcap if path.suffix == '.mcap' else salvage_sqlite
+        _salvage_cache.clear()   # one bag at a time: the messages are held in memory
+        _salvage_cache[key] = reader(path, _decodes)
+    return _salvage_cache[key]
+
+
+def _connections(found: Salvage, old_digests: dict[str, str]) -> list[Connection]:
+    store = jazzy_typestore()
+    counts = Counter(tid for tid, _, _ in found.messages)
+    formats = {'ros2msg': MessageDefinitionFormat.MSG, 'ros2idl': MessageDefinitionFormat.IDL}
+    conns = []
+    for tid, t in sorted(found.topics.items()):
+        try:
+            qos = parse_qos(t.qos_yaml)
+        except ReaderError:
+            qos = []
+        digest = t.digest or old_digests.get(t.name) or (
+            store.hash_rihs01(t.msgtype) if t.msgtype in store.fielddefs else '')
+        conns.append(Connection(
+            tid, t.name, t.msgtype,
+            MessageDefinition(formats.get(t.encoding, MessageDefinitionFormat.NONE), t.msgdef),
+            digest, counts[tid], ConnectionExtRosbag2('cdr', qos), None))
+    return conns
 
 
 def _repair_mcap(path: Path) -> None:
-    if _has_summary(path):
+    """Cut a torn tail (only when nothing readable follows the damage) and seal the file."""
+    found = salvage(path)
+    if found.damage_at is None or found.resumed:
         return
-    end = _mcap_valid_end(path)
     with path.open('r+b') as f:
-        f.truncate(end)
-        f.seek(end)
+        f.truncate(found.damage_at)
+        f.seek(found.damage_at)
         f.write(MCAP_TRAILER)
 
 
@@ -320,6 +396,8 @@ def _rollback_sqlite(path: Path) -> None:
     conn = sqlite3.connect(path)
     try:
         conn.execute('SELECT count(*) FROM messages').fetchone()
+    except sqlite3.DatabaseError:
+        pass   # damaged beyond the journal: salvage() reads what it can
     finally:
         conn.close()
 
@@ -329,23 +407,25 @@ def recover_bag(bag: str | Path) -> dict[str, int]:
     bag = Path(bag)
     path = storage_file(bag)
     old = {t['topic_metadata']['name']: t['topic_metadata'].get('type_description_hash', '')
-           for t in ((read_metadata(bag) or {}).get('rosbag2_bagfile_information', {})
-                     .get('topics_with_message_count') or [])}
+           for t in _metadata_topics(read_metadata(bag))}
     if path.suffix == '.mcap':
         _repair_mcap(path)
     else:
         _rollback_sqlite(path)
-    store = jazzy_typestore()
-    with Reader(path) as reader:
-        topics = []
-        for c in reader.connections:
-            digest = c.digest or old.get(c.topic) or (
-                store.hash_rihs01(c.msgtype) if c.msgtype in store.fielddefs else '')
-            topics.append(TopicStat(c._replace(digest=digest), c.msgcount))
-        start, end = reader.start_time, max(reader.end_time - 1, 0)
+    found = salvage(path)
+    topics = [TopicStat(c, c.msgcount) for c in _connections(found, old)]
+    times = [t for _, t, _ in found.messages]
     storage = 'mcap' if path.suffix == '.mcap' else 'sqlite3'
-    write_metadata(bag, metadata_dict(storage, path.name, topics, start, end, 'recovered'))
+    write_metadata(bag, metadata_dict(storage, path.name, topics, min(times, default=0),
+                                      max(times, default=0), 'recovered'))
     return {t.connection.topic: t.count for t in topics}
+
+
+def _metadata_topics(meta) -> list[dict]:
+    info = meta.get('rosbag2_bagfile_information') if isinstance(meta, dict) else None
+    topics = info.get('topics_with_message_count') if isinstance(info, dict) else None
+    return [t for t in topics or [] if isinstance(t, dict)
+            and isinstance(t.get('topic_metadata'), dict) and 'name' in t['topic_metadata']]
 
 
 # --- readers -------------------------------------------------------------------------
@@ -375,12 +455,58 @@ class BagSummary(NamedTuple):
     start_ns: int
     end_ns: int
     topics: dict[str, TopicSummary]
+    damage: str | None = None    # one line saying what was lost, when the file is damaged
 
 
-def _open(bag: Path, recover: bool) -> AnyReader:
+class _Opened(NamedTuple):
+    """A bag opened either by rosbags (file whole) or from what salvage() recovered."""
+    connections: list[Connection]
+    messages: Callable[[list[Connection]], Iterator[tuple[Connection, int, bytes]]]
+    typestore: Typestore
+    start_ns: int
+    end_ns: int
+    damage: str | None
+
+
+def damage_line(path: Path, found: Salvage, total: int) -> str | None:
+    """None when the file is whole and agrees with metadata.yaml, else the one line."""
+    kept = len(found.messages)
+    if (found.damage_at is None and not found.dropped and kept == total
+            and found.stored_count in (None, kept)):
+        return None
+    where = 'damaged'
+    if found.damage_at is not None and found.damage_at >= 0:
+        where = f'damaged at byte {found.damage_at}'
+    lost = f', {found.dropped} undecodable dropped' if found.dropped else ''
+    return f'{path.name}: {where}: recovered {kept} of {total} messages (metadata count{lost})'
+
+
+@contextmanager
+def _open(bag: Path, recover: bool) -> Iterator[_Opened]:
+    path = storage_file(bag)
     if recover and needs_recovery(bag):
         recover_bag(bag)
-    return AnyReader([bag], default_typestore=jazzy_typestore())
+    info = load_metadata(bag)
+    found = salvage(path)
+    damage = damage_line(path, found, info['message_count'])
+    if damage is None:
+        with AnyReader([bag], default_typestore=jazzy_typestore()) as reader:
+            yield _Opened(reader.connections,
+                          lambda conns: reader.messages(connections=conns),
+                          reader.typestore, reader.start_time, reader.end_time, None)
+        return
+    conns = _connections(found, {t['topic_metadata']['name']: t['topic_metadata'].get(
+        'type_description_hash', '') for t in _metadata_topics({
+            'rosbag2_bagfile_information': info})})
+    by_id = {c.id: c for c in conns}
+
+    def messages(wanted: list[Connection]) -> Iterator[tuple[Connection, int, bytes]]:
+        ids = {c.id for c in wanted}
+        return ((by_id[tid], t_ns, data) for tid, t_ns, data in found.messages if tid in ids)
+
+    times = [t for _, t, _ in found.messages]
+    yield _Opened(conns, messages, jazzy_typestore(), min(times, default=2 ** 63 - 1),
+                  max(times, default=-1) + 1, damage)
 
 
 def select(names: Iterable[str], patterns: Sequence[str] | None) -> list[str]:
@@ -392,23 +518,29 @@ def select(names: Iterable[str], patterns: Sequence[str] | None) -> list[str]:
 
 
 def bag_summary(bag: str | Path, recover: bool = True) -> BagSummary:
+    """Topics, counts and times; ``damage`` is the one line to show for a damaged file.
+    Raises BagError (one line) for a bag that cannot be read at all."""
     bag = Path(bag)
     with _open(bag, recover) as reader:
         topics = {c.topic: TopicSummary(c.msgtype, c.msgcount, c.ext.offered_qos_profiles)
                   for c in reader.connections}
         storage = 'mcap' if storage_file(bag).suffix == '.mcap' else 'sqlite3'
-        return BagSummary(storage, reader.start_time, reader.end_time, topics)
+        return BagSummary(storage, reader.start_ns, reader.end_ns, topics, reader.damage)
+
+
+def _chosen(reader: _Opened, topics: Sequence[str] | None) -> list[Connection]:
+    wanted = set(select({c.topic for c in reader.connections}, topics))
+    return [c for c in reader.connections if c.topic in wanted]
 
 
 def read_raw(bag: str | Path, topics: Sequence[str] | None = None,
              recover: bool = True) -> Iterator[RawMessage]:
     """Serialized messages in time order; topics are fnmatch patterns."""
     with _open(Path(bag), recover) as reader:
-        wanted = set(select({c.topic for c in reader.connections}, topics))
-        conns = [c for c in reader.connections if c.topic in wanted]
+        conns = _chosen(reader, topics)
         if not conns:
             return
-        for conn, t_ns, data in reader.messages(connections=conns):
+        for conn, t_ns, data in reader.messages(conns):
             yield RawMessage(conn.topic, conn.msgtype, t_ns, data)
 
 
@@ -438,11 +570,10 @@ def read_messages(bag: str | Path, topics: Sequence[str] | None = None,
     """
     bag = Path(bag)
     with _open(bag, recover) as reader:
-        wanted = set(select({c.topic for c in reader.connections}, topics))
-        conns = [c for c in reader.connections if c.topic in wanted]
+        conns = _chosen(reader, topics)
         if not conns:
             return
-        for conn, t_ns, data in reader.messages(connections=conns):
+        for conn, t_ns, data in reader.messages(conns):
             yield BagMessage(conn.topic, conn.msgtype, t_ns,
                              decode_cdr(data, conn.msgtype, reader.typestore))
 
@@ -467,8 +598,9 @@ def play_schedule(messages: Iterable[RawMessage], rate: float,
 
 
 __all__ = [
-    'BagMessage', 'BagSummary', 'BagWriter', 'QosChoice', 'RawMessage', 'TopicSummary',
-    'bag_summary', 'decode_cdr', 'jazzy_typestore', 'needs_recovery',
+    'BagError', 'BagMessage', 'BagSummary', 'BagWriter', 'QosChoice', 'RawMessage',
+    'TopicSummary', 'bag_summary', 'decode_cdr', 'jazzy_typestore', 'load_metadata',
+    'needs_recovery',
     'play_schedule', 'qos_from_values', 'read_messages', 'read_raw', 'reconcile_qos',
     'recover_bag', 'select',
 ]

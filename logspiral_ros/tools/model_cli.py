@@ -20,6 +20,10 @@ import numpy as np
 from logspiral_ros.model.design import Design, DesignError, load_design
 from logspiral_ros.model.kinematics import METHODS, fk, segment_outlines
 from logspiral_ros.model.urdf import URDF_PATH, write_urdf
+from logspiral_ros.tools.outputs import (
+    OutputError, check_output_dir, check_output_file, plot_formats, write_atomic)
+
+URDF_EXTENSIONS = ('urdf', 'xml')
 
 
 class UsageError(Exception):
@@ -93,7 +97,9 @@ def _cmd_fk(args: argparse.Namespace) -> None:
 
 
 def _cmd_urdf(args: argparse.Namespace) -> None:
-    path = write_urdf(load_design(args.params), args.output)
+    path = check_output_file('-o', args.output, URDF_EXTENSIONS)
+    design = load_design(args.params)
+    write_atomic(path, lambda tmp: write_urdf(design, tmp))
     print(f'wrote {path}')
 
 
@@ -101,6 +107,7 @@ def _cmd_plot_fk(args: argparse.Namespace) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+    path = check_output_file('-o', args.output, plot_formats())
     design = load_design(args.params)
     configs = [joint_angles(design, [angle]) for angle in args.deg]
     fig, axes = plt.subplots(1, len(configs), figsize=(4.5 * len(configs), 4.8), squeeze=False)
@@ -116,8 +123,8 @@ def _cmd_plot_fk(args: argparse.Namespace) -> None:
         ax.grid(True, alpha=0.3)
     axes[0][0].legend(loc='lower right')
     fig.suptitle('Gripper configurations, segment outlines in the base frame')
-    fig.savefig(args.output, dpi=120, bbox_inches='tight')
-    print(f'wrote {args.output}')
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches='tight'))
+    print(f'wrote {path}')
 
 
 def _check_values(option: str, values: list[float], low: float, high: float) -> None:
@@ -129,6 +136,8 @@ def _cmd_workspace(args: argparse.Namespace) -> None:
     from logspiral_ros.model.design import load_params
     from logspiral_ros.model.studies import plot_workspaces, workspace_study
     _check_values('--taper-deg', args.taper_deg, 0.0, 45.0)
+    if args.output:
+        check_output_file('-o', args.output, plot_formats())
     if not 10 <= args.resolution <= 1000:
         raise UsageError(f'--resolution: must be in [10, 1000] cells per chain length, '
                          f'got {args.resolution}')
@@ -137,7 +146,7 @@ def _cmd_workspace(args: argparse.Namespace) -> None:
              'area_m2': r.area, 'area_per_length2': r.area / r.total_length ** 2}
             for r in results]
     if args.output:
-        plot_workspaces(results, args.output)
+        write_atomic(args.output, lambda tmp: plot_workspaces(results, str(tmp)))
     if args.json:
         print(json.dumps({'held_fixed': ['dtheta', 'base_width', 'half_depth', 'n_segments',
                                          'all ratios'], 'workspaces': rows}, indent=2))
@@ -179,11 +188,17 @@ def _cmd_layer(args: argparse.Namespace) -> None:
 def _cmd_plot_bag(args: argparse.Namespace) -> None:
     from rosbags.rosbag2.errors import ReaderError
 
+    from logspiral_ros.tools.bag import bag_summary
     from logspiral_ros.tools.plots import plot_bag
+    out_dir = check_output_dir('-o', args.output)
+    design = load_design(args.params)
     try:
-        paths = plot_bag(load_design(args.params), args.bag, args.output)
+        damage = bag_summary(args.bag).damage   # a bag it cannot read: no folder made
+        if damage:
+            print(f'model: warning: {damage}', file=sys.stderr, flush=True)
+        paths = plot_bag(design, args.bag, out_dir)
     except (OSError, ValueError, ReaderError) as err:
-        raise UsageError(f'plot-bag: {err}') from None
+        raise UsageError(f'plot-bag: {" ".join(str(err).split())}') from None
     for path in paths:
         print(f'wrote {path}')
 
@@ -229,9 +244,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         args.func(args)
-    except (UsageError, DesignError) as err:
+    except (UsageError, DesignError, OutputError) as err:
         print(f'model: error: {err}', file=sys.stderr)
         return 2
+    except OSError as err:   # writing failed after the checks (disk full, a race)
+        print(f'model: error: {" ".join(str(err).split())}', file=sys.stderr)
+        return 1
     return 0
 
 

@@ -10,6 +10,7 @@ import numpy as np
 from logspiral_ros.model.design import Design
 from logspiral_ros.model.kinematics import segment_outlines
 from logspiral_ros.tools.bag import read_messages
+from logspiral_ros.tools.outputs import write_atomic
 
 # topic suffix -> series name; the suite's topics under any namespace
 _SCALARS = {'grasp/error': 'error', 'grasp/tip_velocity': 'tip_velocity',
@@ -61,8 +62,7 @@ def series_from_bag(bag: str | Path) -> dict[str, Series]:
 
 
 def _save(fig, path: Path) -> Path:
-    fig.savefig(path, dpi=110, bbox_inches='tight')
-    return path
+    return write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches='tight'))
 
 
 def plot_configurations(design: Design, q: Series, path: Path, title: str,
@@ -125,11 +125,11 @@ def plot_bag(design: Design, bag: str | Path, out_dir: str | Path) -> list[Path]
     a simulated object (sim/grasp) is drawn where it was."""
     import matplotlib
     matplotlib.use('Agg')
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     series = series_from_bag(bag)
     if not series:
         raise ValueError(f'bag {bag}: no grasp/* or joint_states messages to plot')
+    out_dir = Path(out_dir)   # made only once the bag has something to plot
+    out_dir.mkdir(parents=True, exist_ok=True)
     start = min(s.t[0] for s in series.values() if len(s.t))
     series = {name: s.since(start) for name, s in series.items()}
     paths = plot_tracking(series, out_dir)
