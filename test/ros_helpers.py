@@ -101,3 +101,17 @@ class Recorder:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+def run_exe(exe: str, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    """``python -m logspiral_ros exe args`` to completion, output captured."""
+    return subprocess.run([sys.executable, '-m', 'logspiral_ros', exe, *args], cwd=ROOT,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def one_line_error(proc: subprocess.CompletedProcess) -> str:
+    """The stderr of a process that must have failed with exactly one line."""
+    assert 'Traceback' not in proc.stderr, proc.stderr
+    assert proc.stderr.count('\n') == 1, proc.stderr
+    return proc.stderr

@@ -11,6 +11,7 @@ import pytest
 from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import geometric_fk
 from logspiral_ros.model.urdf import generate_urdf
+from ros_helpers import one_line_error
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -85,3 +86,40 @@ def test_bad_design_file_names_the_field(tmp_path):
     path.write_text(text)
     proc = run_model('design', '--params', str(path), check=False)
     assert proc.returncode == 2 and 'gripper.scale' in proc.stderr and '(0, 1)' in proc.stderr
+
+
+@pytest.mark.parametrize('text, needle', [
+    ('node: [1, 2]\n', "section 'node' must be a mapping with ros__parameters, got a list"),
+    ('node:\n  ros__parameters: [1]\n', 'node.ros__parameters must be a mapping, got a list'),
+    ('node:\n  ros__parameters: 3\n', 'node.ros__parameters must be a mapping, got int'),
+    ('- a\n', 'must be a mapping of node sections'),
+    ('node:\n  ros__parameters:\n    gripper: 5\n', 'gripper must be a mapping'),
+    ('a: [1, 2\n', 'not valid YAML at line'),
+])
+def test_bad_params_file_shape_is_one_line(tmp_path, text, needle):
+    path = tmp_path / 'p.yaml'
+    path.write_text(text)
+    proc = run_model('design', '--params', str(path), check=False)
+    assert proc.returncode == 2 and needle in one_line_error(proc)
+
+
+@pytest.mark.parametrize('args, needle', [
+    (['urdf', '-o', '/etc/hostname/x.urdf'], '/etc/hostname is not a directory'),
+    (['urdf', '-o', '{tmp}/g.txt'], 'extension must be one of .urdf, .xml'),
+    (['plot-fk', '-o', '{tmp}/x.notanext'], 'extension must be one of'),
+    (['plot-fk', '-o', '{tmp}'], 'extension must be one of'),
+    (['workspace', '-o', '{tmp}/w.notanext'], 'extension must be one of'),
+    (['plot-bag', '{tmp}/bag', '-o', '/etc/hostname'], 'exists and is not a directory'),
+])
+def test_bad_output_path_is_one_line_and_writes_nothing(tmp_path, args, needle):
+    before = sorted(tmp_path.rglob('*'))
+    proc = run_model(*[a.format(tmp=tmp_path) for a in args], check=False)
+    assert proc.returncode == 2 and needle in one_line_error(proc)
+    assert sorted(tmp_path.rglob('*')) == before
+
+
+def test_urdf_replaces_atomically(tmp_path):
+    path = tmp_path / 'sub' / 'g.urdf'
+    run_model('urdf', '-o', str(path))
+    run_model('urdf', '-o', str(path))
+    assert sorted(p.name for p in tmp_path.rglob('*')) == ['g.urdf', 'sub']  # no temp left

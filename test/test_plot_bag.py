@@ -11,7 +11,8 @@ from std_msgs.msg import Float64
 from logspiral_ros.model.design import load_design
 from logspiral_ros.tools.bag import BagWriter
 from logspiral_ros.tools.plots import series_from_bag
-from ros_helpers import ROOT
+from bag_helpers import damaged_copy, storage_path
+from ros_helpers import ROOT, one_line_error, run_exe
 
 
 def write_run(path, steps=50):
@@ -60,3 +61,24 @@ def test_plot_bag_missing_bag_is_one_line(tmp_path):
                            str(tmp_path / 'nope')], cwd=ROOT, capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 2 and proc.stderr.count('\n') == 1 and 'plot-bag' in proc.stderr
+
+
+def test_plot_bag_truncated_bag_plots_what_survived(tmp_path):
+    write_run(tmp_path / 'bag', steps=400)
+    data = storage_path(tmp_path / 'bag').read_bytes()
+    damaged = damaged_copy(tmp_path / 'bag', tmp_path / 'cut', data[:len(data) * 2 // 3])
+    proc = run_exe('model', 'plot-bag', str(damaged), '-o', str(tmp_path / 'plots'))
+    assert proc.returncode == 0
+    line = one_line_error(proc)
+    assert 'damaged at byte' in line and 'of 2800 messages (metadata count)' in line
+    survived = len(series_from_bag(damaged)['error'].t)
+    assert 0 < survived < 400
+    assert (tmp_path / 'plots' / 'position_error.png').stat().st_size > 0
+
+
+def test_plot_bag_unreadable_bag_makes_no_folder(tmp_path):
+    write_run(tmp_path / 'bag', steps=5)
+    (tmp_path / 'bag' / 'metadata.yaml').write_text('rosbag2_bagfile_information:\n  version: 99\n')
+    proc = run_exe('model', 'plot-bag', str(tmp_path / 'bag'), '-o', str(tmp_path / 'plots'))
+    assert proc.returncode == 2 and 'version 99 is not supported' in one_line_error(proc)
+    assert not (tmp_path / 'plots').exists()

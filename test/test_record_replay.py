@@ -29,7 +29,10 @@ from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
-from logspiral_ros.nodes.recorder import BagRecorder, bag_qos
+from ros_helpers import one_line_error, run_exe
+
+from logspiral_ros.nodes.recorder import BagRecorder
+from logspiral_ros.tools.bag_ros import bag_qos
 from logspiral_ros.tools.bag import (
     BagWriter, bag_summary, decode_cdr, needs_recovery, read_messages, read_metadata,
     reconcile_qos, recover_bag)
@@ -422,3 +425,25 @@ def test_replay_latches_transient_local(ros, tmp_path):
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(20)
+
+
+@pytest.mark.parametrize('args, needle', [
+    (['--start-offset', 'inf'], '--start-offset must be in [0, 1e+09] s'),
+    (['--start-offset', '1e300'], '--start-offset must be in'),
+    (['--start-offset', '-1'], '--start-offset must be in'),
+    (['--rate', '1e-300'], '--rate must be in [0.001, 1000]'),
+    (['--rate', 'nan'], '--rate must be in'),
+    (['--namespace', '1 bad ns'], "--namespace '1 bad ns': namespace must not contain"),
+    (['--wait-timeout', 'inf'], '--wait-timeout must be in'),
+])
+def test_replay_bad_argument_is_one_line(tmp_path, args, needle):
+    bag = tmp_path / 'bag'
+    _timed_bag(bag, 5)
+    proc = run_exe('replay', str(bag), *args)
+    assert proc.returncode == 2 and needle in one_line_error(proc)
+    assert proc.stdout == ''     # refused before any node or publisher exists
+
+
+def test_replay_missing_bag_is_one_line(tmp_path):
+    proc = run_exe('replay', str(tmp_path / 'nope'))
+    assert proc.returncode == 1 and 'not a bag folder' in one_line_error(proc)

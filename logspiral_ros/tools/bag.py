@@ -468,11 +468,11 @@ class _Opened(NamedTuple):
     damage: str | None
 
 
-def damage_line(path: Path, found: Salvage, total: int) -> str | None:
+def damage_line(path: Path, found: Salvage, total: int, force: bool = False) -> str | None:
     """None when the file is whole and agrees with metadata.yaml, else the one line."""
     kept = len(found.messages)
     if (found.damage_at is None and not found.dropped and kept == total
-            and found.stored_count in (None, kept)):
+            and found.stored_count in (None, kept) and not force):
         return None
     where = 'damaged'
     if found.damage_at is not None and found.damage_at >= 0:
@@ -490,11 +490,19 @@ def _open(bag: Path, recover: bool) -> Iterator[_Opened]:
     found = salvage(path)
     damage = damage_line(path, found, info['message_count'])
     if damage is None:
-        with AnyReader([bag], default_typestore=jazzy_typestore()) as reader:
-            yield _Opened(reader.connections,
-                          lambda conns: reader.messages(connections=conns),
-                          reader.typestore, reader.start_time, reader.end_time, None)
-        return
+        reader = AnyReader([bag], default_typestore=jazzy_typestore())
+        try:
+            reader.open()
+        except Exception:   # noqa: BLE001 - whatever rosbags trips on, read the salvage
+            damage = damage_line(path, found, info['message_count'], force=True)
+        else:
+            try:
+                yield _Opened(reader.connections,
+                              lambda conns: reader.messages(connections=conns),
+                              reader.typestore, reader.start_time, reader.end_time, None)
+            finally:
+                reader.close()
+            return
     conns = _connections(found, {t['topic_metadata']['name']: t['topic_metadata'].get(
         'type_description_hash', '') for t in _metadata_topics({
             'rosbag2_bagfile_information': info})})

@@ -318,6 +318,8 @@ def _keep(topics: dict[int, Topic], found, damage_at: int | None, resumed: bool,
 # --- SQLite3 -------------------------------------------------------------------------
 
 _SQLITE_HEADER = b'SQLite format 3\x00'
+# ValueError: Python decodes names in a damaged schema strictly (UnicodeDecodeError)
+_SQLITE_ERRORS = (sqlite3.Error, ValueError)
 
 
 def salvage_sqlite(path: Path, valid: Validator) -> Salvage:
@@ -337,14 +339,23 @@ def salvage_sqlite(path: Path, valid: Validator) -> Salvage:
         copy = Path(tmp) / path.name
         copy.write_bytes(bytes(data))
         conn = sqlite3.connect(f'file:{copy}?mode=ro', uri=True)
+        conn.text_factory = lambda raw: raw.decode('utf-8', 'replace')  # damaged text
         try:
             topics = _sqlite_topics(conn)
             rows, errors = _sqlite_rows(conn)
+            errors += not _quick_check(conn)   # e.g. a broken index rosbags would use
         finally:
             conn.close()
     if errors and damage is None:
         damage = -1      # somewhere inside: sqlite does not say which byte
     return _keep(topics, rows, damage, bool(errors and rows), None, valid)
+
+
+def _quick_check(conn: sqlite3.Connection) -> bool:
+    try:
+        return conn.execute('PRAGMA quick_check').fetchall() == [('ok',)]
+    except _SQLITE_ERRORS:
+        return False
 
 
 def _sqlite_topics(conn: sqlite3.Connection) -> dict[int, Topic]:
@@ -359,7 +370,7 @@ def _sqlite_topics(conn: sqlite3.Connection) -> dict[int, Topic]:
             defs = {t: (enc, text) for t, enc, text in conn.execute(
                 'SELECT topic_type, encoding, encoded_message_definition '
                 'FROM message_definitions')}
-    except sqlite3.DatabaseError:
+    except _SQLITE_ERRORS:
         return {}
     return {tid: Topic(name, msgtype, defs.get(msgtype, ('', ''))[1],
                        defs.get(msgtype, ('', ''))[0], qos or '', h or '')
@@ -371,7 +382,7 @@ def _seekable(conn: sqlite3.Connection, rowid: int) -> bool:
         conn.execute('SELECT id FROM messages WHERE id >= ? ORDER BY id LIMIT 1',
                      (rowid,)).fetchone()
         return True
-    except sqlite3.DatabaseError:
+    except _SQLITE_ERRORS:
         return False
 
 
@@ -409,7 +420,7 @@ def _sqlite_rows(conn: sqlite3.Connection) -> tuple[list, int]:
             for row in conn.execute(_ROWS, (next_id,)):
                 keep(row)
             return rows, errors
-        except sqlite3.DatabaseError:
+        except _SQLITE_ERRORS:
             errors += 1
         # Python's cursor drops the row before a failing step: read that one alone
         # (LIMIT 1 stops before sqlite moves to the next, damaged page).
@@ -418,7 +429,7 @@ def _sqlite_rows(conn: sqlite3.Connection) -> tuple[list, int]:
             if row is not None:
                 keep(row)
                 continue
-        except sqlite3.DatabaseError:
+        except _SQLITE_ERRORS:
             pass
         found = _next_seekable(conn, max(next_id, 0))
         if found is None:
