@@ -349,14 +349,16 @@ def _decodes(data: bytes, msgtype: str) -> bool:
 _salvage_cache: dict[tuple, Salvage] = {}
 
 
-def salvage(path: Path) -> Salvage:
-    """What is readable of one storage file (cached while the file is unchanged)."""
+def salvage(path: Path, decode: bool = True) -> Salvage:
+    """What is readable of one storage file (cached while the file is unchanged).
+    ``decode``: also drop messages whose bytes do not deserialize (the costly part of the
+    walk, done only once the records show damage: a whole file goes to rosbags)."""
     stat = path.stat()
-    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns, decode)
     if key not in _salvage_cache:
         reader = salvage_mcap if path.suffix == '.mcap' else salvage_sqlite
         _salvage_cache.clear()   # one bag at a time: the messages are held in memory
-        _salvage_cache[key] = reader(path, _decodes)
+        _salvage_cache[key] = reader(path, _decodes if decode else lambda data, msgtype: True)
     return _salvage_cache[key]
 
 
@@ -487,8 +489,11 @@ def _open(bag: Path, recover: bool) -> Iterator[_Opened]:
     if recover and needs_recovery(bag):
         recover_bag(bag)
     info = load_metadata(bag)
-    found = salvage(path)
+    found = salvage(path, decode=False)
     damage = damage_line(path, found, info['message_count'])
+    if damage is not None:
+        found = salvage(path)
+        damage = damage_line(path, found, info['message_count'], force=True)
     if damage is None:
         reader = AnyReader([bag], default_typestore=jazzy_typestore())
         try:
