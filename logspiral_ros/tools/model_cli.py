@@ -7,6 +7,9 @@
     model workspace --taper-deg 5 10 15 20 [-o plot.png] [--json]
     model layer --thickness-pct 2 5 10 15 [--json]
     model plot-bag BAG [-o DIR]
+    model stl [--params FILE] -o DIR
+    model mjcf [--params FILE] [--drum] [--timestep-s DT] -o gripper.xml
+    model render [--params FILE] [-o body.png]
 """
 from __future__ import annotations
 
@@ -188,6 +191,54 @@ def _cmd_plot_bag(args: argparse.Namespace) -> None:
         print(f'wrote {path}')
 
 
+def _cmd_stl(args: argparse.Namespace) -> None:
+    from logspiral_ros.model.mesh import export_stl
+    design = load_design(args.params)
+    try:
+        paths = export_stl(design, args.output)
+    except OSError as err:
+        raise UsageError(f'stl: cannot write {args.output}: {err.strerror or err}') from None
+    print(f'wrote {len(paths)} STL files (mm) to {args.output}: '
+          + ', '.join(p.name for p in paths[:3]) + ', ...')
+
+
+def plant_drum(design: Design):
+    """The drum and cable spring of sim/plant.py's GripperPlant, for the MJCF option."""
+    from logspiral_ros.model.mjcf import Drum
+    from logspiral_ros.sim.plant import GripperPlant
+    plant = GripperPlant(design)
+    return Drum(rotor_inertia=plant.motor.rotor_inertia, pulley_radius=plant.r,
+                cable_stiffness=plant.options.cable_stiffness,
+                cable_damping=plant.cable_damping, max_torque=plant.motor.continuous_torque)
+
+
+def _cmd_mjcf(args: argparse.Namespace) -> None:
+    from logspiral_ros.model.mjcf import write_mjcf
+    design = load_design(args.params)
+    if args.timestep_s is not None and not (math.isfinite(args.timestep_s)
+                                            and 0.0 < args.timestep_s <= 0.01):
+        raise UsageError(f'--timestep-s: must be in (0, 0.01] s, got {args.timestep_s}')
+    try:
+        paths = write_mjcf(design, args.output, args.timestep_s,
+                           plant_drum(design) if args.drum else None)
+    except OSError as err:
+        raise UsageError(f'mjcf: cannot write {args.output}: {err.strerror or err}') from None
+    print(f'wrote {paths[0]} and {len(paths) - 1} meshes beside it')
+
+
+def _cmd_render(args: argparse.Namespace) -> None:
+    from logspiral_ros.model.mesh import part_meshes
+    from logspiral_ros.tools.mesh_render import render_mesh
+    design = load_design(args.params)
+    mesh = part_meshes(design)['body']
+    try:
+        render_mesh(mesh, args.output, f'printed body, {design.n} segments, '
+                    f'{mesh.volume * 1e-9 * design.params.density * 1e3:.1f} g')
+    except OSError as err:
+        raise UsageError(f'render: cannot write {args.output}: {err.strerror or err}') from None
+    print(f'wrote {args.output}')
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog='model', description='Offline tools on the gripper model.')
     sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
@@ -222,6 +273,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = add('plot-bag', _cmd_plot_bag, 'the Figs. 13-16 plots from a recorded run')
     p.add_argument('bag', help='rosbag2 folder written by `record` or `demo`')
     p.add_argument('-o', '--output', default='plots', help='output folder')
+    p = add('stl', _cmd_stl, 'printable STL parts (mm): the one-piece body, mount, segments')
+    p.add_argument('-o', '--output', required=True, help='output folder')
+    p = add('mjcf', _cmd_mjcf, 'MuJoCo model (MJCF) with the segment meshes beside it')
+    p.add_argument('-o', '--output', required=True, help='MJCF file, e.g. gripper.xml')
+    p.add_argument('--drum', action='store_true',
+                   help="actuate through the plant's drum and cable spring (ctrl = motor "
+                        'torque N m) instead of an ideal tension source (ctrl = tension N)')
+    p.add_argument('--timestep-s', type=float, help='override the stable default timestep')
+    p = add('render', _cmd_render, 'picture of the exported one-piece body (PNG)')
+    p.add_argument('-o', '--output', default='body.png')
     return parser
 
 
