@@ -52,6 +52,11 @@ from logspiral_ros.model.motor import GM6020, MotorSpec
 from logspiral_ros.model.segment import outline
 
 
+class PlantError(RuntimeError):
+    """The integration produced a non-finite state (the message names the step); the
+    plant must be reset before it is stepped again."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Cylinder:
     """A cylindrical object, axis along z: center (x, y) in the base frame (m).
@@ -324,8 +329,15 @@ class GripperPlant:
             raise ValueError(f'motor_torque: must be finite (N m), got {motor_torque!r}')
         substeps = max(1, math.ceil(dt / self.options.max_substep - 1e-9))
         h = dt / substeps
-        for _ in range(substeps):
+        for k in range(substeps):
             self._substep(h, float(motor_torque))
+            if not (math.isfinite(self.theta + self.omega) and np.isfinite(self.qd).all()
+                    and np.isfinite(self.q).all()):
+                raise PlantError(
+                    f'plant step at t = {self.time:.6f} s (dt {dt:g} s, substep {k + 1} of '
+                    f'{substeps}): the state became non-finite; the step is too large for '
+                    f'these options (e.g. rotor inertia {self.motor.rotor_inertia:g} kg*m^2, '
+                    f'cable stiffness {self.options.cable_stiffness:g} N/m); reset the plant')
         self.time += dt
         return self.state
 
