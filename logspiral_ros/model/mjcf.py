@@ -9,10 +9,11 @@ What is written, and why (the XML repeats this in a comment block):
 - hinges: ``stiffness`` = k_i (springref 0), limits [lower, upper] as near-rigid stops:
   ``solreflimit`` = (2 * timestep, 1) and ``solimplimit`` = (0.9999, 0.9999, ...):
   MuJoCo's default softness lets gravity push joints several degrees through the back stops.
-- damping: model/dynamics.py's modal damping B = D0 Phi diag(2 zeta w) Phi^T D0 is a sum of
-  rank-one terms c_k g_k g_k^T with g_k = D0 phi_k, c_k = 2 zeta w_k: written as one fixed
-  tendon per mode with joint coefficients g_k and tendon damping c_k, which reproduces B
-  exactly (joint ``damping`` is diagonal only).
+- damping: model/dynamics.py's modal damping B = D0 Phi diag(2 zeta w) Phi^T D0 (dense;
+  joint ``damping`` is diagonal only) as N fixed tendons with damping 1 whose joint
+  coefficients are the columns of B's Cholesky factor L: sum_k L_k L_k^T = B exactly.
+  (One tendon per mode, coef D0 phi_k and damping 2 zeta w_k, is the same B with twice
+  the couplings and about 4x slower steps.)
 - gravity along -y.
 - the cable: a spatial tendon through sites at the hole points of model/cable.py (the base
   hole, two per segment, the tip anchor), so its length is Cable.length(q).
@@ -94,16 +95,16 @@ def _body(design: Design, i: int, timestep: float, inner: str, meshes: bool) -> 
     </body>"""
 
 
-def _modal_tendons(design: Design) -> str:
-    dyn = Dynamics(design)
-    left = dyn.mass_matrix(np.zeros(design.n)) @ dyn.modes
-    coefficients = 2.0 * dyn.damping_ratio * dyn.natural_frequencies
+def _damping_tendons(design: Design) -> str:
+    """B = L L^T (Cholesky, lower): tendon k couples joints k..N with coefficients L[k:, k]
+    and damping 1, so sum_k L_k L_k^T qd = B qd exactly. The same B as one tendon per mode
+    (coef D0 phi_k, damping 2 zeta w_k), with half the couplings: about 4x faster steps."""
+    factor = np.linalg.cholesky(Dynamics(design).damping_matrix)
     out = []
     for k in range(design.n):
-        joints = ''.join(f'\n      <joint joint="joint_{j + 1}" coef="{_f(left[j, k])}"/>'
-                         for j in range(design.n))
-        out.append(f'    <fixed name="mode_{k + 1}" damping="{_f(coefficients[k])}">'
-                   f'{joints}\n    </fixed>')
+        joints = ''.join(f'\n      <joint joint="joint_{j + 1}" coef="{_f(factor[j, k])}"/>'
+                         for j in range(k, design.n))
+        out.append(f'    <fixed name="damping_{k + 1}" damping="1">{joints}\n    </fixed>')
     return '\n'.join(out)
 
 
@@ -121,7 +122,8 @@ def _comment(design: Design, timestep: float, drum: Drum | None) -> str:
     [{math.degrees(design.lower[0]):g}, {math.degrees(design.upper[0]):g}] deg as near-rigid stops:
     solref ({2 * timestep:g} s, 1), solimp {STOP_IMPEDANCE}.
   - modal damping of model/dynamics.py (zeta = {design.params.damping_ratio:g} on every mode about
-    straight), exactly, as {design.n} fixed tendons mode_k with coef D0 phi_k, damping 2 zeta w_k.
+    straight), B = D0 Phi diag(2 zeta w) Phi^T D0, exactly: {design.n} fixed tendons damping_k,
+    damping 1, coef = column k of the Cholesky factor L of B (sum_k L_k L_k^T = B).
   - gravity {design.params.gravity:g} m/s^2 along -y; planar chain (every joint about +z).
   - cable: spatial tendon through the hole points of model/cable.py; frictionless holes.
   - actuation: {actuation}.
@@ -192,7 +194,7 @@ def generate_mjcf(design: Design, timestep: float | None = None, drum: Drum | No
   <tendon>
     <spatial name="cable" width="0.0003"{spring}>{path}
     </spatial>
-{_modal_tendons(design)}
+{_damping_tendons(design)}
   </tendon>
   <actuator>
 {actuator}
