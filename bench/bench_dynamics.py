@@ -1,4 +1,5 @@
-"""Benchmark: dynamics terms, one quasi-static solve, the plant's real-time factor.
+"""Benchmark: dynamics terms, one quasi-static solve, the plant's real-time factor, and
+MuJoCo's on the exported model (`model mjcf`, if mujoco is installed).
 
     .venv/bin/python bench/bench_dynamics.py [--seconds 5]
 
@@ -60,6 +61,29 @@ def real_time_factor(plant: GripperPlant, seconds: float, torque: float
     return seconds / wall, seconds / cpu, (plant.solves - solves0) / steps
 
 
+def mujoco_real_time_factor(design, seconds: float, drum: bool, tension: float
+                            ) -> tuple[float, float, float] | None:
+    """Simulated per wall and per CPU second of MuJoCo on the exported model at its stable
+    default step (discrete integrator), holding a tension (drum: the equivalent torque);
+    and the step in ms. None without mujoco."""
+    try:
+        import mujoco
+    except ImportError:
+        return None
+    from logspiral_ros.model.mjcf import generate_mjcf
+    from logspiral_ros.tools.model_cli import plant_drum
+    spec = plant_drum(design) if drum else None
+    model = mujoco.MjModel.from_xml_string(generate_mjcf(design, drum=spec, meshes=False))
+    data = mujoco.MjData(model)
+    data.ctrl[0] = tension * spec.pulley_radius if drum else tension
+    steps = round(seconds / model.opt.timestep)
+    start, start_cpu = time.perf_counter(), time.thread_time()
+    for _ in range(steps):
+        mujoco.mj_step(model, data)
+    wall, cpu = time.perf_counter() - start, time.thread_time() - start_cpu
+    return seconds / wall, seconds / cpu, model.opt.timestep * 1e3
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seconds', type=float, default=5.0, help='simulated time per case')
@@ -99,6 +123,15 @@ def main() -> None:
         rtf, rtf_cpu, solves = real_time_factor(sim, args.seconds, torque)
         print(f'{name:<42} {rtf:>11.1f}x   (per CPU second {rtf_cpu:.1f}x, '
               f'{solves:.2f} solves/step)')
+    for name, drum in [('MuJoCo RTF, drum + cable spring (3 N)', True),
+                       ('MuJoCo RTF, tension source (3 N)', False)]:
+        result = mujoco_real_time_factor(design, args.seconds, drum, 3.0)
+        if result is None:
+            print(f'{name:<42} {"skipped":>12} (mujoco not installed)')
+            continue
+        rtf, rtf_cpu, step_ms = result
+        print(f'{name:<42} {rtf:>11.1f}x   (per CPU second {rtf_cpu:.1f}x, '
+              f'discrete, {step_ms:g} ms step)')
 
 
 if __name__ == '__main__':

@@ -1,7 +1,7 @@
 """The exported MuJoCo model (model/mjcf.py) against the suite's own model.
 
 Integrator: MuJoCo's ``discrete`` throughout; the statics at the drum model's default step
-(0.5 ms), the step response at 0.1 ms against the plant at 0.25 ms substeps: both
+(0.25 ms), the step response at 0.1 ms against the plant at 0.25 ms substeps: both
 discretisations converged there (at 0.5 ms / 1 ms each is a few mm off its own converged
 path, see the README).
 """
@@ -77,6 +77,20 @@ def _drum_state(design, model, data, q, tension, drum):
     data.qpos[:design.n] = q
     data.qpos[design.n] = tension / drum.cable_stiffness - cable.length(q) + cable.rest_length
     data.qvel[:] = 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('drum', [False, True], ids=['tension source', 'drum'])
+def test_default_timestep_holds_a_10_newton_step_from_straight(design, drum):
+    """The defaults are stable through a 0 -> 10 N step (each diverges at twice its step)."""
+    spec = plant_drum(design) if drum else None
+    model, data = _model(design, drum=spec)
+    data.ctrl[0] = 10.0 * spec.pulley_radius if drum else 10.0
+    for _ in range(round(0.5 / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    assert data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number == 0
+    assert np.isfinite(data.qpos).all()
+    assert data.qpos[:design.n].min() > 0.9 * design.upper.min()    # fully curled
 
 
 @pytest.mark.slow

@@ -43,8 +43,8 @@ from logspiral_ros.model.mesh import hole_points
 from logspiral_ros.model.motor import GM6020
 
 STOP_IMPEDANCE = 0.9999        # MuJoCo's maximum impedance (mjMAXIMP)
-TIMESTEP_DRUM = 5.0e-4         # s
-TIMESTEP_TENSION = 2.5e-4      # s
+TIMESTEP_DRUM = 2.5e-4         # s: 0.5 ms diverges in a 0 -> 10 N step from straight
+TIMESTEP_TENSION = 1.0e-4      # s: 0.25 ms diverges at 10 N
 
 
 @dataclasses.dataclass(frozen=True)
