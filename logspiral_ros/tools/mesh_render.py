@@ -17,14 +17,15 @@ def render_mesh(mesh: trimesh.Trimesh, path: str | Path, title: str) -> Path:
     light = np.array([0.3, 0.5, 1.0]) / np.linalg.norm([0.3, 0.5, 1.0])
     shade = 0.35 + 0.65 * np.clip(mesh.face_normals @ light, 0.0, 1.0)
     colors = np.column_stack([0.15 * shade, 0.55 * shade, 0.85 * shade, np.ones_like(shade)])
-    fig = plt.figure(figsize=(12, 6.5))
+    fig = plt.figure(figsize=(12, 7.5))
     ax = fig.add_subplot(2, 1, 1, projection='3d')
     ax.add_collection3d(Poly3DCollection(mesh.triangles, facecolors=colors, linewidths=0))
     low, high = mesh.bounds
     ax.set(xlim=(low[0], high[0]), ylim=(low[1], high[1]), zlim=(low[2], high[2]),
            xlabel='x (mm)', ylabel='y (mm)', zlabel='z (mm)')
-    ax.set_box_aspect(high - low)
+    ax.set_box_aspect(high - low, zoom=1.25)
     ax.view_init(elev=35, azim=-60)
+    ax.set_zticks([round(low[2]), 0, round(high[2])])
     ax.set_title(title)
     top = fig.add_subplot(2, 1, 2)
     lines = trimesh.intersections.mesh_plane(mesh, plane_normal=[0, 0, 1], plane_origin=[0, 0, 0])
