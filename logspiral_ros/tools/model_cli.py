@@ -223,7 +223,7 @@ def plant_drum(design: Design):
     from logspiral_ros.sim.plant import GripperPlant
     plant = GripperPlant(design)
     return Drum(rotor_inertia=plant.motor.rotor_inertia, pulley_radius=plant.r,
-                cable_stiffness=plant.options.cable_stiffness,
+                cable_stiffness=plant.cable_stiffness,
                 cable_damping=plant.cable_damping, max_torque=plant.motor.continuous_torque)
 
 
