@@ -323,7 +323,7 @@ class GripperPlant:
                     f'plant step at t = {self.time:.6f} s (dt {dt:g} s, substep {k + 1} of '
                     f'{substeps}): the state became non-finite; the step is too large for '
                     f'these options (e.g. rotor inertia {self.motor.rotor_inertia:g} kg*m^2, '
-                    f'cable stiffness {self.options.cable_stiffness:g} N/m); reset the plant')
+                    f'cable stiffness {self.cable_stiffness:g} N/m); reset the plant')
         self.time += dt
         return self.state
 
