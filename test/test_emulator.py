@@ -1,5 +1,6 @@
 """The emulated GM6020, stepped deterministically with advance(); physics checked against
 closed-form motor equations, faults against what a SocketCAN socket would do."""
+import dataclasses
 import math
 import time
 
@@ -65,7 +66,7 @@ def test_one_feedback_frame_per_motor_per_period(rig):
 
 def test_torque_constant_and_rotor_inertia(rig):
     build, sniffer = rig
-    load = RotorLoad(damping=0.0)
+    load = RotorLoad(damping=0.0, coulomb=0.0)
     emu, _ = build({1: load})
     command(sniffer, Mode.CURRENT, {1: gm6020.amps_to_raw(0.2)})
     emu.advance(20)
@@ -89,13 +90,53 @@ def test_speed_limit_emerges_from_the_supply(rig):
 
 def test_voltage_mode_steady_speed_with_back_emf(rig):
     build, sniffer = rig
-    b = 2e-4
-    emu, _ = build({1: RotorLoad(damping=b)})
+    b, tau_c = 2e-4, 6e-3
+    emu, _ = build({1: RotorLoad(damping=b, coulomb=tau_c)})
     command(sniffer, Mode.VOLTAGE, {1: 12500})      # 12 V
     emu.advance(3000)
     ke, kt, r = GM6020.back_emf_constant, GM6020.torque_constant, GM6020.winding_resistance
-    omega = 12.0 * kt / (r * b + kt * ke)            # Kt (V - Ke w)/R = b w
+    omega = (12.0 * kt - r * tau_c) / (r * b + kt * ke)   # Kt (V - Ke w)/R = b w + tau_c
     assert last_feedback(sniffer).rpm == pytest.approx(omega * 30 / math.pi, abs=1.5)
+
+
+def test_unpowered_rotor_coasts_to_rest_like_a_hand_spun_gm6020():
+    """Closed form J dw/dt = -b w - tau_c: rest after (J/b) ln(1 + b w0/tau_c), well under
+    a second from a 2 rev/s flick; then it stays at rest."""
+    load = RotorLoad()
+    w0 = 4 * math.pi                                     # 2 rev/s
+    load.state = dataclasses.replace(load.state, motor_velocity=w0)
+    dt, t = 1e-4, 0.0
+    while load.step(dt, 0.0).motor_velocity > 0.0 and t < 5.0:
+        t += dt
+    j, b, tau_c = GM6020.rotor_inertia, load.damping, load.coulomb
+    assert t == pytest.approx(j / b * math.log(1 + b * w0 / tau_c), abs=2 * dt)
+    assert t < 0.5
+    angle = load.state.motor_angle
+    for _ in range(100):
+        assert load.step(dt, 0.0).motor_velocity == 0.0
+    assert load.state.motor_angle == angle
+
+
+def test_coulomb_friction_holds_below_breakaway_and_slips_above():
+    load = RotorLoad()
+    for _ in range(1000):
+        load.step(1e-3, 0.9 * load.coulomb)
+    assert load.state.motor_velocity == 0.0 and load.state.motor_angle == 0.0
+    load.step(1e-3, 1.1 * load.coulomb)
+    # one step: w = dt (tau - tau_c) / (J + dt b)
+    expected = 1e-3 * 0.1 * load.coulomb / (load.inertia + 1e-3 * load.damping)
+    assert load.state.motor_velocity == pytest.approx(expected)
+
+
+def test_emulated_motor_at_zero_command_stops_instead_of_free_spinning(rig):
+    """The issue: at zero current the rotor kept -26.2 rad/s forever."""
+    build, sniffer = rig
+    load = RotorLoad()
+    load.state = dataclasses.replace(load.state, motor_velocity=-26.2)
+    emu, _ = build({1: load})
+    emu.advance(1000)
+    assert last_feedback(sniffer).rpm == 0
+    assert abs(emu.snapshot(1).velocity) == 0.0
 
 
 def test_temperature_rises_with_i2r(rig):

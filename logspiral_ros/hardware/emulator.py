@@ -42,16 +42,32 @@ class RotorState:
 
 
 class RotorLoad:
-    """The bare rotor: inertia plus viscous friction (semi-implicit Euler)."""
+    """The bare rotor: inertia, viscous and Coulomb friction (semi-implicit Euler, with
+    sticking: at rest, a torque below the Coulomb friction does not move it).
 
-    def __init__(self, inertia: float = GM6020.rotor_inertia, damping: float = 1e-4) -> None:
-        self.inertia, self.damping = inertia, damping
+    J dw/dt = tau - b w - tau_c sign(w). Unpowered from w0 it coasts to rest in
+    t = (J / b) ln(1 + b w0 / tau_c). The defaults are estimates (no datasheet figure):
+    a GM6020 spun by hand stops in well under a second, and with J = 2e-4 kg m^2,
+    b = 2e-4 N m s/rad (iron losses) and tau_c = 6 mN m (bearings, cogging) a flick to
+    2 rev/s stops in 0.35 s, 320 rpm in 0.75 s, while the no-load speed stays 320 rpm
+    at 24 V (the friction takes 0.3 % of the stall torque). Measure on the real motor
+    with a coast-down from a known speed and fit both terms.
+    """
+
+    def __init__(self, inertia: float = GM6020.rotor_inertia, damping: float = 2e-4,
+                 coulomb: float = 6e-3) -> None:
+        self.inertia, self.damping, self.coulomb = inertia, damping, coulomb
         self.state = RotorState(0.0, 0.0, 0.0)
 
     def step(self, dt: float, motor_torque: float) -> RotorState:
         s = self.state
-        velocity = (s.motor_velocity * self.inertia + dt * motor_torque) / \
-            (self.inertia + dt * self.damping)
+        momentum = s.motor_velocity * self.inertia + dt * motor_torque   # without friction
+        friction_impulse = dt * self.coulomb
+        if abs(momentum) <= friction_impulse:
+            velocity = 0.0          # Coulomb friction can stop the rotor, never reverse it
+        else:
+            velocity = (momentum - math.copysign(friction_impulse, momentum)) / \
+                (self.inertia + dt * self.damping)
         self.state = RotorState(s.time + dt, s.motor_angle + dt * velocity, velocity)
         return self.state
 
