@@ -7,9 +7,10 @@ import pytest
 
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.bus import CanBus, SendResult, classify_error_frame
-from logspiral_ros.hardware.driver_core import Driver, DriverConfig, MotorConfig
+from logspiral_ros.hardware.driver_core import ConfigError, Driver, DriverConfig, MotorConfig
 from logspiral_ros.hardware.emulator import GM6020Emulator, RotorLoad, sim_bus_pair
 from logspiral_ros.hardware.gm6020 import Mode
+from logspiral_ros.model.motor import GM6020
 
 _counter = iter(range(10**6))
 RAW_05 = round(0.5 / 0.741 / 3 * 16384)
@@ -119,6 +120,35 @@ def test_timeouts_act_in_real_time():
         drv.shutdown()
         d_end.shutdown()
         e_end.shutdown()
+
+
+@pytest.mark.parametrize('effort_limit', [10.0, 1.2])
+def test_voltage_mode_at_stall_cannot_exceed_the_continuous_rating(effort_limit):
+    """The issue: 25000 counts (24 V) at stall gave 2.22 N*m, 185 % of 1.2 N*m. Whatever
+    configuration is accepted, the steady stall torque stays within the rating."""
+    try:
+        config = DriverConfig(motors=(MotorConfig('m', 1),), mode=Mode.VOLTAGE,
+                              effort_limit=effort_limit, clamp_commands=True,
+                              start_enabled=True, command_timeout=5.0, feedback_timeout=5.0)
+    except ConfigError as err:
+        assert 'effort_limit_nm' in str(err)
+        return
+    channel = f'bus-test-{next(_counter)}'
+    driver_end, emulator_end, faults = sim_bus_pair(channel, [1])
+    emu = GM6020Emulator(emulator_end, {1: RotorLoad(inertia=1e6)}, faults=faults)   # held
+    driver = Driver(config, driver_end, output_rate=1000.0)
+    driver.start()
+    try:
+        assert wait_for(lambda: driver.status()[0].feedback_age < 1.0, step=step(emu))
+        assert driver.command(['m'], [25.0]) is None                  # clamped to the limit
+        assert wait_for(lambda: emu.snapshot(1).command_raw != 0, step=step(emu))
+        emu.advance(50)                                               # 0.3 ms current lag
+        torque = emu.snapshot(1).current * GM6020.torque_constant
+        assert 1.15 < torque <= GM6020.continuous_torque * 1.002
+    finally:
+        driver.shutdown()
+        driver_end.shutdown()
+        emulator_end.shutdown()
 
 
 def test_error_frame_classes():

@@ -148,6 +148,39 @@ def test_voltage_mode_adds_back_emf_at_measured_speed():
     assert [i for i, _ in core.frames(0.0)] == [0x1FF]
 
 
+@pytest.mark.parametrize('mode, limit, ok', [
+    (Mode.VOLTAGE, 10.0, False), (Mode.VOLTAGE, 1.25, False), (Mode.VOLTAGE, 1.2, True),
+    (Mode.CURRENT, 10.0, False), (Mode.CURRENT, 1.25, True)])
+def test_effort_limit_is_what_the_motor_gives_in_that_mode(mode, limit, ok):
+    """Current mode: 3 A x Kt (2.22 N*m). Voltage mode: the continuous rating 1.2 N*m
+    (1.2 / 0.741 A x Kt), which the voltage bound holds the steady current to."""
+    motors = (MotorConfig('a', 1),)
+    if ok:
+        DriverConfig(motors=motors, mode=mode, effort_limit=limit)
+    else:
+        with pytest.raises(ConfigError, match=r'effort_limit_nm: allowed \[0, (1\.2|2\.223)\]'):
+            DriverConfig(motors=motors, mode=mode, effort_limit=limit)
+
+
+@pytest.mark.parametrize('rpm', [0, 150, -300])
+def test_voltage_bound_keeps_the_steady_current_within_the_rating(rpm):
+    """|V - Ke w| <= R I_cont at the measured speed, whatever R, Kt or the command."""
+    ke = 24.0 / (320 * 2 * math.pi / 60)
+    for kt, r in ((0.741, 1.8), (0.3, 4.0)):
+        core = make(mode=Mode.VOLTAGE, motors=(MotorConfig('a', 2, Calibration(1, 0.0, kt)),),
+                    command_timeout=10.0, clamp_commands=True, winding_resistance=r,
+                    effort_limit=1.2 / 0.741 * kt)
+        feed(core, 2, 0.0, rpm=rpm)
+        omega = rpm * 2 * math.pi / 60
+        for effort in (5.0, -5.0):
+            core.command(['a'], [effort], 0.0)
+            volts = slots(core, 0.0)[2] * 24.0 / 25000
+            steady_amps = (volts - ke * omega) / r
+            assert abs(steady_amps) <= 1.2 / 0.741 + 0.001
+            if abs(volts) < 23.9:                       # not at the supply limit: exactly
+                assert abs(steady_amps) == pytest.approx(1.2 / 0.741, abs=0.001)
+
+
 def test_unwrap_gap_is_reported():
     core = make(command_timeout=10.0)
     feed(core, 1, 0.0, angle=0)

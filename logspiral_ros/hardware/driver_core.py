@@ -33,6 +33,8 @@ REASONS = {
     'no_feedback': ERROR, 'feedback_timeout': ERROR, 'over_temperature': ERROR,
     'bus_fault': ERROR, 'shutdown': OK,
 }
+# Voltage mode: the steady current is (V - Ke w) / R, bounded to the continuous rating
+CONTINUOUS_CURRENT = GM6020.continuous_torque / GM6020.torque_constant   # A, about 1.62
 _ZEROING = {'disabled', 'command_timeout', 'no_feedback', 'feedback_timeout',
             'over_temperature', 'bus_fault', 'shutdown'}
 
@@ -83,13 +85,24 @@ def _validate(c: DriverConfig) -> None:
     for m in c.motors:
         if m.calibration.direction not in (1, -1):
             raise ConfigError(f'motor.directions: allowed 1 or -1, got {m.calibration.direction}')
-        peak = gm6020.CURRENT_FULL_SCALE_A * m.calibration.torque_constant
-        if c.mode is Mode.CURRENT and c.effort_limit > peak + 1e-9:
-            raise ConfigError(f'effort_limit_nm: allowed [0, {peak:.4g}] (3 A x torque '
-                              f'constant), got {c.effort_limit}')
+        peak = _mode_peak(c.mode, m.calibration)
+        if c.effort_limit > peak + 1e-9:
+            raise ConfigError(f'effort_limit_nm: allowed [0, {peak:.4g}] in {c.mode.value} '
+                              f'mode ({_PEAK_RULE[c.mode]}), got {c.effort_limit}')
     if c.voltage_limit_raw > c.voltage_full_scale_raw * 1.2:
         raise ConfigError(f'voltage_limit_raw: allowed up to 1.2 x voltage_full_scale_raw, '
                           f'got {c.voltage_limit_raw}')
+
+
+_PEAK_RULE = {Mode.CURRENT: '3 A x torque constant',
+              Mode.VOLTAGE: f'continuous {CONTINUOUS_CURRENT:.3g} A x torque constant'}
+
+
+def _mode_peak(mode: Mode, cal: Calibration) -> float:
+    """The largest effort (N*m) the motor gives in ``mode``: the current command's full
+    scale, or in voltage mode the continuous rating the voltage bound holds it to."""
+    amps = gm6020.CURRENT_FULL_SCALE_A if mode is Mode.CURRENT else CONTINUOUS_CURRENT
+    return amps * cal.torque_constant
 
 
 @dataclasses.dataclass
@@ -268,6 +281,9 @@ class DriverCore:
         if c.mode is Mode.CURRENT:
             return gm6020.clamp_raw(gm6020.amps_to_raw(amps), gm6020.CURRENT_FULL_SCALE)
         # Voltage mode: V = R i + Ke omega gives the commanded torque at the present speed.
+        # Bounding i to the continuous rating bounds |V - Ke omega| <= R I_cont: the steady
+        # (at stall: V / R) current cannot exceed the rating whatever the command.
+        amps = max(-CONTINUOUS_CURRENT, min(CONTINUOUS_CURRENT, amps))
         omega = gm6020.Calibration().velocity(motor.feedback.rpm)   # rotor frame, rad/s
         volts = c.winding_resistance * amps + c.back_emf_constant * omega
         return gm6020.clamp_raw(volts / c.supply_voltage * c.voltage_full_scale_raw,
