@@ -191,6 +191,21 @@ def test_send_error_and_callback_error_do_not_stop_the_thread():
         bus.close()
 
 
+def test_a_callback_failing_on_every_frame_logs_one_line_per_second(caplog):
+    def fail(msg, now):
+        raise RuntimeError('x' * 10_000)
+    bus = CanBus(_BrokenBus(), on_frame=fail, on_error=lambda e, t: None)
+    frame = can.Message(arbitration_id=0x205, data=bytes(8), is_extended_id=False)
+    with caplog.at_level('ERROR', logger='logspiral_ros.hardware.bus'):
+        for i in range(2000):                       # 2 s of frames at 1 kHz, time injected
+            bus._dispatch(frame, 100.0 + i * 1e-3)
+    assert bus.stats.callback_errors == 2000
+    assert len(caplog.records) == 2                 # t = 100 s and 101 s
+    assert caplog.records[0].exc_info and not caplog.records[1].exc_info   # traceback once
+    assert '(1001 so far)' in caplog.records[1].getMessage()
+    assert all(len(r.getMessage()) < 300 for r in caplog.records)
+
+
 def test_shutdown_sends_zero_on_every_command_id():
     channel = f'bus-test-{next(_counter)}'
     d_end, e_end, _ = sim_bus_pair(channel, [1, 6])

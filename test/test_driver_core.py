@@ -206,3 +206,19 @@ def test_malformed_feedback_counted_not_applied():
 def test_bad_config_names_the_parameter(kw, name):
     with pytest.raises(ConfigError, match=name):
         DriverConfig(**kw)
+
+
+def test_rejection_reasons_are_bounded_and_counted():
+    """The issue: a 100,000-character unknown motor name was echoed whole into the log."""
+    core = make()
+    huge = 'x' * 100_000
+    for names, efforts in (([huge], [0.1]), ([huge, huge], [0.1, 0.1]),
+                           ([huge], [0.1, 0.2])):
+        reason = core.command(names, efforts, 0.0)
+        assert reason is not None and len(reason) < 200
+    assert 'unknown motor name' in core.command([huge], [0.1], 0.0)
+    assert "known: ['a', 'b']" in core.command([huge], [0.1], 0.0)
+    assert '(100002 chars)' in core.command([huge], [0.1], 0.0)
+    core.command(['a'], [math.nan], 0.0)
+    assert core.rejections == {'unknown_name': 4, 'duplicate': 1, 'shape': 1, 'not_finite': 1}
+    assert core.command(['a'], [0.1], 0.0) is None and sum(core.rejections.values()) == 7

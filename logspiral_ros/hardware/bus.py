@@ -10,6 +10,7 @@ import dataclasses
 import enum
 import errno
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -29,6 +30,7 @@ CAN_ERR_BUSERROR = 0x080
 CAN_ERR_RESTARTED = 0x100
 CAN_ERR_CRTL_RX_PASSIVE = 0x10    # data[1] bits of CAN_ERR_CRTL
 CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CALLBACK_LOG_PERIOD = 1.0         # s between two log lines about failing callbacks
 
 
 class SendResult(enum.Enum):
@@ -102,6 +104,7 @@ class CanBus:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.native_id: int | None = None   # of the receive thread, for CPU accounting
+        self._last_callback_log = -math.inf
 
     def start(self) -> None:
         self._stop.clear()
@@ -167,11 +170,17 @@ class CanBus:
 
     def _call(self, callback: Callable | None, *args: object) -> None:
         # A failing callback must not stop the thread that enforces the timeouts.
+        # The last argument of every callback is ``now``.
         if callback is None:
             return
         try:
             callback(*args)
         except Exception as err:  # noqa: BLE001 -- counted and logged, the loop goes on
             self.stats.callback_errors += 1
-            self.stats.last_error = f'callback: {err!r}'
-            LOG.exception('CAN callback failed')
+            self.stats.last_error = f'callback: {err!r}'[:200]
+            now = args[-1]
+            if now - self._last_callback_log >= CALLBACK_LOG_PERIOD:
+                # at most one line per period, even when every frame fails (1 kHz)
+                self._last_callback_log = now
+                LOG.error('CAN callback failed (%d so far): %s', self.stats.callback_errors,
+                          self.stats.last_error, exc_info=self.stats.callback_errors == 1)

@@ -39,6 +39,15 @@ _ZEROING = {'disabled', 'command_timeout', 'no_feedback', 'feedback_timeout',
             'over_temperature', 'bus_fault', 'shutdown'}
 
 
+NAME_ECHO_LIMIT = 64   # characters of an unknown name echoed into a rejection reason
+
+
+def short_repr(value: object, limit: int = NAME_ECHO_LIMIT) -> str:
+    """repr() cut to ``limit`` characters (a 100,000-character name stays one short line)."""
+    text = repr(value)
+    return text if len(text) <= limit else f'{text[:limit]}... ({len(text)} chars)'
+
+
 class ConfigError(ValueError):
     """A bad driver setting; the message starts with the parameter name."""
 
@@ -160,6 +169,7 @@ class DriverCore:
         self.bus_faults: set[str] = set()
         self.is_shutdown = False
         self.invalid_frames = 0       # frames on our IDs that did not decode
+        self.rejections: collections.Counter[str] = collections.Counter()   # kind -> count
         self.command_ids = gm6020.command_ids(config.mode, [m.motor_id for m in config.motors])
 
     # --- inputs --------------------------------------------------------------------
@@ -197,9 +207,13 @@ class DriverCore:
     def command(self, names: Sequence[str], efforts: Sequence[float], now: float) -> str | None:
         """Store a command (N*m per name); all entries are applied or none.
 
-        Returns None if accepted, else the reason for the rejection (for a warning)."""
-        reason = self._check_command(names, efforts)
-        if reason is not None:
+        Returns None if accepted, else the reason for the rejection (for a warning: at
+        most a few hundred characters whatever the message held); counted per kind in
+        :attr:`rejections`."""
+        rejected = self._check_command(names, efforts)
+        if rejected is not None:
+            kind, reason = rejected
+            self.rejections[kind] += 1
             return reason
         limit = self.config.effort_limit
         for name, effort in zip(names, efforts):
@@ -208,23 +222,30 @@ class DriverCore:
             motor.command_time = now
         return None
 
-    def _check_command(self, names: Sequence[str], efforts: Sequence[float]) -> str | None:
+    def _check_command(self, names: Sequence[str],
+                       efforts: Sequence[float]) -> tuple[str, str] | None:
+        """(kind, reason) of the first problem, or None."""
         if len(names) != len(efforts) or not names:
-            return f'need one effort per name, got {len(names)} names, {len(efforts)} efforts'
+            return 'shape', (f'need one effort per name, got {len(names)} names, '
+                             f'{len(efforts)} efforts')
         if len(set(names)) != len(names):
-            return f'duplicate names in {list(names)}'
+            seen: set[str] = set()
+            duplicate = next(n for n in names if n in seen or seen.add(n))
+            return 'duplicate', f'duplicate name {short_repr(duplicate)}'
         if self.bus_faults:
-            return 'bus fault: commands are discarded until the bus has recovered'
+            return 'bus_fault', 'bus fault: commands are discarded until the bus has recovered'
         if self.is_shutdown:
-            return 'driver is shutting down'
+            return 'shutdown', 'driver is shutting down'
         limit = self.config.effort_limit
         for name, effort in zip(names, efforts):
             if name not in self.motors:
-                return f'unknown motor name {name!r}; known: {sorted(self.motors)}'
+                return 'unknown_name', (f'unknown motor name {short_repr(name)}; '
+                                        f'known: {sorted(self.motors)}')
             if not math.isfinite(effort):
-                return f'{name}: effort {effort} is not finite'
+                return 'not_finite', f'{name}: effort {effort} is not finite'
             if abs(effort) > limit and not self.config.clamp_commands:
-                return f'{name}: effort {effort:.4g} N*m beyond effort_limit_nm = {limit:g}'
+                return 'beyond_limit', (f'{name}: effort {effort:.4g} N*m beyond '
+                                        f'effort_limit_nm = {limit:g}')
         return None
 
     def set_enabled(self, enabled: bool) -> None:

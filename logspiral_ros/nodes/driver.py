@@ -323,9 +323,11 @@ class DriverNode(Node):
     def _on_command(self, msg: JointState) -> None:
         reason = self.driver.command(list(msg.name), list(msg.effort))
         if reason is not None:
+            # reason is bounded by the core (names cut to 64 characters); one line a second
             self.rejected_commands += 1
-            self.get_logger().warning(f'motor/command rejected: {reason}',
-                                      throttle_duration_sec=1.0)
+            self.get_logger().warning(
+                f'motor/command rejected ({self.rejected_commands} so far): {reason}',
+                throttle_duration_sec=1.0)
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response):
         if self.driver.core.is_shutdown:
@@ -377,6 +379,7 @@ class DriverNode(Node):
         faults = sorted(self.driver.core.bus_faults)
         level = 2 if faults else (1 if st.tx_full or st.tx_errors or st.error_frames else 0)
         values = dict(vars(st), rejected_commands=self.rejected_commands,
+                      **{f'rejected_{k}': n for k, n in self.driver.core.rejections.items()},
                       invalid_frames=self.driver.core.invalid_frames, bus_faults=','.join(faults))
         return DiagnosticStatus(
             level=bytes([level]), name='gm6020_driver: bus',
