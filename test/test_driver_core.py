@@ -222,3 +222,29 @@ def test_rejection_reasons_are_bounded_and_counted():
     core.command(['a'], [math.nan], 0.0)
     assert core.rejections == {'unknown_name': 4, 'duplicate': 1, 'shape': 1, 'not_finite': 1}
     assert core.command(['a'], [0.1], 0.0) is None and sum(core.rejections.values()) == 7
+
+
+def test_set_zero_at_the_present_rotor_angle_clears_position_uncertain():
+    core = make(command_timeout=10.0)
+    with pytest.raises(ValueError, match='no feedback'):
+        core.set_zero('a')
+    for i in range(5):                              # 0 .. 12000 counts: past one wrap
+        feed(core, 1, 0.001 * i, angle=3000 * i % 8192)
+    feed(core, 1, 0.3, angle=3900)                  # a gap: uncertain; 12092 counts
+    assert 'position_uncertain' in core.status(0.3)[0].reasons
+    with pytest.raises(ValueError, match='b: no feedback'):
+        core.set_zero()                             # all or none: a unchanged
+    assert core.motors['a'].cfg.calibration.zero_offset == 0.0
+    offset = core.set_zero('a')['a']
+    assert offset == pytest.approx(12092 * 2 * math.pi / 8192)
+    assert core.status(0.3)[0].position == 0.0
+    assert 'position_uncertain' not in core.status(0.3)[0].reasons
+    feed(core, 1, 0.301, angle=3900 + 2048)         # a quarter turn on
+    assert core.status(0.301)[0].position == pytest.approx(math.pi / 2)
+    feed(core, 6, 0.0, angle=1000)                  # direction -1: joint = -(rotor - zero)
+    assert core.set_zero('b') == {'b': pytest.approx(1000 * 2 * math.pi / 8192)}
+    assert core.set_zero()['b'] == pytest.approx(1000 * 2 * math.pi / 8192)
+    feed(core, 6, 0.001, angle=1000 + 2048)
+    assert core.status(0.001)[1].position == pytest.approx(-math.pi / 2)
+    with pytest.raises(ValueError, match="unknown motor name 'xx"):
+        core.set_zero('x' * 1000)

@@ -18,7 +18,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT = 0.1          # command_timeout_s and feedback_timeout_s in the test file
@@ -60,6 +60,7 @@ class Probe:
         self.node.create_subscription(String, 'motor/state', self._on_state, latched)
         self.cmd = self.node.create_publisher(JointState, 'motor/command', 10)
         self.enable = self.node.create_client(SetBool, 'motor/enable')
+        self.set_zero = self.node.create_client(Trigger, 'motor/set_zero')
         self.set_params = self.node.create_client(SetParameters, 'gm6020_driver/set_parameters')
         self.node.create_timer(0.01, self._send)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -209,6 +210,20 @@ def test_invalid_commands_are_ignored(running):
     t0 = time.monotonic()
     t_zero = probe.wait(lambda: abs(probe.last().effort[0]) < 0.02)
     assert t_zero - t0 < TIMEOUT + MARGIN
+
+
+def test_set_zero_makes_the_present_position_joint_zero(running):
+    _, probe = running
+    probe.effort = 0.3                                     # held against the gripper's spring
+    probe.wait(lambda: probe.last().position[0] > 0.5 and abs(probe.last().velocity[0]) < 0.05)
+    before = probe.last().position[0]
+    response = probe.call(probe.set_zero, Trigger.Request())
+    assert response.success, response.message
+    offset = float(response.message.split('gm6020 ')[1])
+    assert offset == pytest.approx(before, abs=0.05)       # the old zero was rotor angle 0
+    probe.wait(lambda: abs(probe.last().position[0]) < 0.05)
+    probe.wait(lambda: 'position_uncertain' not in probe.reasons())   # 20 Hz motor/state
+    probe.effort = None
 
 
 def test_sigterm_sends_zero_frames_and_exits_cleanly(tmp_path):

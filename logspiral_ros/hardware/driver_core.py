@@ -256,6 +256,31 @@ class DriverCore:
                 motor.uncertain = False   # the operator has acknowledged
         self.enabled = enabled and not self.is_shutdown
 
+    def set_zero(self, *names: str) -> dict[str, float]:
+        """Make each named motor's (default: every motor's) present rotor angle its joint
+        zero and clear ``position_uncertain`` (homing: the position is re-established).
+        All or none: ValueError (nothing changed) if a name is unknown or a motor has had
+        no feedback. Returns name -> new zero offset (rad of multi-turn rotor angle)."""
+        names = names or tuple(self.motors)
+        for name in names:
+            if name not in self.motors:
+                raise ValueError(f'unknown motor name {short_repr(name)}; '
+                                 f'known: {sorted(self.motors)}')
+            if self.motors[name].unwrapper.counts is None:
+                raise ValueError(f'{name}: no feedback yet, the rotor angle is unknown')
+        return {name: self._set_zero(self.motors[name]) for name in names}
+
+    @staticmethod
+    def _set_zero(motor: _Motor) -> float:
+        counts = motor.unwrapper.counts
+        offset = counts * 2 * math.pi / gm6020.COUNTS_PER_TURN
+        cal = dataclasses.replace(motor.cfg.calibration, zero_offset=offset)
+        motor.cfg = dataclasses.replace(motor.cfg, calibration=cal)
+        motor.unwrapper.center = counts      # a restarted unwrap starts near the new zero
+        motor.position = cal.position(counts)
+        motor.uncertain = False
+        return offset
+
     def bus_fault(self, reason: str) -> None:
         if not self.bus_faults:
             for motor in self.motors.values():
@@ -414,6 +439,11 @@ class Driver:
         with self.lock:
             self.core.set_enabled(enabled)
             self._send_locked(self.core.frames(time.monotonic()))
+
+    def set_zero(self, *names: str) -> dict[str, float]:
+        """:meth:`DriverCore.set_zero` under the lock."""
+        with self.lock:
+            return self.core.set_zero(*names)
 
     def status(self) -> list[MotorStatus]:
         with self.lock:

@@ -3,7 +3,8 @@
 Publishes ``motor/joint_states`` (JointState), ``motor/state`` (std_msgs/String, JSON,
 latched: enabled, active, level, per-motor reasons) and ``/diagnostics`` (1 Hz);
 subscribes ``motor/command`` (JointState: name + effort in N*m); serves ``motor/enable``
-(std_srvs/SetBool). ``interface: sim`` runs the emulated GM6020 on a python-can virtual
+(std_srvs/SetBool) and ``motor/set_zero`` (std_srvs/Trigger: joint zero at the present
+rotor angle, clears position_uncertain). ``interface: sim`` runs the emulated GM6020 on a python-can virtual
 bus in this process; the driver code path is the one used on hardware. In sim the plant's
 ground truth is published too: ``sim/joint_states`` and, with ``sim.object_diameter_m`` > 0,
 ``sim/grasp`` (String, JSON: contacts, enclosed, tension, held, center_m: where the object is).
@@ -28,7 +29,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.driver_core import (
@@ -198,6 +199,7 @@ class DriverNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(JointState, 'motor/command', self._on_command, 10)
         self.create_service(SetBool, 'motor/enable', self._on_enable)
+        self.create_service(Trigger, 'motor/set_zero', self._on_set_zero)
         self.create_timer(1.0, self._publish_diagnostics)
         self.create_timer(0.05, self._publish_state)
         self._publish_period = 1.0 / self.p['publish_rate_hz']
@@ -337,6 +339,19 @@ class DriverNode(Node):
         response.success = True
         response.message = 'enabled' if request.data else 'disabled'
         self.get_logger().info(f'motor/enable: {response.message}')
+        return response
+
+    def _on_set_zero(self, request: Trigger.Request, response: Trigger.Response):
+        # homing: every motor's joint position becomes 0 at its present rotor angle
+        try:
+            offsets = self.driver.set_zero()
+        except ValueError as err:
+            response.success, response.message = False, str(err)
+            return response
+        response.success = True
+        response.message = 'zero_offsets_rad: ' + ', '.join(
+            f'{name} {offset:.6f}' for name, offset in offsets.items())
+        self.get_logger().info(f'motor/set_zero: {response.message}')
         return response
 
     def _publish_state(self) -> None:
