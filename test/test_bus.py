@@ -160,6 +160,28 @@ def test_error_frame_classes():
     assert not classify_error_frame(frame(0x80)).bus_off
 
 
+def test_error_counters_count_bus_errors_transitions_and_overflows():
+    def frame(classes, ctrl=0):
+        return can.Message(arbitration_id=classes, is_error_frame=True,
+                           data=bytes([0, ctrl, 0, 0, 0, 0, 0, 0]))
+    bus = CanBus(_BrokenBus(), on_frame=lambda m, t: None, on_error=lambda e, t: None)
+    sequence = [frame(0x80), frame(0x08), frame(0x20),            # bus, protocol, ACK errors
+                frame(0x04, 0x08), frame(0x04, 0x20), frame(0x04, 0x20),   # warning, passive x2
+                frame(0x04, 0x01),                                # controller rx overflow
+                frame(0x40), frame(0x40),                         # bus-off (reported twice)
+                frame(0x100),                                     # restarted: active again
+                frame(0x04, 0x10), frame(0x04, 0x40)]             # passive again, then active
+    states = []
+    for i, msg in enumerate(sequence):
+        bus._dispatch(msg, float(i))
+        states.append(bus.stats.error_state)
+    st = bus.stats
+    assert (st.error_frames, st.bus_errors, st.rx_overflows) == (12, 3, 1)
+    assert (st.error_passive_events, st.bus_off_events, st.restarted_events) == (2, 1, 1)
+    assert states == ['active'] * 3 + ['warning', 'passive', 'passive', 'passive', 'bus_off',
+                                       'bus_off', 'active', 'passive', 'active']
+
+
 class _BrokenBus(can.BusABC):
     """send always fails (not ENOBUFS); recv returns nothing."""
 

@@ -313,3 +313,29 @@ def test_zero_frames_on_the_bus_at_shutdown_in_process():
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         sniffer.shutdown()
+
+
+def test_bus_diagnostic_counts_error_frames_in_process():
+    from logspiral_ros.nodes.driver import DriverNode
+    channel = 'inproc-diag-test'
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    injector = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
+    node = DriverNode(context=context, parameter_overrides=[
+        Parameter('interface', value='sim'), Parameter('channel', value=channel),
+        Parameter('sim.load', value='inertia')])
+    try:
+        for classes, ctrl in ((0x80, 0), (0x04, 0x01), (0x04, 0x20)):
+            injector.send(can.Message(arbitration_id=classes, is_error_frame=True,
+                                      data=bytes([0, ctrl]) + bytes(6)))
+        deadline = time.monotonic() + 5
+        while node.driver.canbus.stats.error_frames < 3 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        values = {kv.key: kv.value for kv in node._bus_diag().values}
+        assert (values['bus_errors'], values['rx_overflows'], values['error_passive_events'],
+                values['error_state']) == ('1', '1', '1', 'passive')
+    finally:
+        node.stop_output()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        injector.shutdown()

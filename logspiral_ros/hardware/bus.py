@@ -24,12 +24,19 @@ LOG = logging.getLogger(__name__)
 # linux/can/error.h: error class bits in the CAN ID of an error frame
 CAN_ERR_TX_TIMEOUT = 0x001
 CAN_ERR_CRTL = 0x004
+CAN_ERR_PROT = 0x008
 CAN_ERR_ACK = 0x020
 CAN_ERR_BUSOFF = 0x040
 CAN_ERR_BUSERROR = 0x080
 CAN_ERR_RESTARTED = 0x100
-CAN_ERR_CRTL_RX_PASSIVE = 0x10    # data[1] bits of CAN_ERR_CRTL
+CAN_ERR_CRTL_RX_OVERFLOW = 0x01   # data[1] bits of CAN_ERR_CRTL
+CAN_ERR_CRTL_TX_OVERFLOW = 0x02
+CAN_ERR_CRTL_RX_WARNING = 0x04
+CAN_ERR_CRTL_TX_WARNING = 0x08
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
 CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40        # back to error-active
+_BUS_ERROR_CLASSES = CAN_ERR_TX_TIMEOUT | CAN_ERR_PROT | CAN_ERR_ACK | CAN_ERR_BUSERROR
 CALLBACK_LOG_PERIOD = 1.0         # s between two log lines about failing callbacks
 
 
@@ -45,6 +52,10 @@ class ErrorFrame:
     restarted: bool
     passive: bool
     classes: int
+    bus_error: bool = False     # protocol, ACK, bus or tx-timeout error
+    rx_overflow: bool = False   # the controller lost received frames
+    warning: bool = False       # an error counter reached 96
+    active: bool = False        # back to error-active
 
 
 def classify_error_frame(msg: can.Message) -> ErrorFrame:
@@ -53,7 +64,23 @@ def classify_error_frame(msg: can.Message) -> ErrorFrame:
     return ErrorFrame(
         bus_off=bool(classes & CAN_ERR_BUSOFF), restarted=bool(classes & CAN_ERR_RESTARTED),
         passive=bool(ctrl & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE)),
-        classes=classes)
+        classes=classes, bus_error=bool(classes & _BUS_ERROR_CLASSES),
+        rx_overflow=bool(ctrl & CAN_ERR_CRTL_RX_OVERFLOW),
+        warning=bool(ctrl & (CAN_ERR_CRTL_RX_WARNING | CAN_ERR_CRTL_TX_WARNING)),
+        active=bool(ctrl & CAN_ERR_CRTL_ACTIVE))
+
+
+def next_error_state(state: str, err: ErrorFrame) -> str:
+    """The controller's error state after ``err``: active, warning, passive or bus_off."""
+    if err.bus_off:
+        return 'bus_off'
+    if err.restarted or err.active:
+        return 'active'
+    if err.passive:
+        return 'passive'
+    if err.warning:
+        return 'warning'
+    return state
 
 
 @dataclasses.dataclass
@@ -64,11 +91,26 @@ class BusStats:
     tx_errors: int = 0
     rx_errors: int = 0
     error_frames: int = 0
-    bus_off_events: int = 0
+    bus_errors: int = 0               # error frames of the protocol/ACK/bus error classes
+    bus_off_events: int = 0           # transitions into bus-off
     restarted_events: int = 0
-    error_passive_events: int = 0
+    error_passive_events: int = 0     # transitions into error-passive
+    rx_overflows: int = 0             # controller receive overflows (frames lost)
+    error_state: str = 'active'       # active | warning | passive | bus_off
     callback_errors: int = 0
     last_error: str = ''
+
+    def count(self, err: ErrorFrame) -> None:
+        """Account one error frame."""
+        state = next_error_state(self.error_state, err)
+        self.error_frames += 1
+        self.bus_errors += err.bus_error
+        self.rx_overflows += err.rx_overflow
+        self.restarted_events += err.restarted
+        entered = state != self.error_state
+        self.bus_off_events += entered and state == 'bus_off'
+        self.error_passive_events += entered and state == 'passive'
+        self.error_state = state
 
 
 def feedback_filters(motor_ids: Iterable[int]) -> list[dict]:
@@ -159,10 +201,7 @@ class CanBus:
     def _dispatch(self, msg: can.Message, now: float) -> None:
         if msg.is_error_frame:
             err = classify_error_frame(msg)
-            self.stats.error_frames += 1
-            self.stats.bus_off_events += err.bus_off
-            self.stats.restarted_events += err.restarted
-            self.stats.error_passive_events += err.passive
+            self.stats.count(err)
             self._call(self.on_error, err, now)
         else:
             self.stats.rx_frames += 1
