@@ -94,6 +94,107 @@ def test_bus_off_detected_and_last_frame_after_recovery_is_zero(rig):
     command_reaches_motor(driver, emu, 0.2)
 
 
+@pytest.fixture
+def quiet_rig():
+    """The rig without periodic refresh (a tick every 10 s): every frame the driver sends
+    in the test is one it chose to send on an event, none comes from a tick."""
+    channel = f'bus-test-{next(_counter)}'
+    driver_end, emulator_end, faults = sim_bus_pair(channel, [1])
+    emu = GM6020Emulator(emulator_end, {1: RotorLoad()}, faults=faults)
+    config = DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True, command_timeout=60.0,
+                          feedback_timeout=60.0)
+    driver = Driver(config, driver_end, output_rate=0.1)
+    driver.start()
+    yield driver, emu, driver_end
+    driver.shutdown()
+    driver_end.shutdown()
+    emulator_end.shutdown()
+
+
+def delivered_slot1(bus, since):
+    """Motor 1's raw values on 0x1FE as the motor received them, from index ``since``."""
+    return [gm6020.decode_command(i, d)[1][1] for i, d in list(bus.delivered)[since:]
+            if i == 0x1FE]
+
+
+def test_tx_stall_zeros_queue_right_behind_the_old_frames(quiet_rig):
+    """Frames queued before the driver knew of the stall are delivered when it clears; the
+    zeros the driver queued on the error-passive report come right after them."""
+    driver, emu, bus = quiet_rig
+    command_reaches_motor(driver, emu)
+    emu.faults.set_stall_tx(True)
+    since = len(bus.delivered)
+    for _ in range(3):
+        assert driver.command(['m'], [0.5]) is None           # queued: not known yet
+    emu.advance(1)                                            # the controller: TX passive
+    assert wait_for(lambda: 'tx_passive' in driver.core.bus_faults)
+    assert driver.command(['m'], [0.5]) is not None           # rejected during the fault
+    emu.faults.set_stall_tx(False)                            # the queue drains, in order
+    emu.advance(1)
+    assert emu.snapshot(1).command_raw == 0                   # the stale frames held 0 steps
+    assert delivered_slot1(bus, since)[:4] == [RAW_05] * 3 + [0]
+    assert wait_for(lambda: not driver.core.bus_faults, step=step(emu))
+    command_reaches_motor(driver, emu, 0.2)
+    values = delivered_slot1(bus, since)
+    assert set(values[3:-1]) == {0}                           # zeros until the new command
+    assert values[-1] == round(0.2 / 0.741 / 3 * 16384)
+
+
+def test_bus_off_with_a_queue_full_of_old_frames_zeros_at_once_on_restart(quiet_rig):
+    """The kernel queue filled with commands before the bus-off was reported: no zero fits.
+    On the restart the old frames go out first; the driver's zeros follow on the restart
+    event itself, not on a later refresh (none comes here)."""
+    driver, emu, bus = quiet_rig
+    command_reaches_motor(driver, emu)
+    emu.faults.set_bus_off(True)                              # not reported yet
+    since = len(bus.delivered)
+    for _ in range(bus.tx_queue_len + 1):                     # the last one: ENOBUFS
+        driver.command(['m'], [0.5])
+    assert 'tx_failed' in driver.core.bus_faults and len(bus.tx_queue) == bus.tx_queue_len
+    emu.advance(1)                                            # bus-off error frame
+    assert wait_for(lambda: 'bus_off' in driver.core.bus_faults)
+    emu.faults.set_bus_off(False)                             # the old frames go out
+    emu.advance(1)                                            # ... and the restart frame
+    assert emu.snapshot(1).command_raw == RAW_05
+    assert wait_for(lambda: emu.snapshot(1).command_raw == 0, step=step(emu))
+    assert wait_for(lambda: not driver.core.bus_faults, step=step(emu))
+    command_reaches_motor(driver, emu, 0.2)
+    values = delivered_slot1(bus, since)
+    n = bus.tx_queue_len
+    assert values[:n] == [RAW_05] * n and values[n] == 0 and set(values[n:-1]) == {0}
+
+
+class _FullOnce(can.BusABC):
+    """Records what it sends; the first send on each ID in ``fail`` raises ENOBUFS."""
+
+    def __init__(self, fail):
+        super().__init__(channel='full-once')
+        self.fail, self.sent = set(fail), []
+
+    def send(self, msg, timeout=None):
+        if msg.arbitration_id in self.fail:
+            self.fail.discard(msg.arbitration_id)
+            raise can.CanOperationError('Failed to transmit: No buffer space available', 105)
+        self.sent.append((msg.arbitration_id, bytes(msg.data)))
+
+    def _recv_internal(self, timeout):
+        return None, True
+
+
+def test_a_send_failure_stops_the_batch_and_zeros_follow():
+    """Two command IDs: 0x1FE fails; the 0x2FE frame computed with it is not sent after
+    the failure, zeros on both IDs are."""
+    bus = _FullOnce({0x1FE})
+    cfg = DriverConfig(motors=(MotorConfig('a', 1), MotorConfig('b', 5)), start_enabled=True)
+    driver = Driver(cfg, bus)
+    for motor_id in (1, 5):
+        can_id, data = gm6020.encode_feedback(gm6020.Feedback(motor_id, 0, 0, 0, 30))
+        driver.core.feedback(can_id, data, False, time.monotonic())
+    assert driver.command(['a', 'b'], [0.5, 0.5]) is None
+    assert bus.sent == [(0x1FE, bytes(8)), (0x2FE, bytes(8))]
+    assert 'tx_failed' in driver.core.bus_faults
+
+
 def test_timeouts_act_in_real_time():
 
     channel = f'bus-test-{next(_counter)}'

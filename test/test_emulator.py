@@ -150,6 +150,38 @@ def test_temperature_rises_with_i2r(rig):
     assert emu.snapshot(1).temperature - s.ambient_temperature == pytest.approx(rise, rel=0.02)
 
 
+def test_motor_keeps_its_last_command_when_frames_stop(rig):
+    """No GM6020 command timeout is documented: the conservative model holds it forever."""
+    build, sniffer = rig
+    emu, _ = build({1: RotorLoad(inertia=1e6)})     # held still: no back-EMF
+    command(sniffer, Mode.CURRENT, {1: gm6020.amps_to_raw(0.2)})
+    emu.advance(1)
+    emu.advance(2000)                                # 2 s without a command frame
+    motor = emu.snapshot(1)
+    assert motor.commands == 1 and motor.current == pytest.approx(0.2, abs=1e-3)
+    assert emu.time - motor.command_time == pytest.approx(2.0, abs=1.5e-3)
+
+
+def test_tx_stall_queues_and_reports_error_passive_then_active(rig):
+    build, sniffer = rig
+    emu, driver_end = build({1: RotorLoad()})
+    emu.faults.set_stall_tx(True)
+    emu.advance(1)
+    errors = [(m.arbitration_id, m.data[1]) for m in drain(sniffer) if m.is_error_frame]
+    assert errors == [(0x04, 0x20)]                  # CAN_ERR_CRTL, TX error-passive
+    for value in (1, 2):
+        driver_end.send(can.Message(arbitration_id=0x1FE, is_extended_id=False,
+                                    data=value.to_bytes(2, 'big') + bytes(6)))
+    emu.advance(1)
+    assert emu.snapshot(1).command_raw == 0 and list(driver_end.delivered) == []
+    emu.faults.set_stall_tx(False)
+    emu.advance(1)
+    assert emu.snapshot(1).command_raw == 2
+    assert [d[:2] for _, d in driver_end.delivered] == [b'\x00\x01', b'\x00\x02']
+    errors = [(m.arbitration_id, m.data[1]) for m in drain(sniffer) if m.is_error_frame]
+    assert errors == [(0x04, 0x40)]                  # back to error-active
+
+
 def test_dropped_and_corrupted_feedback(rig):
     build, sniffer = rig
     emu, _ = build({1: RotorLoad()})

@@ -52,6 +52,7 @@ class ErrorFrame:
     restarted: bool
     passive: bool
     classes: int
+    tx_passive: bool = False    # our transmissions fail (no ACK, stalled): the queue fills
     bus_error: bool = False     # protocol, ACK, bus or tx-timeout error
     rx_overflow: bool = False   # the controller lost received frames
     warning: bool = False       # an error counter reached 96
@@ -64,7 +65,8 @@ def classify_error_frame(msg: can.Message) -> ErrorFrame:
     return ErrorFrame(
         bus_off=bool(classes & CAN_ERR_BUSOFF), restarted=bool(classes & CAN_ERR_RESTARTED),
         passive=bool(ctrl & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE)),
-        classes=classes, bus_error=bool(classes & _BUS_ERROR_CLASSES),
+        classes=classes, tx_passive=bool(ctrl & CAN_ERR_CRTL_TX_PASSIVE),
+        bus_error=bool(classes & _BUS_ERROR_CLASSES),
         rx_overflow=bool(ctrl & CAN_ERR_CRTL_RX_OVERFLOW),
         warning=bool(ctrl & (CAN_ERR_CRTL_RX_WARNING | CAN_ERR_CRTL_TX_WARNING)),
         active=bool(ctrl & CAN_ERR_CRTL_ACTIVE))

@@ -374,9 +374,18 @@ class Driver:
     """:class:`DriverCore` on a CAN bus: the receive thread applies feedback, ticks the
     safety rules at ``output_rate`` and refreshes the command frames; commands are sent
     at once. One lock covers computing AND sending a frame, so a frame computed earlier
-    can never be sent after one computed later."""
+    can never be sent after one computed later.
 
-    RECOVERY_HOLD = 0.02   # s of feedback after a bus-off error frame that prove recovery
+    Bus faults (the order matters because the kernel queue cannot be recalled, and on
+    recovery it delivers what it holds, oldest first): on bus-off or TX error-passive
+    (our frames stall; the queue is filling) zero frames are submitted at once, so they
+    queue right behind whatever was queued before the driver knew; a failed send stops
+    the batch (no frame computed before the failure is submitted after it) and zeros are
+    tried instead; on recovery zeros are submitted at once, behind the delivered old
+    frames; new commands are accepted only once zeros on every command ID were queued."""
+
+    RECOVERY_HOLD = 0.02   # s of feedback after an error frame that prove recovery
+    ERROR_FAULTS = {'bus_off', 'tx_passive'}   # set by error frames
 
     def __init__(self, config: DriverConfig, bus: can.BusABC, output_rate: float = 500.0,
                  on_feedback: Callable[[str], None] | None = None) -> None:
@@ -398,18 +407,26 @@ class Driver:
             if name is None:
                 return
             self._stamp = msg.timestamp or time.time()
-            if 'bus_off' in self.core.bus_faults and now - self._last_error_time > self.RECOVERY_HOLD:
-                self.core.bus_recovered('bus_off')
+            held = self.ERROR_FAULTS & self.core.bus_faults
+            if held and now - self._last_error_time > self.RECOVERY_HOLD:
+                self._recovered_locked(*held)
         if self.on_feedback is not None:
             self.on_feedback(name)
 
     def _on_error(self, err: ErrorFrame, now: float) -> None:
         with self.lock:
             self._last_error_time = now
-            if err.bus_off:
-                self.core.bus_fault('bus_off')
-            elif err.restarted:
-                self.core.bus_recovered('bus_off')
+            if err.bus_off or err.tx_passive:
+                self.core.bus_fault('bus_off' if err.bus_off else 'tx_passive')
+                self._send_zeros_locked()
+            elif err.restarted or err.active:
+                self._recovered_locked(*self.ERROR_FAULTS)
+
+    def _recovered_locked(self, *reasons: str) -> None:
+        for reason in reasons:
+            self.core.bus_recovered(reason)
+        # Old frames the kernel held are being delivered now: zeros go right behind them.
+        self._send_locked(self.core.frames(time.monotonic()))
 
     def _tick(self, now: float) -> None:
         with self.lock:
@@ -417,14 +434,19 @@ class Driver:
 
     def _send_locked(self, frames: list[tuple[int, bytes]]) -> None:
         for can_id, data in frames:
-            result = self.canbus.send(can_id, data)
-            if result is SendResult.OK:
-                self.core.bus_recovered('tx_failed')
-            else:
-                # The frame is dropped, never retried: the next tick computes a fresh one.
-                # Frames already queued in the kernel are older than this failure; the
-                # fault discards the commands, so whatever is queued after them is zero.
+            if self.canbus.send(can_id, data) is not SendResult.OK:
+                # Dropped, never retried: the rest of this batch was computed before the
+                # failure, so it is replaced by zeros (the next tick computes fresh frames).
                 self.core.bus_fault('tx_failed')
+                self._send_zeros_locked()
+                return
+        if frames:
+            # every command ID took a frame computed after any earlier failure
+            self.core.bus_recovered('tx_failed')
+
+    def _send_zeros_locked(self) -> None:
+        for can_id, data in self.core.zero_frames():
+            self.canbus.send(can_id, data)
 
     def command(self, names: Sequence[str], efforts: Sequence[float]) -> str | None:
         """Store and send at once; returns the rejection reason or None."""

@@ -9,11 +9,19 @@ Kt i, and a one-node thermal model. The mechanics are the load's: any object wit
 :class:`RotorLoad`). It answers every ``period`` with one feedback frame per motor.
 
 :class:`FaultyBus` is the driver's end of the bus. It behaves like a SocketCAN socket:
-kernel filters (error frames bypass them), a bounded transmit queue that fills while the
-bus is off and is flushed, old frames first, when it recovers, and ENOBUFS when full.
+kernel filters (error frames bypass them) and the kernel transmit queue (``txqueuelen``
+frames): it fills while the bus is off or transmissions stall (no ACK: the controller
+turns error-passive), is delivered, old frames first, when the bus recovers, and raises
+ENOBUFS when full. What the motor received, in order, is in ``FaultyBus.delivered``.
+
+When command frames stop, the emulated motor keeps its last command forever. No motor-side
+command timeout is documented for the GM6020 and public drivers agree it keeps the last
+command, so this is the conservative case: only the driver (and a power cut) can zero it.
+``MotorState.command_time`` says since when a motor has held its command.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import errno
 import math
@@ -26,7 +34,8 @@ from typing import Protocol
 import can
 
 from logspiral_ros.hardware import gm6020
-from logspiral_ros.hardware.bus import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+from logspiral_ros.hardware.bus import (
+    CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE, CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_RESTARTED)
 from logspiral_ros.model.motor import GM6020, MotorSpec
 
 
@@ -81,13 +90,25 @@ class FaultInjector:
     enobufs: bool = False                # every driver send fails with ENOBUFS
     temperature: float | None = None     # reported temperature override, deg C
     bus_off: bool = False                # use set_bus_off(): it flushes the driver queue
+    stall_tx: bool = False               # use set_stall_tx(): no ACK, frames stay queued
 
     def __post_init__(self) -> None:
         self._buses: list[FaultyBus] = []
 
+    @property
+    def tx_blocked(self) -> bool:
+        return self.bus_off or self.stall_tx
+
     def set_bus_off(self, off: bool) -> None:
         self.bus_off = off
-        if not off:
+        self._flush_if_unblocked()
+
+    def set_stall_tx(self, stalled: bool) -> None:
+        self.stall_tx = stalled
+        self._flush_if_unblocked()
+
+    def _flush_if_unblocked(self) -> None:
+        if not self.tx_blocked:
             for bus in self._buses:
                 bus.flush_tx_queue()
 
@@ -101,6 +122,7 @@ class FaultyBus(can.BusABC):
         self.faults = faults
         self.tx_queue: list[can.Message] = []
         self.tx_queue_len = tx_queue_len
+        self.delivered: collections.deque[tuple[int, bytes]] = collections.deque(maxlen=1000)
         self._lock = threading.Lock()
         faults._buses.append(self)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
@@ -108,20 +130,24 @@ class FaultyBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         with self._lock:
-            if self.faults.enobufs or (self.faults.bus_off
+            if self.faults.enobufs or (self.faults.tx_blocked
                                        and len(self.tx_queue) >= self.tx_queue_len):
                 raise can.CanOperationError('Failed to transmit: No buffer space available',
                                             errno.ENOBUFS)
-            if self.faults.bus_off:
+            if self.faults.tx_blocked:
                 self.tx_queue.append(msg)
                 return
-        self.inner.send(msg)
+            self._deliver(msg)
 
     def flush_tx_queue(self) -> None:
         with self._lock:
             pending, self.tx_queue = self.tx_queue, []
             for msg in pending:
-                self.inner.send(msg)
+                self._deliver(msg)
+
+    def _deliver(self, msg: can.Message) -> None:
+        self.delivered.append((msg.arbitration_id, bytes(msg.data)))
+        self.inner.send(msg)
 
     def _recv_internal(self, timeout: float | None):
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -162,6 +188,7 @@ class MotorState:
     mode: gm6020.Mode | None = None
     command_raw: int = 0
     commands: int = 0              # command frames applied
+    command_time: float = 0.0      # emulator time of the last one: held since then
     last_load_state: object = None
 
 
@@ -189,6 +216,7 @@ class GM6020Emulator:
         self.feedback_sent = 0
         self.overruns = 0
         self._bus_off_reported = False
+        self._stall_reported = False
         self._rng = random.Random(seed)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -224,6 +252,7 @@ class GM6020Emulator:
                     motor = self.motors[motor_id]
                     motor.mode, motor.command_raw = mode, raw
                     motor.commands += 1
+                    motor.command_time = self.time
 
     def _step_motor(self, m: MotorState, dt: float) -> None:
         s = self.spec
@@ -270,11 +299,20 @@ class GM6020Emulator:
         return self._rng.randrange(0x800), bytes(self._rng.randrange(256) for _ in range(8))
 
     def _report_bus_state(self) -> None:
+        """Error frames as the driver's controller would raise them: bus-off and restart;
+        error-passive when its transmissions stall (about 16 failed attempts), active again."""
         if self.faults.bus_off != self._bus_off_reported:
             self._bus_off_reported = self.faults.bus_off
             classes = CAN_ERR_BUSOFF if self.faults.bus_off else CAN_ERR_RESTARTED
-            self.bus.send(can.Message(arbitration_id=classes, is_error_frame=True,
-                                      is_extended_id=False, data=bytes(8)))
+            self._error_frame(classes, 0)
+        if self.faults.stall_tx != self._stall_reported:
+            self._stall_reported = self.faults.stall_tx
+            self._error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE if self.faults.stall_tx
+                              else CAN_ERR_CRTL_ACTIVE)
+
+    def _error_frame(self, classes: int, ctrl: int) -> None:
+        self.bus.send(can.Message(arbitration_id=classes, is_error_frame=True,
+                                  is_extended_id=False, data=bytes([0, ctrl]) + bytes(6)))
 
     def _send(self, can_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
