@@ -1,5 +1,6 @@
 """The bus owner and the driver runtime on the emulator's virtual bus: receive thread,
 filters, error frames, ENOBUFS and bus-off without crashes or stale commands."""
+import re
 import time
 
 import can
@@ -7,7 +8,8 @@ import pytest
 
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.bus import CanBus, SendResult, classify_error_frame
-from logspiral_ros.hardware.driver_core import ConfigError, Driver, DriverConfig, MotorConfig
+from logspiral_ros.hardware.driver_core import (
+    BusCheck, ConfigError, Driver, DriverConfig, MotorConfig)
 from logspiral_ros.hardware.emulator import GM6020Emulator, RotorLoad, sim_bus_pair
 from logspiral_ros.hardware.gm6020 import Mode
 from logspiral_ros.model.motor import GM6020
@@ -193,6 +195,79 @@ def test_a_send_failure_stops_the_batch_and_zeros_follow():
     assert driver.command(['a', 'b'], [0.5, 0.5]) is None
     assert bus.sent == [(0x1FE, bytes(8)), (0x2FE, bytes(8))]
     assert 'tx_failed' in driver.core.bus_faults
+    bus.shutdown()
+
+
+@pytest.mark.parametrize('heard, reserved, match', [
+    ([0x205, 0x205], (), None),                             # our own motor
+    ([0x1FE], (), r'channel: another controller .* 0x1FE \(1 frames\)'),
+    ([0x2FF] * 3, (), r'0x2FF \(3 frames\) in 0.1 s'),
+    ([0x2FF], (0x2FF,), None),                              # reserved, not our slot
+    ([0x1FF], (0x1FF,), r'0x1FF'),                          # reserved, but drives motor 1
+    ([0x206, 0x201, 0x200, 0x20C], (), r'motor.ids: a motor answers on 0x206 \(motor id 2\)'),
+    ([0x206], (0x206,), None),
+])
+def test_bus_check_judges_what_it_heard(heard, reserved, match):
+    check = BusCheck(DriverConfig(motors=(MotorConfig('m', 1),), reserved_can_ids=reserved))
+    for can_id in heard:
+        check.feed(can_id)
+    check.feed(0x1FE, is_extended=True)                     # not a GM6020 frame
+    problem = check.problem(0.1)
+    if match is None:
+        assert problem is None
+    else:
+        assert re.search(match, problem) and '\n' not in problem
+
+
+def test_listen_window_by_injected_clock_restores_the_filters():
+    times = iter([10.0, 10.0, 10.05, 10.1])                 # deadline, then each poll
+    bus = can.Bus(interface='virtual', channel=f'bus-test-{next(_counter)}',
+                  can_filters=[{'can_id': 0x205, 'can_mask': 0x7FF, 'extended': False}])
+    canbus = CanBus(bus, on_frame=None, on_error=None)
+    heard = []
+    try:
+        canbus.listen(0.1, heard.append, clock=lambda: next(times))
+        assert heard == [] and bus.filters == [{'can_id': 0x205, 'can_mask': 0x7FF,
+                                                'extended': False}]
+        assert next(times, None) is None                    # stopped at the deadline
+    finally:
+        bus.shutdown()
+
+
+@pytest.mark.parametrize('foreign_id, match', [(0x1FE, 'another controller'),
+                                               (0x206, 'motor id 2')])
+def test_driver_refuses_a_bus_with_a_foreign_sender_and_sends_nothing(foreign_id, match):
+    channel = f'bus-test-{next(_counter)}'
+    driver_end, emulator_end, _ = sim_bus_pair(channel, [1])
+    foreign = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
+    msg = can.Message(arbitration_id=foreign_id, data=bytes(8), is_extended_id=False)
+    foreign.send(msg)
+    task = foreign.send_periodic(msg, 0.01)                 # and keeps sending
+    driver = Driver(DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True),
+                    driver_end)
+    try:
+        with pytest.raises(ConfigError, match=match):
+            driver.start()
+        assert driver.canbus.stats.tx_frames == 0 and list(driver_end.delivered) == []
+    finally:
+        task.stop()
+        for bus in (driver_end, emulator_end, foreign):
+            bus.shutdown()
+
+
+def test_driver_starts_when_only_its_motor_answers():
+    channel = f'bus-test-{next(_counter)}'
+    driver_end, emulator_end, faults = sim_bus_pair(channel, [1])
+    emu = GM6020Emulator(emulator_end, {1: RotorLoad()}, faults=faults)
+    emu.advance(5)                                          # our motor's feedback, queued
+    driver = Driver(DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True), driver_end)
+    try:
+        driver.start()
+        command_reaches_motor(driver, emu)
+    finally:
+        driver.shutdown()
+        driver_end.shutdown()
+        emulator_end.shutdown()
 
 
 def test_timeouts_act_in_real_time():

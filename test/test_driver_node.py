@@ -339,3 +339,23 @@ def test_bus_diagnostic_counts_error_frames_in_process():
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         injector.shutdown()
+
+
+def test_node_refuses_a_bus_where_another_controller_sends_in_process():
+    from logspiral_ros.hardware.driver_core import ConfigError
+    from logspiral_ros.nodes.driver import DriverNode
+    channel = 'inproc-foreign-test'
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    foreign = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
+    task = foreign.send_periodic(can.Message(arbitration_id=0x1FF, data=bytes(8),
+                                             is_extended_id=False), 0.005)
+    try:
+        with pytest.raises(ConfigError, match=r'^channel: another controller .*0x1FF'):
+            DriverNode(context=context, parameter_overrides=[
+                Parameter('interface', value='sim'), Parameter('channel', value=channel),
+                Parameter('sim.load', value='inertia')])
+    finally:
+        task.stop()
+        foreign.shutdown()
+        rclpy.try_shutdown(context=context)

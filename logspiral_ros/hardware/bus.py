@@ -121,6 +121,13 @@ def feedback_filters(motor_ids: Iterable[int]) -> list[dict]:
             for m in motor_ids]
 
 
+def check_filters() -> list[dict]:
+    """What the bus check listens to: every GM6020 command ID (0x1FE/0x1FF, 0x2FE/0x2FF)
+    and the feedback range 0x200-0x20F."""
+    return [{'can_id': base, 'can_mask': mask, 'extended': False}
+            for base, mask in ((0x1FE, 0x7FE), (0x2FE, 0x7FE), (0x200, 0x7F0))]
+
+
 def open_bus(interface: str, channel: str, bitrate: int, motor_ids: Iterable[int]) -> can.BusABC:
     """``can.Bus`` with the feedback filters; raises can.CanError/OSError if it cannot open."""
     return can.Bus(interface=interface, channel=channel, bitrate=bitrate,
@@ -164,6 +171,22 @@ class CanBus:
     def close(self) -> None:
         self.stop()
         self.bus.shutdown()
+
+    def listen(self, duration: float, on_frame: Callable[[can.Message], None],
+               clock: Callable[[], float] = time.monotonic) -> None:
+        """Before :meth:`start`: receive for ``duration`` s (by ``clock``) with
+        :func:`check_filters`, pass every data frame to ``on_frame``, then restore the
+        bus's own filters. Sends nothing."""
+        own = self.bus.filters
+        self.bus.set_filters(check_filters())
+        try:
+            deadline = clock() + duration
+            while (remaining := deadline - clock()) > 0:
+                msg = self.bus.recv(timeout=remaining)
+                if msg is not None and not msg.is_error_frame:
+                    on_frame(msg)
+        finally:
+            self.bus.set_filters(own)
 
     def send(self, can_id: int, data: bytes) -> SendResult:
         """Send now or drop the frame: never raises, never retries later."""

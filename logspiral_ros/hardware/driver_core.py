@@ -361,6 +361,49 @@ class DriverCore:
         return out
 
 
+class BusCheck:
+    """Judges what was heard on the bus before the driver takes it (pure: frames in, one
+    line out). A problem: another controller sending a GM6020 command frame (0x1FE/0x1FF/
+    0x2FE/0x2FF; one listed in ``reserved_can_ids`` is accepted unless it carries a slot
+    of one of our motors, in either mode), or a motor answering on a feedback ID
+    (0x205-0x20B) that is neither configured nor reserved."""
+
+    COMMAND_IDS = (0x1FE, 0x1FF, 0x2FE, 0x2FF)
+
+    def __init__(self, config: DriverConfig) -> None:
+        ids = [m.motor_id for m in config.motors]
+        self.motor_ids = ids
+        self.ours = {gm6020.feedback_id(m) for m in ids}
+        self.reserved = set(config.reserved_can_ids)
+        self.our_slots = {gm6020.command_id(mode, m) for mode in Mode for m in ids}
+        self.commands: collections.Counter[int] = collections.Counter()
+        self.motors: collections.Counter[int] = collections.Counter()
+
+    def feed(self, can_id: int, is_extended: bool = False) -> None:
+        if is_extended:
+            return
+        if can_id in self.COMMAND_IDS and (can_id in self.our_slots
+                                           or can_id not in self.reserved):
+            self.commands[can_id] += 1
+        elif gm6020.feedback_id(1) <= can_id <= gm6020.feedback_id(7) and \
+                can_id not in self.ours and can_id not in self.reserved:
+            self.motors[can_id] += 1
+
+    def problem(self, window: float) -> str | None:
+        """One line for the first problem heard in ``window`` seconds, or None."""
+        if self.commands:
+            heard = ', '.join(f'0x{i:03X} ({n} frames)' for i, n in sorted(self.commands.items()))
+            return (f'channel: another controller is sending GM6020 commands here: {heard} '
+                    f'in {window:g} s; stop it (two controllers fight over the motors)')
+        if self.motors:
+            heard = ', '.join(f'0x{i:03X} (motor id {i - gm6020.FEEDBACK_BASE})'
+                              for i in sorted(self.motors))
+            return (f'motor.ids: a motor answers on {heard} but motor.ids = {self.motor_ids}; '
+                    f'add it to motor.ids, or its CAN ids to reserved_can_ids if it is '
+                    f'another device')
+        return None
+
+
 @dataclasses.dataclass(frozen=True)
 class JointSample:
     stamp: float                  # wall-clock time (s) the latest frame arrived
@@ -385,6 +428,7 @@ class Driver:
     frames; new commands are accepted only once zeros on every command ID were queued."""
 
     RECOVERY_HOLD = 0.02   # s of feedback after an error frame that prove recovery
+    BUS_CHECK_WINDOW = 0.1   # s of listening before the driver takes the bus
     ERROR_FAULTS = {'bus_off', 'tx_passive'}   # set by error frames
 
     def __init__(self, config: DriverConfig, bus: can.BusABC, output_rate: float = 500.0,
@@ -398,7 +442,16 @@ class Driver:
         self.canbus = CanBus(bus, on_frame=self._on_frame, on_error=self._on_error,
                              on_tick=self._tick, tick_period=1.0 / output_rate)
 
-    def start(self) -> None:
+    def start(self, check_window: float = BUS_CHECK_WINDOW) -> None:
+        """Check the bus (:class:`BusCheck`, ``check_window`` s, 0 = skip), then start.
+        ConfigError (one line, no frame sent) if someone else is on our IDs."""
+        if check_window > 0:
+            check = BusCheck(self.core.config)
+            self.canbus.listen(check_window,
+                               lambda msg: check.feed(msg.arbitration_id, msg.is_extended_id))
+            problem = check.problem(check_window)
+            if problem is not None:
+                raise ConfigError(problem)
         self.canbus.start()
 
     def _on_frame(self, msg: can.Message, now: float) -> None:
