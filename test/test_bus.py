@@ -1,5 +1,6 @@
 """The bus owner and the driver runtime on the emulator's virtual bus: receive thread,
 filters, error frames, ENOBUFS and bus-off without crashes or stale commands."""
+import contextlib
 import re
 import time
 
@@ -31,19 +32,28 @@ def wait_for(predicate, timeout=2.0, step=None):
     return predicate()
 
 
-@pytest.fixture
-def rig():
+@contextlib.contextmanager
+def driver_on_emulator(output_rate=1000.0, load=None, timeout=5.0, **config):
+    """(driver, emulator, driver's bus end): motor 'm' (id 1) on an emulated GM6020."""
     channel = f'bus-test-{next(_counter)}'
     driver_end, emulator_end, faults = sim_bus_pair(channel, [1])
-    emu = GM6020Emulator(emulator_end, {1: RotorLoad()}, faults=faults)
-    config = DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True, command_timeout=5.0,
-                          feedback_timeout=5.0)
-    driver = Driver(config, driver_end, output_rate=1000.0)
+    emu = GM6020Emulator(emulator_end, {1: load or RotorLoad()}, faults=faults)
+    config = DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True,
+                          command_timeout=timeout, feedback_timeout=timeout, **config)
+    driver = Driver(config, driver_end, output_rate=output_rate)
     driver.start()
-    yield driver, emu
-    driver.shutdown()
-    driver_end.shutdown()
-    emulator_end.shutdown()
+    try:
+        yield driver, emu, driver_end
+    finally:
+        driver.shutdown()
+        driver_end.shutdown()
+        emulator_end.shutdown()
+
+
+@pytest.fixture
+def rig():
+    with driver_on_emulator() as (driver, emu, _):
+        yield driver, emu
 
 
 def step(emu):
@@ -100,17 +110,8 @@ def test_bus_off_detected_and_last_frame_after_recovery_is_zero(rig):
 def quiet_rig():
     """The rig without periodic refresh (a tick every 10 s): every frame the driver sends
     in the test is one it chose to send on an event, none comes from a tick."""
-    channel = f'bus-test-{next(_counter)}'
-    driver_end, emulator_end, faults = sim_bus_pair(channel, [1])
-    emu = GM6020Emulator(emulator_end, {1: RotorLoad()}, faults=faults)
-    config = DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True, command_timeout=60.0,
-                          feedback_timeout=60.0)
-    driver = Driver(config, driver_end, output_rate=0.1)
-    driver.start()
-    yield driver, emu, driver_end
-    driver.shutdown()
-    driver_end.shutdown()
-    emulator_end.shutdown()
+    with driver_on_emulator(output_rate=0.1, timeout=60.0) as rig:
+        yield rig
 
 
 def delivered_slot1(bus, since):
@@ -303,28 +304,18 @@ def test_voltage_mode_at_stall_cannot_exceed_the_continuous_rating(effort_limit)
     """The issue: 25000 counts (24 V) at stall gave 2.22 N*m, 185 % of 1.2 N*m. Whatever
     configuration is accepted, the steady stall torque stays within the rating."""
     try:
-        config = DriverConfig(motors=(MotorConfig('m', 1),), mode=Mode.VOLTAGE,
-                              effort_limit=effort_limit, clamp_commands=True,
-                              start_enabled=True, command_timeout=5.0, feedback_timeout=5.0)
+        DriverConfig(motors=(MotorConfig('m', 1),), mode=Mode.VOLTAGE, effort_limit=effort_limit)
     except ConfigError as err:
         assert 'effort_limit_nm' in str(err)
         return
-    channel = f'bus-test-{next(_counter)}'
-    driver_end, emulator_end, faults = sim_bus_pair(channel, [1])
-    emu = GM6020Emulator(emulator_end, {1: RotorLoad(inertia=1e6)}, faults=faults)   # held
-    driver = Driver(config, driver_end, output_rate=1000.0)
-    driver.start()
-    try:
+    with driver_on_emulator(load=RotorLoad(inertia=1e6), mode=Mode.VOLTAGE,   # held: stall
+                            effort_limit=effort_limit, clamp_commands=True) as (driver, emu, _):
         assert wait_for(lambda: driver.status()[0].feedback_age < 1.0, step=step(emu))
         assert driver.command(['m'], [25.0]) is None                  # clamped to the limit
         assert wait_for(lambda: emu.snapshot(1).command_raw != 0, step=step(emu))
         emu.advance(50)                                               # 0.3 ms current lag
         torque = emu.snapshot(1).current * GM6020.torque_constant
         assert 1.15 < torque <= GM6020.continuous_torque * 1.002
-    finally:
-        driver.shutdown()
-        driver_end.shutdown()
-        emulator_end.shutdown()
 
 
 def test_error_frame_classes():

@@ -1,5 +1,6 @@
 """Node ``gm6020_driver`` across processes (interface sim), plus one in-process test that
 sniffs the virtual bus for the zero frames sent at shutdown."""
+import contextlib
 import json
 import os
 import signal
@@ -315,47 +316,51 @@ def test_zero_frames_on_the_bus_at_shutdown_in_process():
         sniffer.shutdown()
 
 
-def test_bus_diagnostic_counts_error_frames_in_process():
-    from logspiral_ros.nodes.driver import DriverNode
-    channel = 'inproc-diag-test'
+@contextlib.contextmanager
+def sim_context(channel):
+    """(an rclpy context, a virtual bus on ``channel``) for a DriverNode in this process."""
     context = rclpy.context.Context()
     rclpy.init(context=context)
-    injector = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
-    node = DriverNode(context=context, parameter_overrides=[
-        Parameter('interface', value='sim'), Parameter('channel', value=channel),
-        Parameter('sim.load', value='inertia')])
+    other = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
     try:
-        for classes, ctrl in ((0x80, 0), (0x04, 0x01), (0x04, 0x20)):
-            injector.send(can.Message(arbitration_id=classes, is_error_frame=True,
-                                      data=bytes([0, ctrl]) + bytes(6)))
-        deadline = time.monotonic() + 5
-        while node.driver.canbus.stats.error_frames < 3 and time.monotonic() < deadline:
-            time.sleep(0.005)
-        values = {kv.key: kv.value for kv in node._bus_diag().values}
-        assert (values['bus_errors'], values['rx_overflows'], values['error_passive_events'],
-                values['error_state']) == ('1', '1', '1', 'passive')
+        yield context, other
     finally:
-        node.stop_output()
-        node.destroy_node()
+        other.shutdown()
         rclpy.try_shutdown(context=context)
-        injector.shutdown()
+
+
+def sim_params(channel):
+    return [Parameter('interface', value='sim'), Parameter('channel', value=channel),
+            Parameter('sim.load', value='inertia')]
+
+
+def test_bus_diagnostic_counts_error_frames_in_process():
+    from logspiral_ros.nodes.driver import DriverNode
+    with sim_context('inproc-diag-test') as (context, injector):
+        node = DriverNode(context=context, parameter_overrides=sim_params('inproc-diag-test'))
+        try:
+            for classes, ctrl in ((0x80, 0), (0x04, 0x01), (0x04, 0x20)):
+                injector.send(can.Message(arbitration_id=classes, is_error_frame=True,
+                                          data=bytes([0, ctrl]) + bytes(6)))
+            deadline = time.monotonic() + 5
+            while node.driver.canbus.stats.error_frames < 3 and time.monotonic() < deadline:
+                time.sleep(0.005)
+            values = {kv.key: kv.value for kv in node._bus_diag().values}
+            assert (values['bus_errors'], values['rx_overflows'], values['error_passive_events'],
+                    values['error_state']) == ('1', '1', '1', 'passive')
+        finally:
+            node.stop_output()
+            node.destroy_node()
 
 
 def test_node_refuses_a_bus_where_another_controller_sends_in_process():
     from logspiral_ros.hardware.driver_core import ConfigError
     from logspiral_ros.nodes.driver import DriverNode
-    channel = 'inproc-foreign-test'
-    context = rclpy.context.Context()
-    rclpy.init(context=context)
-    foreign = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
-    task = foreign.send_periodic(can.Message(arbitration_id=0x1FF, data=bytes(8),
-                                             is_extended_id=False), 0.005)
-    try:
-        with pytest.raises(ConfigError, match=r'^channel: another controller .*0x1FF'):
-            DriverNode(context=context, parameter_overrides=[
-                Parameter('interface', value='sim'), Parameter('channel', value=channel),
-                Parameter('sim.load', value='inertia')])
-    finally:
-        task.stop()
-        foreign.shutdown()
-        rclpy.try_shutdown(context=context)
+    with sim_context('inproc-foreign-test') as (context, foreign):
+        task = foreign.send_periodic(can.Message(arbitration_id=0x1FF, data=bytes(8),
+                                                 is_extended_id=False), 0.005)
+        try:
+            with pytest.raises(ConfigError, match=r'^channel: another controller .*0x1FF'):
+                DriverNode(context=context, parameter_overrides=sim_params('inproc-foreign-test'))
+        finally:
+            task.stop()
