@@ -4,8 +4,8 @@ Publishes ``motor/joint_states`` (JointState), ``motor/state`` (std_msgs/String,
 latched: enabled, active, level, per-motor reasons) and ``/diagnostics`` (1 Hz);
 subscribes ``motor/command`` (JointState: name + effort in N*m); serves ``motor/enable``
 (std_srvs/SetBool) and ``motor/set_zero`` (std_srvs/Trigger: joint zero at the present
-rotor angle, clears position_uncertain). ``interface: sim`` runs the emulated GM6020 on a python-can virtual
-bus in this process; the driver code path is the one used on hardware. In sim the plant's
+rotor angle, clears position_uncertain). ``interface: sim`` runs the emulated GM6020 on a
+python-can virtual bus in this process; the driver code path is the one used on hardware. In sim the plant's
 ground truth is published too: ``sim/joint_states`` and, with ``sim.object_diameter_m`` > 0,
 ``sim/grasp`` (String, JSON: contacts, enclosed, tension, held, center_m: where the object is).
 """
