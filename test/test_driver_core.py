@@ -148,6 +148,39 @@ def test_voltage_mode_adds_back_emf_at_measured_speed():
     assert [i for i, _ in core.frames(0.0)] == [0x1FF]
 
 
+@pytest.mark.parametrize('mode, limit, ok', [
+    (Mode.VOLTAGE, 10.0, False), (Mode.VOLTAGE, 1.25, False), (Mode.VOLTAGE, 1.2, True),
+    (Mode.CURRENT, 10.0, False), (Mode.CURRENT, 1.25, True)])
+def test_effort_limit_is_what_the_motor_gives_in_that_mode(mode, limit, ok):
+    """Current mode: 3 A x Kt (2.22 N*m). Voltage mode: the continuous rating 1.2 N*m
+    (1.2 / 0.741 A x Kt), which the voltage bound holds the steady current to."""
+    motors = (MotorConfig('a', 1),)
+    if ok:
+        DriverConfig(motors=motors, mode=mode, effort_limit=limit)
+    else:
+        with pytest.raises(ConfigError, match=r'effort_limit_nm: allowed \[0, (1\.2|2\.223)\]'):
+            DriverConfig(motors=motors, mode=mode, effort_limit=limit)
+
+
+@pytest.mark.parametrize('rpm', [0, 150, -300])
+def test_voltage_bound_keeps_the_steady_current_within_the_rating(rpm):
+    """|V - Ke w| <= R I_cont at the measured speed, whatever R, Kt or the command."""
+    ke = 24.0 / (320 * 2 * math.pi / 60)
+    for kt, r in ((0.741, 1.8), (0.3, 4.0)):
+        core = make(mode=Mode.VOLTAGE, motors=(MotorConfig('a', 2, Calibration(1, 0.0, kt)),),
+                    command_timeout=10.0, clamp_commands=True, winding_resistance=r,
+                    effort_limit=1.2 / 0.741 * kt)
+        feed(core, 2, 0.0, rpm=rpm)
+        omega = rpm * 2 * math.pi / 60
+        for effort in (5.0, -5.0):
+            core.command(['a'], [effort], 0.0)
+            volts = slots(core, 0.0)[2] * 24.0 / 25000
+            steady_amps = (volts - ke * omega) / r
+            assert abs(steady_amps) <= 1.2 / 0.741 + 0.001
+            if abs(volts) < 23.9:                       # not at the supply limit: exactly
+                assert abs(steady_amps) == pytest.approx(1.2 / 0.741, abs=0.001)
+
+
 def test_unwrap_gap_is_reported():
     core = make(command_timeout=10.0)
     feed(core, 1, 0.0, angle=0)
@@ -173,3 +206,45 @@ def test_malformed_feedback_counted_not_applied():
 def test_bad_config_names_the_parameter(kw, name):
     with pytest.raises(ConfigError, match=name):
         DriverConfig(**kw)
+
+
+def test_rejection_reasons_are_bounded_and_counted():
+    """The issue: a 100,000-character unknown motor name was echoed whole into the log."""
+    core = make()
+    huge = 'x' * 100_000
+    for names, efforts in (([huge], [0.1]), ([huge, huge], [0.1, 0.1]),
+                           ([huge], [0.1, 0.2])):
+        reason = core.command(names, efforts, 0.0)
+        assert reason is not None and len(reason) < 200
+    assert 'unknown motor name' in core.command([huge], [0.1], 0.0)
+    assert "known: ['a', 'b']" in core.command([huge], [0.1], 0.0)
+    assert '(100002 chars)' in core.command([huge], [0.1], 0.0)
+    core.command(['a'], [math.nan], 0.0)
+    assert core.rejections == {'unknown_name': 4, 'duplicate': 1, 'shape': 1, 'not_finite': 1}
+    assert core.command(['a'], [0.1], 0.0) is None and sum(core.rejections.values()) == 7
+
+
+def test_set_zero_at_the_present_rotor_angle_clears_position_uncertain():
+    core = make(command_timeout=10.0)
+    with pytest.raises(ValueError, match='no feedback'):
+        core.set_zero('a')
+    for i in range(5):                              # 0 .. 12000 counts: past one wrap
+        feed(core, 1, 0.001 * i, angle=3000 * i % 8192)
+    feed(core, 1, 0.3, angle=3900)                  # a gap: uncertain; 12092 counts
+    assert 'position_uncertain' in core.status(0.3)[0].reasons
+    with pytest.raises(ValueError, match='b: no feedback'):
+        core.set_zero()                             # all or none: a unchanged
+    assert core.motors['a'].cfg.calibration.zero_offset == 0.0
+    offset = core.set_zero('a')['a']
+    assert offset == pytest.approx(12092 * 2 * math.pi / 8192)
+    assert core.status(0.3)[0].position == 0.0
+    assert 'position_uncertain' not in core.status(0.3)[0].reasons
+    feed(core, 1, 0.301, angle=3900 + 2048)         # a quarter turn on
+    assert core.status(0.301)[0].position == pytest.approx(math.pi / 2)
+    feed(core, 6, 0.0, angle=1000)                  # direction -1: joint = -(rotor - zero)
+    assert core.set_zero('b') == {'b': pytest.approx(1000 * 2 * math.pi / 8192)}
+    assert core.set_zero()['b'] == pytest.approx(1000 * 2 * math.pi / 8192)
+    feed(core, 6, 0.001, angle=1000 + 2048)
+    assert core.status(0.001)[1].position == pytest.approx(-math.pi / 2)
+    with pytest.raises(ValueError, match="unknown motor name 'xx"):
+        core.set_zero('x' * 1000)

@@ -1,5 +1,6 @@
 """Node ``gm6020_driver`` across processes (interface sim), plus one in-process test that
 sniffs the virtual bus for the zero frames sent at shutdown."""
+import contextlib
 import json
 import os
 import signal
@@ -18,7 +19,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 pytestmark = pytest.mark.ros
 
@@ -62,6 +63,7 @@ class Probe:
         self.node.create_subscription(String, 'motor/state', self._on_state, latched)
         self.cmd = self.node.create_publisher(JointState, 'motor/command', 10)
         self.enable = self.node.create_client(SetBool, 'motor/enable')
+        self.set_zero = self.node.create_client(Trigger, 'motor/set_zero')
         self.set_params = self.node.create_client(SetParameters, 'gm6020_driver/set_parameters')
         self.node.create_timer(0.01, self._send)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -213,6 +215,20 @@ def test_invalid_commands_are_ignored(running):
     assert t_zero - t0 < TIMEOUT + MARGIN
 
 
+def test_set_zero_makes_the_present_position_joint_zero(running):
+    _, probe = running
+    probe.effort = 0.3                                     # held against the gripper's spring
+    probe.wait(lambda: probe.last().position[0] > 0.5 and abs(probe.last().velocity[0]) < 0.05)
+    before = probe.last().position[0]
+    response = probe.call(probe.set_zero, Trigger.Request())
+    assert response.success, response.message
+    offset = float(response.message.split('gm6020 ')[1])
+    assert offset == pytest.approx(before, abs=0.05)       # the old zero was rotor angle 0
+    probe.wait(lambda: abs(probe.last().position[0]) < 0.05)
+    probe.wait(lambda: 'position_uncertain' not in probe.reasons())   # 20 Hz motor/state
+    probe.effort = None
+
+
 def test_sigterm_sends_zero_frames_and_exits_cleanly(tmp_path):
     proc = start_driver(params_file(tmp_path, **{'channel': 'sigterm-test'}), '/sigterm')
     probe = Probe('/sigterm')
@@ -300,3 +316,53 @@ def test_zero_frames_on_the_bus_at_shutdown_in_process():
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         sniffer.shutdown()
+
+
+@contextlib.contextmanager
+def sim_context(channel):
+    """(an rclpy context, a virtual bus on ``channel``) for a DriverNode in this process."""
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    other = can.Bus(interface='virtual', channel=channel, receive_own_messages=False)
+    try:
+        yield context, other
+    finally:
+        other.shutdown()
+        rclpy.try_shutdown(context=context)
+
+
+def sim_params(channel):
+    return [Parameter('interface', value='sim'), Parameter('channel', value=channel),
+            Parameter('sim.load', value='inertia')]
+
+
+def test_bus_diagnostic_counts_error_frames_in_process():
+    from logspiral_ros.nodes.driver import DriverNode
+    with sim_context('inproc-diag-test') as (context, injector):
+        node = DriverNode(context=context, parameter_overrides=sim_params('inproc-diag-test'))
+        try:
+            for classes, ctrl in ((0x80, 0), (0x04, 0x01), (0x04, 0x20)):
+                injector.send(can.Message(arbitration_id=classes, is_error_frame=True,
+                                          data=bytes([0, ctrl]) + bytes(6)))
+            deadline = time.monotonic() + 5
+            while node.driver.canbus.stats.error_frames < 3 and time.monotonic() < deadline:
+                time.sleep(0.005)
+            values = {kv.key: kv.value for kv in node._bus_diag().values}
+            assert (values['bus_errors'], values['rx_overflows'], values['error_passive_events'],
+                    values['error_state']) == ('1', '1', '1', 'passive')
+        finally:
+            node.stop_output()
+            node.destroy_node()
+
+
+def test_node_refuses_a_bus_where_another_controller_sends_in_process():
+    from logspiral_ros.hardware.driver_core import ConfigError
+    from logspiral_ros.nodes.driver import DriverNode
+    with sim_context('inproc-foreign-test') as (context, foreign):
+        task = foreign.send_periodic(can.Message(arbitration_id=0x1FF, data=bytes(8),
+                                                 is_extended_id=False), 0.005)
+        try:
+            with pytest.raises(ConfigError, match=r'^channel: another controller .*0x1FF'):
+                DriverNode(context=context, parameter_overrides=sim_params('inproc-foreign-test'))
+        finally:
+            task.stop()

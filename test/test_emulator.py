@@ -1,5 +1,6 @@
 """The emulated GM6020, stepped deterministically with advance(); physics checked against
 closed-form motor equations, faults against what a SocketCAN socket would do."""
+import dataclasses
 import math
 import time
 
@@ -65,7 +66,7 @@ def test_one_feedback_frame_per_motor_per_period(rig):
 
 def test_torque_constant_and_rotor_inertia(rig):
     build, sniffer = rig
-    load = RotorLoad(damping=0.0)
+    load = RotorLoad(damping=0.0, coulomb=0.0)
     emu, _ = build({1: load})
     command(sniffer, Mode.CURRENT, {1: gm6020.amps_to_raw(0.2)})
     emu.advance(20)
@@ -89,13 +90,53 @@ def test_speed_limit_emerges_from_the_supply(rig):
 
 def test_voltage_mode_steady_speed_with_back_emf(rig):
     build, sniffer = rig
-    b = 2e-4
-    emu, _ = build({1: RotorLoad(damping=b)})
+    b, tau_c = 2e-4, 6e-3
+    emu, _ = build({1: RotorLoad(damping=b, coulomb=tau_c)})
     command(sniffer, Mode.VOLTAGE, {1: 12500})      # 12 V
     emu.advance(3000)
     ke, kt, r = GM6020.back_emf_constant, GM6020.torque_constant, GM6020.winding_resistance
-    omega = 12.0 * kt / (r * b + kt * ke)            # Kt (V - Ke w)/R = b w
+    omega = (12.0 * kt - r * tau_c) / (r * b + kt * ke)   # Kt (V - Ke w)/R = b w + tau_c
     assert last_feedback(sniffer).rpm == pytest.approx(omega * 30 / math.pi, abs=1.5)
+
+
+def test_unpowered_rotor_coasts_to_rest_like_a_hand_spun_gm6020():
+    """Closed form J dw/dt = -b w - tau_c: rest after (J/b) ln(1 + b w0/tau_c), well under
+    a second from a 2 rev/s flick; then it stays at rest."""
+    load = RotorLoad()
+    w0 = 4 * math.pi                                     # 2 rev/s
+    load.state = dataclasses.replace(load.state, motor_velocity=w0)
+    dt, t = 1e-4, 0.0
+    while load.step(dt, 0.0).motor_velocity > 0.0 and t < 5.0:
+        t += dt
+    j, b, tau_c = GM6020.rotor_inertia, load.damping, load.coulomb
+    assert t == pytest.approx(j / b * math.log(1 + b * w0 / tau_c), abs=2 * dt)
+    assert t < 0.5
+    angle = load.state.motor_angle
+    for _ in range(100):
+        assert load.step(dt, 0.0).motor_velocity == 0.0
+    assert load.state.motor_angle == angle
+
+
+def test_coulomb_friction_holds_below_breakaway_and_slips_above():
+    load = RotorLoad()
+    for _ in range(1000):
+        load.step(1e-3, 0.9 * load.coulomb)
+    assert load.state.motor_velocity == 0.0 and load.state.motor_angle == 0.0
+    load.step(1e-3, 1.1 * load.coulomb)
+    # one step: w = dt (tau - tau_c) / (J + dt b)
+    expected = 1e-3 * 0.1 * load.coulomb / (load.inertia + 1e-3 * load.damping)
+    assert load.state.motor_velocity == pytest.approx(expected)
+
+
+def test_emulated_motor_at_zero_command_stops_instead_of_free_spinning(rig):
+    """The issue: at zero current the rotor kept -26.2 rad/s forever."""
+    build, sniffer = rig
+    load = RotorLoad()
+    load.state = dataclasses.replace(load.state, motor_velocity=-26.2)
+    emu, _ = build({1: load})
+    emu.advance(1000)
+    assert last_feedback(sniffer).rpm == 0
+    assert abs(emu.snapshot(1).velocity) == 0.0
 
 
 def test_temperature_rises_with_i2r(rig):
@@ -107,6 +148,38 @@ def test_temperature_rises_with_i2r(rig):
     tau = s.thermal_resistance * s.thermal_capacitance
     rise = 9.0 * s.winding_resistance * s.thermal_resistance * (1 - math.exp(-20.0 / tau))
     assert emu.snapshot(1).temperature - s.ambient_temperature == pytest.approx(rise, rel=0.02)
+
+
+def test_motor_keeps_its_last_command_when_frames_stop(rig):
+    """No GM6020 command timeout is documented: the conservative model holds it forever."""
+    build, sniffer = rig
+    emu, _ = build({1: RotorLoad(inertia=1e6)})     # held still: no back-EMF
+    command(sniffer, Mode.CURRENT, {1: gm6020.amps_to_raw(0.2)})
+    emu.advance(1)
+    emu.advance(2000)                                # 2 s without a command frame
+    motor = emu.snapshot(1)
+    assert motor.commands == 1 and motor.current == pytest.approx(0.2, abs=1e-3)
+    assert emu.time - motor.command_time == pytest.approx(2.0, abs=1.5e-3)
+
+
+def test_tx_stall_queues_and_reports_error_passive_then_active(rig):
+    build, sniffer = rig
+    emu, driver_end = build({1: RotorLoad()})
+    emu.faults.set_stall_tx(True)
+    emu.advance(1)
+    errors = [(m.arbitration_id, m.data[1]) for m in drain(sniffer) if m.is_error_frame]
+    assert errors == [(0x04, 0x20)]                  # CAN_ERR_CRTL, TX error-passive
+    for value in (1, 2):
+        driver_end.send(can.Message(arbitration_id=0x1FE, is_extended_id=False,
+                                    data=value.to_bytes(2, 'big') + bytes(6)))
+    emu.advance(1)
+    assert emu.snapshot(1).command_raw == 0 and list(driver_end.delivered) == []
+    emu.faults.set_stall_tx(False)
+    emu.advance(1)
+    assert emu.snapshot(1).command_raw == 2
+    assert [d[:2] for _, d in driver_end.delivered] == [b'\x00\x01', b'\x00\x02']
+    errors = [(m.arbitration_id, m.data[1]) for m in drain(sniffer) if m.is_error_frame]
+    assert errors == [(0x04, 0x40)]                  # back to error-active
 
 
 def test_dropped_and_corrupted_feedback(rig):

@@ -10,6 +10,7 @@ import dataclasses
 import enum
 import errno
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -23,12 +24,20 @@ LOG = logging.getLogger(__name__)
 # linux/can/error.h: error class bits in the CAN ID of an error frame
 CAN_ERR_TX_TIMEOUT = 0x001
 CAN_ERR_CRTL = 0x004
+CAN_ERR_PROT = 0x008
 CAN_ERR_ACK = 0x020
 CAN_ERR_BUSOFF = 0x040
 CAN_ERR_BUSERROR = 0x080
 CAN_ERR_RESTARTED = 0x100
-CAN_ERR_CRTL_RX_PASSIVE = 0x10    # data[1] bits of CAN_ERR_CRTL
+CAN_ERR_CRTL_RX_OVERFLOW = 0x01   # data[1] bits of CAN_ERR_CRTL
+CAN_ERR_CRTL_TX_OVERFLOW = 0x02
+CAN_ERR_CRTL_RX_WARNING = 0x04
+CAN_ERR_CRTL_TX_WARNING = 0x08
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
 CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40        # back to error-active
+_BUS_ERROR_CLASSES = CAN_ERR_TX_TIMEOUT | CAN_ERR_PROT | CAN_ERR_ACK | CAN_ERR_BUSERROR
+CALLBACK_LOG_PERIOD = 1.0         # s between two log lines about failing callbacks
 
 
 class SendResult(enum.Enum):
@@ -43,6 +52,11 @@ class ErrorFrame:
     restarted: bool
     passive: bool
     classes: int
+    tx_passive: bool = False    # our transmissions fail (no ACK, stalled): the queue fills
+    bus_error: bool = False     # protocol, ACK, bus or tx-timeout error
+    rx_overflow: bool = False   # the controller lost received frames
+    warning: bool = False       # an error counter reached 96
+    active: bool = False        # back to error-active
 
 
 def classify_error_frame(msg: can.Message) -> ErrorFrame:
@@ -51,7 +65,24 @@ def classify_error_frame(msg: can.Message) -> ErrorFrame:
     return ErrorFrame(
         bus_off=bool(classes & CAN_ERR_BUSOFF), restarted=bool(classes & CAN_ERR_RESTARTED),
         passive=bool(ctrl & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE)),
-        classes=classes)
+        classes=classes, tx_passive=bool(ctrl & CAN_ERR_CRTL_TX_PASSIVE),
+        bus_error=bool(classes & _BUS_ERROR_CLASSES),
+        rx_overflow=bool(ctrl & CAN_ERR_CRTL_RX_OVERFLOW),
+        warning=bool(ctrl & (CAN_ERR_CRTL_RX_WARNING | CAN_ERR_CRTL_TX_WARNING)),
+        active=bool(ctrl & CAN_ERR_CRTL_ACTIVE))
+
+
+def next_error_state(state: str, err: ErrorFrame) -> str:
+    """The controller's error state after ``err``: active, warning, passive or bus_off."""
+    if err.bus_off:
+        return 'bus_off'
+    if err.restarted or err.active:
+        return 'active'
+    if err.passive:
+        return 'passive'
+    if err.warning:
+        return 'warning'
+    return state
 
 
 @dataclasses.dataclass
@@ -62,17 +93,39 @@ class BusStats:
     tx_errors: int = 0
     rx_errors: int = 0
     error_frames: int = 0
-    bus_off_events: int = 0
+    bus_errors: int = 0               # error frames of the protocol/ACK/bus error classes
+    bus_off_events: int = 0           # transitions into bus-off
     restarted_events: int = 0
-    error_passive_events: int = 0
+    error_passive_events: int = 0     # transitions into error-passive
+    rx_overflows: int = 0             # controller receive overflows (frames lost)
+    error_state: str = 'active'       # active | warning | passive | bus_off
     callback_errors: int = 0
     last_error: str = ''
+
+    def count(self, err: ErrorFrame) -> None:
+        """Account one error frame."""
+        state = next_error_state(self.error_state, err)
+        self.error_frames += 1
+        self.bus_errors += err.bus_error
+        self.rx_overflows += err.rx_overflow
+        self.restarted_events += err.restarted
+        entered = state != self.error_state
+        self.bus_off_events += entered and state == 'bus_off'
+        self.error_passive_events += entered and state == 'passive'
+        self.error_state = state
 
 
 def feedback_filters(motor_ids: Iterable[int]) -> list[dict]:
     """Exact-match kernel filters for the motors' feedback IDs (error frames bypass them)."""
     return [{'can_id': gm6020.feedback_id(m), 'can_mask': 0x7FF, 'extended': False}
             for m in motor_ids]
+
+
+def check_filters() -> list[dict]:
+    """What the bus check listens to: every GM6020 command ID (0x1FE/0x1FF, 0x2FE/0x2FF)
+    and the feedback range 0x200-0x20F."""
+    return [{'can_id': base, 'can_mask': mask, 'extended': False}
+            for base, mask in ((0x1FE, 0x7FE), (0x2FE, 0x7FE), (0x200, 0x7F0))]
 
 
 def open_bus(interface: str, channel: str, bitrate: int, motor_ids: Iterable[int]) -> can.BusABC:
@@ -102,6 +155,7 @@ class CanBus:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.native_id: int | None = None   # of the receive thread, for CPU accounting
+        self._last_callback_log = -math.inf
 
     def start(self) -> None:
         self._stop.clear()
@@ -117,6 +171,22 @@ class CanBus:
     def close(self) -> None:
         self.stop()
         self.bus.shutdown()
+
+    def listen(self, duration: float, on_frame: Callable[[can.Message], None],
+               clock: Callable[[], float] = time.monotonic) -> None:
+        """Before :meth:`start`: receive for ``duration`` s (by ``clock``) with
+        :func:`check_filters`, pass every data frame to ``on_frame``, then restore the
+        bus's own filters. Sends nothing."""
+        own = self.bus.filters
+        self.bus.set_filters(check_filters())
+        try:
+            deadline = clock() + duration
+            while (remaining := deadline - clock()) > 0:
+                msg = self.bus.recv(timeout=remaining)
+                if msg is not None and not msg.is_error_frame:
+                    on_frame(msg)
+        finally:
+            self.bus.set_filters(own)
 
     def send(self, can_id: int, data: bytes) -> SendResult:
         """Send now or drop the frame: never raises, never retries later."""
@@ -156,10 +226,7 @@ class CanBus:
     def _dispatch(self, msg: can.Message, now: float) -> None:
         if msg.is_error_frame:
             err = classify_error_frame(msg)
-            self.stats.error_frames += 1
-            self.stats.bus_off_events += err.bus_off
-            self.stats.restarted_events += err.restarted
-            self.stats.error_passive_events += err.passive
+            self.stats.count(err)
             self._call(self.on_error, err, now)
         else:
             self.stats.rx_frames += 1
@@ -167,11 +234,17 @@ class CanBus:
 
     def _call(self, callback: Callable | None, *args: object) -> None:
         # A failing callback must not stop the thread that enforces the timeouts.
+        # The last argument of every callback is ``now``.
         if callback is None:
             return
         try:
             callback(*args)
         except Exception as err:  # noqa: BLE001 -- counted and logged, the loop goes on
             self.stats.callback_errors += 1
-            self.stats.last_error = f'callback: {err!r}'
-            LOG.exception('CAN callback failed')
+            self.stats.last_error = f'callback: {err!r}'[:200]
+            now = args[-1]
+            if now - self._last_callback_log >= CALLBACK_LOG_PERIOD:
+                # at most one line per period, even when every frame fails (1 kHz)
+                self._last_callback_log = now
+                LOG.error('CAN callback failed (%d so far): %s', self.stats.callback_errors,
+                          self.stats.last_error, exc_info=self.stats.callback_errors == 1)

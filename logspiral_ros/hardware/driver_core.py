@@ -33,8 +33,19 @@ REASONS = {
     'no_feedback': ERROR, 'feedback_timeout': ERROR, 'over_temperature': ERROR,
     'bus_fault': ERROR, 'shutdown': OK,
 }
+# Voltage mode: the steady current is (V - Ke w) / R, bounded to the continuous rating
+CONTINUOUS_CURRENT = GM6020.continuous_torque / GM6020.torque_constant   # A, about 1.62
 _ZEROING = {'disabled', 'command_timeout', 'no_feedback', 'feedback_timeout',
             'over_temperature', 'bus_fault', 'shutdown'}
+
+
+NAME_ECHO_LIMIT = 64   # characters of an unknown name echoed into a rejection reason
+
+
+def short_repr(value: object, limit: int = NAME_ECHO_LIMIT) -> str:
+    """repr() cut to ``limit`` characters (a 100,000-character name stays one short line)."""
+    text = repr(value)
+    return text if len(text) <= limit else f'{text[:limit]}... ({len(text)} chars)'
 
 
 class ConfigError(ValueError):
@@ -83,13 +94,24 @@ def _validate(c: DriverConfig) -> None:
     for m in c.motors:
         if m.calibration.direction not in (1, -1):
             raise ConfigError(f'motor.directions: allowed 1 or -1, got {m.calibration.direction}')
-        peak = gm6020.CURRENT_FULL_SCALE_A * m.calibration.torque_constant
-        if c.mode is Mode.CURRENT and c.effort_limit > peak + 1e-9:
-            raise ConfigError(f'effort_limit_nm: allowed [0, {peak:.4g}] (3 A x torque '
-                              f'constant), got {c.effort_limit}')
+        peak = _mode_peak(c.mode, m.calibration)
+        if c.effort_limit > peak + 1e-9:
+            raise ConfigError(f'effort_limit_nm: allowed [0, {peak:.4g}] in {c.mode.value} '
+                              f'mode ({_PEAK_RULE[c.mode]}), got {c.effort_limit}')
     if c.voltage_limit_raw > c.voltage_full_scale_raw * 1.2:
         raise ConfigError(f'voltage_limit_raw: allowed up to 1.2 x voltage_full_scale_raw, '
                           f'got {c.voltage_limit_raw}')
+
+
+_PEAK_RULE = {Mode.CURRENT: '3 A x torque constant',
+              Mode.VOLTAGE: f'continuous {CONTINUOUS_CURRENT:.3g} A x torque constant'}
+
+
+def _mode_peak(mode: Mode, cal: Calibration) -> float:
+    """The largest effort (N*m) the motor gives in ``mode``: the current command's full
+    scale, or in voltage mode the continuous rating the voltage bound holds it to."""
+    amps = gm6020.CURRENT_FULL_SCALE_A if mode is Mode.CURRENT else CONTINUOUS_CURRENT
+    return amps * cal.torque_constant
 
 
 @dataclasses.dataclass
@@ -147,6 +169,7 @@ class DriverCore:
         self.bus_faults: set[str] = set()
         self.is_shutdown = False
         self.invalid_frames = 0       # frames on our IDs that did not decode
+        self.rejections: collections.Counter[str] = collections.Counter()   # kind -> count
         self.command_ids = gm6020.command_ids(config.mode, [m.motor_id for m in config.motors])
 
     # --- inputs --------------------------------------------------------------------
@@ -184,9 +207,13 @@ class DriverCore:
     def command(self, names: Sequence[str], efforts: Sequence[float], now: float) -> str | None:
         """Store a command (N*m per name); all entries are applied or none.
 
-        Returns None if accepted, else the reason for the rejection (for a warning)."""
-        reason = self._check_command(names, efforts)
-        if reason is not None:
+        Returns None if accepted, else the reason for the rejection (for a warning: at
+        most a few hundred characters whatever the message held); counted per kind in
+        :attr:`rejections`."""
+        rejected = self._check_command(names, efforts)
+        if rejected is not None:
+            kind, reason = rejected
+            self.rejections[kind] += 1
             return reason
         limit = self.config.effort_limit
         for name, effort in zip(names, efforts):
@@ -195,23 +222,30 @@ class DriverCore:
             motor.command_time = now
         return None
 
-    def _check_command(self, names: Sequence[str], efforts: Sequence[float]) -> str | None:
+    def _check_command(self, names: Sequence[str],
+                       efforts: Sequence[float]) -> tuple[str, str] | None:
+        """(kind, reason) of the first problem, or None."""
         if len(names) != len(efforts) or not names:
-            return f'need one effort per name, got {len(names)} names, {len(efforts)} efforts'
+            return 'shape', (f'need one effort per name, got {len(names)} names, '
+                             f'{len(efforts)} efforts')
         if len(set(names)) != len(names):
-            return f'duplicate names in {list(names)}'
+            seen: set[str] = set()
+            duplicate = next(n for n in names if n in seen or seen.add(n))
+            return 'duplicate', f'duplicate name {short_repr(duplicate)}'
         if self.bus_faults:
-            return 'bus fault: commands are discarded until the bus has recovered'
+            return 'bus_fault', 'bus fault: commands are discarded until the bus has recovered'
         if self.is_shutdown:
-            return 'driver is shutting down'
+            return 'shutdown', 'driver is shutting down'
         limit = self.config.effort_limit
         for name, effort in zip(names, efforts):
             if name not in self.motors:
-                return f'unknown motor name {name!r}; known: {sorted(self.motors)}'
+                return 'unknown_name', (f'unknown motor name {short_repr(name)}; '
+                                        f'known: {sorted(self.motors)}')
             if not math.isfinite(effort):
-                return f'{name}: effort {effort} is not finite'
+                return 'not_finite', f'{name}: effort {effort} is not finite'
             if abs(effort) > limit and not self.config.clamp_commands:
-                return f'{name}: effort {effort:.4g} N*m beyond effort_limit_nm = {limit:g}'
+                return 'beyond_limit', (f'{name}: effort {effort:.4g} N*m beyond '
+                                        f'effort_limit_nm = {limit:g}')
         return None
 
     def set_enabled(self, enabled: bool) -> None:
@@ -221,6 +255,31 @@ class DriverCore:
             if enabled:
                 motor.uncertain = False   # the operator has acknowledged
         self.enabled = enabled and not self.is_shutdown
+
+    def set_zero(self, *names: str) -> dict[str, float]:
+        """Make each named motor's (default: every motor's) present rotor angle its joint
+        zero and clear ``position_uncertain`` (homing: the position is re-established).
+        All or none: ValueError (nothing changed) if a name is unknown or a motor has had
+        no feedback. Returns name -> new zero offset (rad of multi-turn rotor angle)."""
+        names = names or tuple(self.motors)
+        for name in names:
+            if name not in self.motors:
+                raise ValueError(f'unknown motor name {short_repr(name)}; '
+                                 f'known: {sorted(self.motors)}')
+            if self.motors[name].unwrapper.counts is None:
+                raise ValueError(f'{name}: no feedback yet, the rotor angle is unknown')
+        return {name: self._set_zero(self.motors[name]) for name in names}
+
+    @staticmethod
+    def _set_zero(motor: _Motor) -> float:
+        counts = motor.unwrapper.counts
+        offset = counts * 2 * math.pi / gm6020.COUNTS_PER_TURN
+        cal = dataclasses.replace(motor.cfg.calibration, zero_offset=offset)
+        motor.cfg = dataclasses.replace(motor.cfg, calibration=cal)
+        motor.unwrapper.center = counts      # a restarted unwrap starts near the new zero
+        motor.position = cal.position(counts)
+        motor.uncertain = False
+        return offset
 
     def bus_fault(self, reason: str) -> None:
         if not self.bus_faults:
@@ -268,6 +327,9 @@ class DriverCore:
         if c.mode is Mode.CURRENT:
             return gm6020.clamp_raw(gm6020.amps_to_raw(amps), gm6020.CURRENT_FULL_SCALE)
         # Voltage mode: V = R i + Ke omega gives the commanded torque at the present speed.
+        # Bounding i to the continuous rating bounds |V - Ke omega| <= R I_cont: the steady
+        # (at stall: V / R) current cannot exceed the rating whatever the command.
+        amps = max(-CONTINUOUS_CURRENT, min(CONTINUOUS_CURRENT, amps))
         omega = gm6020.Calibration().velocity(motor.feedback.rpm)   # rotor frame, rad/s
         volts = c.winding_resistance * amps + c.back_emf_constant * omega
         return gm6020.clamp_raw(volts / c.supply_voltage * c.voltage_full_scale_raw,
@@ -299,6 +361,49 @@ class DriverCore:
         return out
 
 
+class BusCheck:
+    """Judges what was heard on the bus before the driver takes it (pure: frames in, one
+    line out). A problem: another controller sending a GM6020 command frame (0x1FE/0x1FF/
+    0x2FE/0x2FF; one listed in ``reserved_can_ids`` is accepted unless it carries a slot
+    of one of our motors, in either mode), or a motor answering on a feedback ID
+    (0x205-0x20B) that is neither configured nor reserved."""
+
+    COMMAND_IDS = (0x1FE, 0x1FF, 0x2FE, 0x2FF)
+
+    def __init__(self, config: DriverConfig) -> None:
+        ids = [m.motor_id for m in config.motors]
+        self.motor_ids = ids
+        self.ours = {gm6020.feedback_id(m) for m in ids}
+        self.reserved = set(config.reserved_can_ids)
+        self.our_slots = {gm6020.command_id(mode, m) for mode in Mode for m in ids}
+        self.commands: collections.Counter[int] = collections.Counter()
+        self.motors: collections.Counter[int] = collections.Counter()
+
+    def feed(self, can_id: int, is_extended: bool = False) -> None:
+        if is_extended:
+            return
+        if can_id in self.COMMAND_IDS and (can_id in self.our_slots
+                                           or can_id not in self.reserved):
+            self.commands[can_id] += 1
+        elif gm6020.feedback_id(1) <= can_id <= gm6020.feedback_id(7) and \
+                can_id not in self.ours and can_id not in self.reserved:
+            self.motors[can_id] += 1
+
+    def problem(self, window: float) -> str | None:
+        """One line for the first problem heard in ``window`` seconds, or None."""
+        if self.commands:
+            heard = ', '.join(f'0x{i:03X} ({n} frames)' for i, n in sorted(self.commands.items()))
+            return (f'channel: another controller is sending GM6020 commands here: {heard} '
+                    f'in {window:g} s; stop it (two controllers fight over the motors)')
+        if self.motors:
+            heard = ', '.join(f'0x{i:03X} (motor id {i - gm6020.FEEDBACK_BASE})'
+                              for i in sorted(self.motors))
+            return (f'motor.ids: a motor answers on {heard} but motor.ids = {self.motor_ids}; '
+                    f'add it to motor.ids, or its CAN ids to reserved_can_ids if it is '
+                    f'another device')
+        return None
+
+
 @dataclasses.dataclass(frozen=True)
 class JointSample:
     stamp: float                  # wall-clock time (s) the latest frame arrived
@@ -312,9 +417,19 @@ class Driver:
     """:class:`DriverCore` on a CAN bus: the receive thread applies feedback, ticks the
     safety rules at ``output_rate`` and refreshes the command frames; commands are sent
     at once. One lock covers computing AND sending a frame, so a frame computed earlier
-    can never be sent after one computed later."""
+    can never be sent after one computed later.
 
-    RECOVERY_HOLD = 0.02   # s of feedback after a bus-off error frame that prove recovery
+    Bus faults (the order matters because the kernel queue cannot be recalled, and on
+    recovery it delivers what it holds, oldest first): on bus-off or TX error-passive
+    (our frames stall; the queue is filling) zero frames are submitted at once, so they
+    queue right behind whatever was queued before the driver knew; a failed send stops
+    the batch (no frame computed before the failure is submitted after it) and zeros are
+    tried instead; on recovery zeros are submitted at once, behind the delivered old
+    frames; new commands are accepted only once zeros on every command ID were queued."""
+
+    RECOVERY_HOLD = 0.02   # s of feedback after an error frame that prove recovery
+    BUS_CHECK_WINDOW = 0.1   # s of listening before the driver takes the bus
+    ERROR_FAULTS = {'bus_off', 'tx_passive'}   # set by error frames
 
     def __init__(self, config: DriverConfig, bus: can.BusABC, output_rate: float = 500.0,
                  on_feedback: Callable[[str], None] | None = None) -> None:
@@ -327,7 +442,16 @@ class Driver:
         self.canbus = CanBus(bus, on_frame=self._on_frame, on_error=self._on_error,
                              on_tick=self._tick, tick_period=1.0 / output_rate)
 
-    def start(self) -> None:
+    def start(self, check_window: float = BUS_CHECK_WINDOW) -> None:
+        """Check the bus (:class:`BusCheck`, ``check_window`` s, 0 = skip), then start.
+        ConfigError (one line, no frame sent) if someone else is on our IDs."""
+        if check_window > 0:
+            check = BusCheck(self.core.config)
+            self.canbus.listen(check_window,
+                               lambda msg: check.feed(msg.arbitration_id, msg.is_extended_id))
+            problem = check.problem(check_window)
+            if problem is not None:
+                raise ConfigError(problem)
         self.canbus.start()
 
     def _on_frame(self, msg: can.Message, now: float) -> None:
@@ -336,18 +460,26 @@ class Driver:
             if name is None:
                 return
             self._stamp = msg.timestamp or time.time()
-            if 'bus_off' in self.core.bus_faults and now - self._last_error_time > self.RECOVERY_HOLD:
-                self.core.bus_recovered('bus_off')
+            held = self.ERROR_FAULTS & self.core.bus_faults
+            if held and now - self._last_error_time > self.RECOVERY_HOLD:
+                self._recovered_locked(*held)
         if self.on_feedback is not None:
             self.on_feedback(name)
 
     def _on_error(self, err: ErrorFrame, now: float) -> None:
         with self.lock:
             self._last_error_time = now
-            if err.bus_off:
-                self.core.bus_fault('bus_off')
-            elif err.restarted:
-                self.core.bus_recovered('bus_off')
+            if err.bus_off or err.tx_passive:
+                self.core.bus_fault('bus_off' if err.bus_off else 'tx_passive')
+                self._send_zeros_locked()
+            elif err.restarted or err.active:
+                self._recovered_locked(*self.ERROR_FAULTS)
+
+    def _recovered_locked(self, *reasons: str) -> None:
+        for reason in reasons:
+            self.core.bus_recovered(reason)
+        # Old frames the kernel held are being delivered now: zeros go right behind them.
+        self._send_locked(self.core.frames(time.monotonic()))
 
     def _tick(self, now: float) -> None:
         with self.lock:
@@ -355,14 +487,19 @@ class Driver:
 
     def _send_locked(self, frames: list[tuple[int, bytes]]) -> None:
         for can_id, data in frames:
-            result = self.canbus.send(can_id, data)
-            if result is SendResult.OK:
-                self.core.bus_recovered('tx_failed')
-            else:
-                # The frame is dropped, never retried: the next tick computes a fresh one.
-                # Frames already queued in the kernel are older than this failure; the
-                # fault discards the commands, so whatever is queued after them is zero.
+            if self.canbus.send(can_id, data) is not SendResult.OK:
+                # Dropped, never retried: the rest of this batch was computed before the
+                # failure, so it is replaced by zeros (the next tick computes fresh frames).
                 self.core.bus_fault('tx_failed')
+                self._send_zeros_locked()
+                return
+        if frames:
+            # every command ID took a frame computed after any earlier failure
+            self.core.bus_recovered('tx_failed')
+
+    def _send_zeros_locked(self) -> None:
+        for can_id, data in self.core.zero_frames():
+            self.canbus.send(can_id, data)
 
     def command(self, names: Sequence[str], efforts: Sequence[float]) -> str | None:
         """Store and send at once; returns the rejection reason or None."""
@@ -377,6 +514,11 @@ class Driver:
         with self.lock:
             self.core.set_enabled(enabled)
             self._send_locked(self.core.frames(time.monotonic()))
+
+    def set_zero(self, *names: str) -> dict[str, float]:
+        """:meth:`DriverCore.set_zero` under the lock."""
+        with self.lock:
+            return self.core.set_zero(*names)
 
     def status(self) -> list[MotorStatus]:
         with self.lock:
