@@ -144,8 +144,8 @@ def measure_rate(rate: float, seconds: float, workdir: Path) -> dict[str, float]
             'p50': np.percentile(periods, 50), 'p99': np.percentile(periods, 99),
             'age50': float(last.get('feedback_age_p50_ms', 'nan')),
             'age99': float(last.get('feedback_age_p99_ms', 'nan')),
-            'cpu50': float(last.get('compute_p50_ms', 'nan')),
-            'cpu99': float(last.get('compute_p99_ms', 'nan'))}
+            'cpu50': float(last.get('latency_p50_ms', 'nan')),
+            'cpu99': float(last.get('latency_p99_ms', 'nan'))}
 
 
 def rate_table(seconds: float) -> None:

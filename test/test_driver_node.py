@@ -279,7 +279,10 @@ def test_a_signal_between_check_and_publish_is_not_an_error(tmp_path):
 ])
 def test_bad_parameter_exits_1_with_one_line(tmp_path, extra, name):
     proc = start_driver(params_file(tmp_path, **extra))
-    out, err = proc.communicate(timeout=30)
+    try:
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()             # a driver that wrongly started must not outlive the test
     assert proc.returncode == 1
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith(f'gm6020_driver: {name}:'), err

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from logspiral_ros.executables import EXECUTABLES
+from logspiral_ros.nodes.bringup import parse
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -16,14 +17,20 @@ class _Recorder:
         self.args, self.kwargs = args, kwargs
 
 
+def _kind(name: str) -> type:
+    return type(name, (_Recorder,), {})
+
+
 @pytest.fixture
 def launch_description(monkeypatch):
     fakes = {
         'launch': {'LaunchDescription': _Recorder},
-        'launch.actions': {'DeclareLaunchArgument': _Recorder, 'Shutdown': type('Shutdown', (_Recorder,), {})},
-        'launch.conditions': {'IfCondition': _Recorder, 'UnlessCondition': _Recorder},
-        'launch.substitutions': {'LaunchConfiguration': _Recorder},
-        'launch_ros': {}, 'launch_ros.actions': {'Node': _Recorder},
+        'launch.actions': {'DeclareLaunchArgument': _kind('DeclareLaunchArgument'),
+                           'Shutdown': _kind('Shutdown')},
+        'launch.conditions': {'IfCondition': _kind('IfCondition')},
+        'launch.substitutions': {'LaunchConfiguration': _kind('LaunchConfiguration'),
+                                 'PythonExpression': _kind('PythonExpression')},
+        'launch_ros': {}, 'launch_ros.actions': {'Node': _kind('Node')},
         'ament_index_python.packages': {
             'get_package_share_directory': lambda name: str(REPO)},
     }
@@ -38,26 +45,48 @@ def launch_description(monkeypatch):
     return module.generate_launch_description()
 
 
+def _nodes(description):
+    return [a for a in description.args[0] if type(a).__name__ == 'Node']
+
+
+def _wiring(node) -> str | None:
+    condition = node.kwargs.get('condition')
+    return None if condition is None else condition.args[0].args[0][2]
+
+
 def test_launch_starts_the_suite_with_installed_config(launch_description):
     actions = launch_description.args[0]
-    arguments = {a.args[0] for a in actions if 'default_value' in a.kwargs}
-    assert arguments == {'sim', 'namespace', 'can_channel'}
-    nodes = [a for a in actions if 'executable' in a.kwargs]
-    assert sorted(n.kwargs['executable'] for n in nodes) == \
-        ['controller', 'driver', 'driver', 'kinematics']
+    arguments = {a.args[0]: a.kwargs['default_value'] for a in actions
+                 if type(a).__name__ == 'DeclareLaunchArgument'}
+    assert arguments == {'sim': 'true', 'namespace': '', 'can_channel': 'can0',
+                         'wiring': 'local'}
+    nodes = _nodes(launch_description)
     for node in nodes:
         assert node.kwargs['executable'] in EXECUTABLES
         assert node.kwargs['package'] == 'logspiral_ros'
-        for path in node.kwargs['parameters'][:-1]:
+        for path in node.kwargs.get('parameters', [])[:-1]:
             assert Path(path).is_file(), path
-    drivers = [n for n in nodes if n.kwargs['executable'] == 'driver']
-    assert {d.kwargs['parameters'][-1]['interface'] for d in drivers} == {'sim', 'socketcan'}
+    by_wiring = {}
+    for node in nodes:
+        by_wiring.setdefault(_wiring(node), []).append(node.kwargs['executable'])
+    # local (the default): driver + controller in one bringup process, kinematics apart
+    assert by_wiring == {"' == 'local'": ['bringup'], "' == 'topics'": ['driver', 'controller'],
+                         None: ['kinematics']}
+
+
+def test_the_local_process_runs_driver_and_controller(launch_description):
+    (gripper,) = [n for n in _nodes(launch_description) if n.kwargs['executable'] == 'bringup']
+    assert 'name' not in gripper.kwargs       # one remap would rename both nodes
+    stand_in = {'PythonExpression': '--sim', 'LaunchConfiguration': 'can0'}
+    arguments = [a if isinstance(a, str) else stand_in[type(a).__name__]
+                 for a in gripper.kwargs['arguments']]
+    args, _ = parse(arguments)
+    assert args.nodes == ['driver', 'controller']
 
 
 def test_a_node_that_exits_ends_the_launch(launch_description):
     """A driver that cannot start (no CAN device, a bad parameter) must not leave the
-    kinematics and controller waiting forever: every node's exit shuts the launch down."""
-    nodes = [a for a in launch_description.args[0] if 'executable' in a.kwargs]
-    for node in nodes:
+    kinematics and controller waiting forever: every process's exit shuts the launch down."""
+    for node in _nodes(launch_description):
         action = node.kwargs['on_exit']
         assert type(action).__name__ == 'Shutdown' and 'exited' in action.kwargs['reason']

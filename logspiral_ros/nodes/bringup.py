@@ -41,6 +41,10 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
                       help='the real motor on SocketCAN')
     parser.add_argument('--namespace', default='', help='namespace for every topic')
     parser.add_argument('--can-channel', default='can0', help='SocketCAN channel (hardware)')
+    parser.add_argument('--nodes', nargs='+', choices=[exe for exe, *_ in BRINGUP],
+                        default=[exe for exe, *_ in BRINGUP],
+                        help='which nodes this process runs (default all three); the '
+                        'controller next to the driver runs on the fast path')
     args = parser.parse_args(own)
     if not _NAMESPACE.match(args.namespace):
         parser.error(f'--namespace: not a valid ROS namespace: {args.namespace!r}')
@@ -64,10 +68,12 @@ def split_overrides(ros_args: list[str]) -> tuple[list[str], dict[str, object]]:
     return rest, overrides
 
 
-def route_overrides(overrides: dict[str, object]) -> dict[str, list[Parameter]]:
-    """executable -> the user's overrides its node has; ParamError for a name no node has."""
+def route_overrides(overrides: dict[str, object], nodes: list[str]
+                    ) -> dict[str, list[Parameter]]:
+    """executable -> the user's overrides its node has; ParamError for a name no node of
+    ``nodes`` has."""
     tables = {exe: {p.name for p in node_class(target).parameter_table()}
-              for exe, _, target, _ in BRINGUP}
+              for exe, _, target, _ in BRINGUP if exe in nodes}
     routed: dict[str, list[Parameter]] = {exe: [] for exe in tables}
     for name, value in overrides.items():
         owners = [exe for exe, names in tables.items() if name in names]
@@ -108,6 +114,8 @@ def create_nodes(args: argparse.Namespace, routed: dict[str, list[Parameter]]
     """Instantiate the nodes of BRINGUP in order, each with the user's overrides it has;
     the driver's interface follows --sim/--hardware unless the user set it."""
     for executable, _, target, _ in BRINGUP:
+        if executable not in args.nodes:
+            continue
         overrides = list(routed.get(executable, []))
         if executable == 'driver':
             given = {p.name for p in overrides}
@@ -125,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     args, ros_args = parse(sys.argv[1:] if argv is None else argv)
     ros_args, overrides = split_overrides(ros_args)
     try:
-        routed = route_overrides(overrides)
+        routed = route_overrides(overrides, args.nodes)
     except ParamError as err:
         print(f'bringup: {err}', file=sys.stderr)
         return 1

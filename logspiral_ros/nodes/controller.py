@@ -31,6 +31,7 @@ import collections
 import json
 import math
 import sys
+import threading
 import time
 
 import numpy as np
@@ -53,6 +54,8 @@ from logspiral_ros.control.smc import Gains, TensionLimits
 from logspiral_ros.control.supervisor import (
     ON_FAULT, Decision, Event, EventThrottle, Supervisor, SupervisorConfig, parse_driver_state)
 from logspiral_ros.control.trajectory import Limits
+from logspiral_ros.hardware.driver_core import JointSample
+from logspiral_ros.ros.local import local_driver
 from logspiral_ros.ros.msgs import point
 from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
@@ -71,8 +74,14 @@ _STAMP_TOLERANCE_S = 0.6e-3
 GAIN_PARAMS = {'smc.lambda_per_s': 'lam', 'smc.ki_per_s2': 'ki', 'smc.ks_n': 'ks',
                'smc.phi_m_s': 'phi'}
 
+WIRINGS = ('auto', 'local', 'topics')
+
 PARAMS = (
     Param('motor_name', 'gm6020', "the driver's motor.names entry to command"),
+    Param('wiring', 'auto', 'local: the update runs in the driver\'s CAN thread on every '
+          'feedback frame (the driver must be in this process: bringup, the launch file); '
+          'topics: motor/joint_states in, motor/command out (a controller elsewhere); auto: '
+          'local when the driver is in this process', choices=WIRINGS),
     Param('control_rate_hz', 1000.0, "steps run on new motor samples, so at most the "
           "driver's publish_rate_hz", range=(10.0, 1000.0)),
     Param('telemetry_rate_hz', 200.0, 'rate of the grasp/* telemetry', range=(1.0, 1000.0)),
@@ -139,14 +148,14 @@ def stamp_seconds(stamp) -> float:
 
 class LoopStats:
     """The last few thousand control steps: period (feedback stamps), feedback age at the
-    callback (now - stamp), callback compute time. All in s."""
+    update (now - stamp), latency from the sample's arrival to the command written. In s."""
 
     def __init__(self, size: int = 4000) -> None:
         self.rows: collections.deque[tuple[float, float, float, float]] = \
             collections.deque(maxlen=size)
 
-    def add(self, stamp: float, period: float, age: float, compute: float) -> None:
-        self.rows.append((stamp, period, age, compute))
+    def add(self, stamp: float, period: float, age: float, latency: float) -> None:
+        self.rows.append((stamp, period, age, latency))
 
     def summary(self) -> dict[str, float]:
         if len(self.rows) < 3:
@@ -154,7 +163,8 @@ class LoopStats:
         a = np.array(self.rows)
         span = a[-1, 0] - a[0, 0]
         out = {'rate_hz': (len(a) - 1) / span if span > 0 else 0.0}
-        for i, name in ((1, 'period'), (2, 'feedback_age'), (3, 'compute')):
+        out['period_max_ms'] = 1e3 * float(a[1:, 1].max())
+        for i, name in ((1, 'period'), (2, 'feedback_age'), (3, 'latency')):
             p50, p99 = np.percentile(a[1:, i], (50, 99))
             out[f'{name}_p50_ms'], out[f'{name}_p99_ms'] = 1e3 * p50, 1e3 * p99
         return out
@@ -184,14 +194,22 @@ class SmcController(Node):
             if self.p['contact.enabled'] else None,
             grip_tension=self.p['contact.grip_tension_n'])
         self.sup = Supervisor(self.loop, self._supervisor_config(), self._homing_config())
-        self._every = max(1, round(self.p['control_rate_hz'] / self.p['telemetry_rate_hz']))
         self._throttle = EventThrottle(1.0)     # one line per event kind per second
         self._homing_done = None                # Future while grasp/home waits
         self.stats = LoopStats()
+        # the supervisor is shared by the CAN thread (local wiring) and the callbacks
+        self._lock = threading.Lock()
+        self._events: collections.deque[Event] = collections.deque(maxlen=1000)
+        self._telemetry: LoopSample | None = None     # newest, published by a timer
         self._pubs()
-        self.create_subscription(JointState, 'motor/joint_states', self._on_joint_state,
-                                 _FEEDBACK_QOS)
-        self.create_subscription(String, 'motor/state', self._on_motor_state, _LATCHED)
+        self._driver = self._local_driver()
+        if self._driver is None:
+            self.create_subscription(JointState, 'motor/joint_states', self._on_joint_state,
+                                     _FEEDBACK_QOS)
+            self.create_subscription(String, 'motor/state', self._on_motor_state, _LATCHED)
+        else:
+            self._driver_status = None
+            self._driver.attach_loop(self.p['motor_name'], self._on_local_sample)
         self.create_subscription(Float64, 'grasp/closure', self._on_closure, 10)
         self.create_subscription(Float64, 'grasp/diameter', self._on_diameter, 10)
         self.create_service(Trigger, 'grasp/open', self._on_open)
@@ -199,10 +217,12 @@ class SmcController(Node):
         self.set_zero = self.create_client(Trigger, 'motor/set_zero')
         self.add_post_set_parameters_callback(self._on_params_set)
         self.create_timer(0.01, self._watchdog)
+        self.create_timer(1.0 / self.p['telemetry_rate_hz'], self._publish_telemetry)
         self.create_timer(1.0, self._publish_diagnostics)
         self._publish_status()
         self.get_logger().info(
-            f"control {self.p['control_rate_hz']:g} Hz (on each new motor sample) on motor "
+            f"control {self.p['control_rate_hz']:g} Hz (on each new motor sample, "
+            f"{'in the driver' if self._driver else 'over topics'}) on motor "
             f"{self.p['motor_name']!r}; gains {self._gains()}; path {self.path.p_max * 1e3:.1f} mm")
 
     # --- parameters -----------------------------------------------------------------------
@@ -256,12 +276,25 @@ class SmcController(Node):
         self.estimate_pub = self.create_publisher(Bool, 'grasp/estimate_valid', 10)
 
     def _publish_status(self) -> None:
-        self.sup.status_changed = False
-        status = dict(self.sup.status(),
-                      estimate=CONTACT if self.loop.in_contact else FREE_SPACE)
+        with self._lock:
+            self.sup.status_changed = False
+            status = dict(self.sup.status(),
+                          estimate=CONTACT if self.loop.in_contact else FREE_SPACE)
         self.status_pub.publish(String(data=json.dumps(status, sort_keys=True)))
 
-    def _publish_telemetry(self, s: LoopSample) -> None:
+    def _local_driver(self):
+        """The driver node of this process when the wiring is local (or auto and it is)."""
+        wiring = self.p['wiring']
+        driver = None if wiring == 'topics' else local_driver(self.get_namespace())
+        if driver is None and wiring == 'local':
+            raise ParamError('wiring: local needs the driver in this process (bringup, the '
+                             "launch file's gripper process); allowed here: auto, topics")
+        return driver
+
+    def _publish_telemetry(self) -> None:
+        s, self._telemetry = self._telemetry, None
+        if s is None:
+            return
         stamp = self.get_clock().now().to_msg()
         for pub, xy in ((self.ref_pub, s.tip_ref), (self.tip_pub, s.tip)):
             msg = PointStamped(point=point(xy))
@@ -296,15 +329,18 @@ class SmcController(Node):
         return self.sup.counts['repeated']
 
     def _on_closure(self, msg: Float64) -> None:
-        self._after(self.sup.command_closure(msg.data))
+        with self._lock:
+            self._after(self.sup.command_closure(msg.data))
 
     def _on_diameter(self, msg: Float64) -> None:
-        self._after(self.sup.command_diameter(msg.data))
+        with self._lock:
+            self._after(self.sup.command_diameter(msg.data))
 
     def _on_open(self, request: Trigger.Request, response: Trigger.Response):
-        self._after(self.sup.open())
-        response.success = self.sup.goal == 0.0
-        response.message = 'opening (closure 0)' if response.success else self.sup.reason
+        with self._lock:
+            self._after(self.sup.open())
+            response.success = self.sup.goal == 0.0
+            response.message = 'opening (closure 0)' if response.success else self.sup.reason
         return response
 
     async def _on_home(self, request: Trigger.Request, response: Trigger.Response):
@@ -313,7 +349,8 @@ class SmcController(Node):
             response.success, response.message = False, 'homing is already running'
             return response
         self._homing_done = Future()
-        self._after(self.sup.start_homing(time.monotonic()))
+        with self._lock:
+            self._after(self.sup.start_homing(time.monotonic()))
         try:
             await self._homing_done
             result = self.sup.homing_result
@@ -321,7 +358,8 @@ class SmcController(Node):
                 response.success, response.message = False, result.message
                 return response
             zero_ok, zero_text = await self._request_zero()
-            self._after(self.sup.zero_set(zero_ok))
+            with self._lock:
+                self._after(self.sup.zero_set(zero_ok))
             response.success = zero_ok
             response.message = f'{result.message}; motor/set_zero: {zero_text}'
             return response
@@ -342,41 +380,68 @@ class SmcController(Node):
         except (ValueError, AttributeError, TypeError):
             self._log((Event('driver', 'motor/state: not the driver\'s JSON, ignored', True),))
             return
-        self._after(self.sup.driver_state(status))
+        with self._lock:
+            self._after(self.sup.driver_state(status))
 
     def _on_joint_state(self, msg: JointState) -> None:
-        received = time.time()
+        received = time.monotonic()
         try:
             i = list(msg.name).index(self.p['motor_name'])
             angle, velocity = float(msg.position[i]), float(msg.velocity[i])
             effort = float(msg.effort[i]) if len(msg.effort) > i else math.nan
         except (ValueError, IndexError):
             return
-        stamp = stamp_seconds(msg.header.stamp)
-        decision = self.sup.sample(stamp, time.monotonic(), angle, velocity, effort)
-        self._apply(decision)
+        self._update(stamp_seconds(msg.header.stamp), received, angle, velocity, effort)
+
+    def _on_local_sample(self, sample: JointSample, received: float) -> None:
+        """The fast path: the driver's CAN receive thread, on every feedback frame."""
+        i = sample.names.index(self.p['motor_name'])
+        self._update(sample.stamp, received, sample.position[i], sample.velocity[i],
+                     sample.effort[i])
+
+    def _update(self, stamp: float, received: float, angle: float, velocity: float,
+                effort: float) -> None:
+        with self._lock:
+            decision = self.sup.sample(stamp, received, angle, velocity, effort)
+            self._apply(decision)
         if decision.action == 'step' and math.isfinite(decision.gap):
-            self.stats.add(stamp, decision.gap, received - stamp, time.time() - received)
+            now = time.monotonic()
+            self.stats.add(stamp, decision.gap, time.time() - stamp, now - received)
 
     def _watchdog(self) -> None:
-        self._apply(self.sup.tick(time.monotonic()))
-
-    def _apply(self, decision: Decision) -> None:
-        if decision.torque is not None:
-            cmd = JointState(name=[self.p['motor_name']], effort=[decision.torque])
-            cmd.header.stamp = self.get_clock().now().to_msg()
-            self.cmd_pub.publish(cmd)
-            if decision.sample is not None and self.steps % self._every == 0:
-                self._publish_telemetry(decision.sample)
-        self._after(decision.events)
+        with self._lock:
+            if self._driver is not None:
+                status = parse_driver_state(self._driver.state(), self.p['motor_name'])
+                if status != self._driver_status:
+                    self._driver_status = status
+                    self._after(self.sup.driver_state(status))
+            self._apply(self.sup.tick(time.monotonic()))
+            events = tuple(self._events)
+            self._events.clear()
+        self._log(events)
+        if self.sup.status_changed:
+            self._publish_status()
         if self._homing_done is not None and self.sup.mode != 'homing' \
                 and not self._homing_done.done():
             self._homing_done.set_result(True)
 
+    def _apply(self, decision: Decision) -> None:
+        """Write the decision's command (the lock is held); telemetry, log lines and the
+        status go out from the timers, off the fast path."""
+        if decision.torque is not None:
+            name, torque = self.p['motor_name'], decision.torque
+            if self._driver is not None:
+                self._driver.command_local([name], [torque])
+            else:
+                cmd = JointState(name=[name], effort=[torque])
+                cmd.header.stamp = self.get_clock().now().to_msg()
+                self.cmd_pub.publish(cmd)
+        if decision.sample is not None:
+            self._telemetry = decision.sample
+        self._after(decision.events)
+
     def _after(self, events: tuple[Event, ...]) -> None:
-        self._log(events)
-        if self.sup.status_changed:
-            self._publish_status()
+        self._events.extend(events)
 
     def _log(self, events: tuple[Event, ...]) -> None:
         logger, now = self.get_logger(), time.monotonic()

@@ -17,6 +17,7 @@ import math
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
@@ -28,7 +29,8 @@ from std_srvs.srv import SetBool, Trigger
 
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.driver_core import (
-    LEVEL_NAMES, ConfigError, Driver, DriverConfig, MotorConfig)
+    LEVEL_NAMES, ConfigError, Driver, DriverConfig, JointSample, MotorConfig)
+from logspiral_ros.ros.local import register_driver, unregister_driver
 from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
@@ -95,6 +97,9 @@ SIM_PARAMS = (
           'body of this mass under gravity', range=(0.0, 100.0)),
     Param('sim.mount_pitch_rad', 0.0, 'sim: mount tilted tip-up by this angle (gravity '
           'rotated); half the taper angle levels the curl-side face', range=(-1.5708, 1.5708)),
+    Param('sim.plant_process', True, "sim, load gripper: step the plant in a process of "
+          "its own (its CPU time then does not hold this process's GIL, which the CAN "
+          "thread and the controller's fast path need); false: in the emulator's thread"),
     Param('sim.joint_states_rate_hz', 100.0, "sim, load gripper: rate of sim/joint_states "
           "(the plant's true joints, URDF names); 0 = off", range=(0.0, 1000.0)),
 ) + tuple(
@@ -176,6 +181,7 @@ class DriverNode(Node):
         self._last_state = ''
         self._last_state_time = 0.0
         self.rejected_commands = 0
+        self._fast: tuple[str, Callable[[JointSample, float], None]] | None = None
         if self.plant is not None and self.p['sim.joint_states_rate_hz'] > 0.0:
             self.truth_names = self.plant.design.joint_names()
             self.truth_pub = self.create_publisher(JointState, 'sim/joint_states', 10)
@@ -187,6 +193,7 @@ class DriverNode(Node):
         self.driver.start()
         if self.emulator is not None:
             self.emulator.start()
+        register_driver(self.get_namespace(), self)
         self.get_logger().info(
             f"{self.p['interface']} {self.p['channel']}: motors "
             f"{[(m.name, m.motor_id) for m in self.config.motors]}, {self.config.mode.value} "
@@ -210,12 +217,17 @@ class DriverNode(Node):
         loads = {m: RotorLoad() for m in ids}
         if self.p['sim.load'] == 'gripper':
             from logspiral_ros.sim.plant import GripperPlant
+            from logspiral_ros.sim.plant_process import PlantProcess
             design = plant_design(self.p)
             options = plant_options_from_dict(
                 {k[len('plant.'):]: v for k, v in self.p.items() if k.startswith('plant.')})
-            self.plant = GripperPlant(design, obstacle=self._sim_object(design),
-                                      pitch=self.p['sim.mount_pitch_rad'],
-                                      supply_voltage=self.p['supply_voltage_v'], **options)
+            kind = PlantProcess if self.p['sim.plant_process'] else GripperPlant
+            try:
+                self.plant = kind(design, obstacle=self._sim_object(design),
+                                  pitch=self.p['sim.mount_pitch_rad'],
+                                  supply_voltage=self.p['supply_voltage_v'], **options)
+            except ValueError as err:        # e.g. plant.max_substep_s 0
+                raise ConfigError(f'plant: {err}') from None
             loads[ids[0]] = self.plant
         self.emulator = GM6020Emulator(
             emulator_end, loads, faults=self.faults,
@@ -251,12 +263,46 @@ class DriverNode(Node):
                 sim_fault_update(self.faults, param.name, param.value)
         return SetParametersResult(successful=True)
 
+    # --- the in-process fast path ---------------------------------------------------
+    def attach_loop(self, motor: str, update: Callable[[JointSample, float], None]) -> None:
+        """``update(sample, received)`` runs in the CAN receive thread on every feedback
+        frame of ``motor``, before anything is published (received: monotonic s)."""
+        if motor not in [m.name for m in self.config.motors]:
+            raise ConfigError(f'motor_name: the driver has no motor {motor[:64]!r}; allowed: '
+                              + ', '.join(m.name for m in self.config.motors))
+        self._fast = (motor, update)
+
+    def command_local(self, names: list[str], efforts: list[float]) -> str | None:
+        """motor/command without the message (the fast path): the rejection, or None."""
+        reason = self.driver.command(names, efforts)
+        if reason is not None:
+            self.rejected_commands += 1
+        return reason
+
+    def state(self) -> dict:
+        """What motor/state says: enabled, level, per motor the reasons and, typed for
+        the controller, whether it is ``commandable`` and its ``position_valid``."""
+        statuses = self.driver.status()
+        enabled = self.driver.core.enabled
+        return {
+            'enabled': enabled,
+            'active': all(s.active for s in statuses),
+            'level': LEVEL_NAMES[max(s.level for s in statuses)],
+            'motors': {s.name: {
+                'level': LEVEL_NAMES[s.level], 'active': s.active, 'reasons': list(s.reasons),
+                'commandable': enabled and LEVEL_NAMES[s.level] != 'ERROR',
+                'position_valid': 'position_uncertain' not in s.reasons}
+                for s in statuses}}
+
     # --- ROS callbacks -------------------------------------------------------------
     def _on_feedback(self, name: str) -> None:
-        # Receive thread: publish on a fixed schedule (no drift) once every motor has
-        # reported, or after two periods, so one silent motor does not stop the others'.
-        # Half a feedback period (0.5 ms) of tolerance: at 1 kHz every frame is published.
         now = time.monotonic()
+        fast = self._fast
+        if fast is not None and fast[0] == name:
+            fast[1](self.driver.sample(), now)      # read -> update -> write, this thread
+        # Publish on a fixed schedule (no drift) once every motor has reported, or after
+        # two periods, so one silent motor does not stop the others'. Half a feedback
+        # period (0.5 ms) of tolerance: at 1 kHz every frame is published.
         with self._publish_lock:
             self._updated.add(name)
             complete = len(self._updated) == len(self.config.motors)
@@ -325,14 +371,7 @@ class DriverNode(Node):
         return response
 
     def _publish_state(self) -> None:
-        statuses = self.driver.status()
-        state = json.dumps({
-            'enabled': self.driver.core.enabled,
-            'active': all(s.active for s in statuses),
-            'level': LEVEL_NAMES[max(s.level for s in statuses)],
-            'motors': {s.name: {'level': LEVEL_NAMES[s.level], 'active': s.active,
-                                'reasons': list(s.reasons)} for s in statuses}},
-            sort_keys=True)
+        state = json.dumps(self.state(), sort_keys=True)
         now = time.monotonic()
         if state != self._last_state or now - self._last_state_time >= 1.0:
             self._last_state, self._last_state_time = state, now
@@ -374,11 +413,15 @@ class DriverNode(Node):
     # --- shutdown ------------------------------------------------------------------
     def stop_output(self) -> list[int]:
         """Zero frames on every used command ID; the emulator (sim) consumes them last."""
+        unregister_driver(self.get_namespace(), self)
+        self._fast = None
         sent = self.driver.shutdown()
         if self.emulator is not None:
             self.emulator.stop()
             self.emulator.advance(1)
             self.emulator.bus.shutdown()
+        if hasattr(self.plant, 'close'):
+            self.plant.close()
         self.driver.canbus.bus.shutdown()
         # The ROS context is usually gone by now (signal): plain stderr, not rosout.
         missing = sorted(set(self.driver.core.command_ids) - set(sent))

@@ -20,6 +20,9 @@ from logspiral_ros.ros.params import Param, ParamError, help_table
 from logspiral_ros.tools.cli import OneLineParser
 
 
+SWITCH_INTERVAL_S = 2e-4
+
+
 def ros_args_error(err: Exception) -> str:
     """rcl's argument error without its source locations, on one line."""
     text = str(err).split('arguments: ', 1)[-1]
@@ -74,6 +77,9 @@ def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
     0, also while the nodes are being built or a callback publishes; ``on_exit`` runs for
     every node built, last first."""
     _quiet_repeat_signals()
+    # A thread woken by a CAN frame waits for the GIL until the running thread yields it:
+    # every 5 ms by default, far beyond a 1 ms control period.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     rclpy.init(args=args)
     executor = SingleThreadedExecutor()   # before the nodes: a signal may end the context
     nodes: list[Node] = []

@@ -1,0 +1,210 @@
+"""The control loop at the motor's rate, side by side with the bare-rclpy floor (one run).
+
+Rows, each for ``--seconds`` on this machine, while the gripper closes and opens (closure
+0.6 / 0.1 every 3 s):
+
+- floor: two bare rclpy processes, a 1 kHz JointState timer and an echo that publishes a
+  command per sample (what any loop that crosses processes is bounded by);
+- fast path: ``bringup --nodes driver controller`` (simulated gripper, no object): the
+  controller's update runs in the driver's CAN thread on every feedback frame;
+- fast path with the movable 40 mm object laid on the level-mounted gripper;
+- topics: driver and controller as two processes (motor/joint_states -> motor/command).
+
+Figures: the controller's own /diagnostics (updates per second, update period p50 / p99 /
+max from the feedback stamps, latency from the sample's arrival to the command written),
+the driver's feedback frames per second, and the share of frames that got an update.
+
+    python bench/bench_loop.py [--seconds 60] [--rows floor fast object topics]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def _env() -> dict:
+    return dict(os.environ, PYTHONPATH=str(ROOT), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+
+
+def _spawn(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+# --- the floor: two bare rclpy processes ------------------------------------------------------
+def floor_role(role: str, seconds: float) -> None:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+    rclpy.init()
+    node = rclpy.create_node(f'floor_{role}')
+    if role == 'pub':
+        pub = node.create_publisher(JointState, 'floor/state', 10)
+
+        def tick() -> None:
+            msg = JointState(name=['m'], position=[0.0], velocity=[0.0], effort=[0.0])
+            msg.header.stamp = node.get_clock().now().to_msg()
+            pub.publish(msg)
+        node.create_timer(1e-3, tick)
+    else:
+        out = node.create_publisher(JointState, 'floor/command', 10)
+        node.create_subscription(JointState, 'floor/state',
+                                 lambda m: out.publish(JointState(header=m.header,
+                                                                  name=m.name, effort=[0.0])),
+                                 1)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.1)
+    rclpy.try_shutdown()
+
+
+def measure_floor(node, executor, seconds: float) -> dict:
+    from sensor_msgs.msg import JointState
+    rows, lock = [], threading.Lock()
+
+    def on_command(msg) -> None:
+        now = time.time()
+        with lock:
+            rows.append((now, now - (msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)))
+    sub = node.create_subscription(JointState, 'floor/command', on_command, 1000)
+    procs = [_spawn(__file__, '--role', r, '--seconds', str(seconds + 8)) for r in ('pub', 'echo')]
+    try:
+        _spin_until(executor, lambda: len(rows) > 200, 30.0)
+        with lock:
+            rows.clear()
+        _spin_for(executor, seconds)
+    finally:
+        node.destroy_subscription(sub)
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=10)
+    a = np.array(rows)
+    periods = np.diff(a[:, 0]) * 1e3
+    return {'rate': (len(a) - 1) / (a[-1, 0] - a[0, 0]), 'frames': 1000.0,
+            'p50': np.percentile(periods, 50), 'p99': np.percentile(periods, 99),
+            'max': periods.max(), 'lat50': 1e3 * np.percentile(a[:, 1], 50),
+            'lat99': 1e3 * np.percentile(a[:, 1], 99)}
+
+
+# --- the suite ------------------------------------------------------------------------------
+def _suite(row: str, channel: str) -> list[subprocess.Popen]:
+    sim = ['-p', f'channel:={channel}', '-p', 'sim.load:=gripper']
+    if row == 'object':
+        sim += ['-p', 'sim.object_diameter_m:=0.04', '-p', 'sim.object_mass_kg:=0.04',
+                '-p', 'sim.mount_pitch_rad:=0.0859']
+    if row == 'topics':
+        return [_spawn('-m', 'logspiral_ros', 'driver', '--ros-args', '-p', 'interface:=sim',
+                       *sim),
+                _spawn('-m', 'logspiral_ros', 'controller')]
+    return [_spawn('-m', 'logspiral_ros', 'bringup', '--nodes', 'driver', 'controller',
+                   '--ros-args', *sim)]
+
+
+def measure_suite(node, executor, row: str, seconds: float) -> dict:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64
+    diags: dict[str, dict] = {}
+
+    def on_diag(msg) -> None:
+        for s in msg.status:
+            diags[s.name] = {kv.key: kv.value for kv in s.values}
+    sub = node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
+    closure = node.create_publisher(Float64, 'grasp/closure', 10)
+    procs = _suite(row, f'bench-loop-{os.getpid()}-{row}')
+    try:
+        ready = lambda: float(diags.get('smc_controller: loop', {}).get('steps', 0)) > 200  # noqa: E731
+        _spin_until(executor, ready, 60.0)
+        if row == 'object':
+            closure.publish(Float64(data=1.0))      # scoop and hold the object
+            _spin_for(executor, seconds)
+        else:
+            end = time.monotonic() + seconds
+            for i in range(int(seconds // 3) + 1):
+                closure.publish(Float64(data=(0.6, 0.1)[i % 2]))
+                _spin_for(executor, min(3.0, max(0.0, end - time.monotonic())))
+        loop = dict(diags.get('smc_controller: loop', {}))
+        motor = dict(diags.get('gm6020_driver: gm6020', {}))
+    finally:
+        node.destroy_subscription(sub)
+        node.destroy_publisher(closure)
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=20)
+    value = lambda d, k: float(d.get(k, 'nan'))  # noqa: E731
+    return {'rate': value(loop, 'rate_hz'), 'frames': value(motor, 'feedback_rate_hz'),
+            'p50': value(loop, 'period_p50_ms'), 'p99': value(loop, 'period_p99_ms'),
+            'max': value(loop, 'period_max_ms'), 'lat50': value(loop, 'latency_p50_ms'),
+            'lat99': value(loop, 'latency_p99_ms')}
+
+
+def _spin_for(executor, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _spin_until(executor, done, timeout: float) -> None:
+    end = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > end:
+            raise RuntimeError('the measured processes did not start')
+        executor.spin_once(timeout_sec=0.05)
+
+
+NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
+         'fast': 'fast path: driver + controller in one process',
+         'object': 'fast path, movable 40 mm object held',
+         'topics': 'topics: driver and controller as 2 processes'}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--seconds', type=float, default=60.0)
+    ap.add_argument('--rows', nargs='+', choices=list(NAMES), default=list(NAMES))
+    ap.add_argument('--role', choices=('pub', 'echo'), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+    if args.role:
+        floor_role(args.role, args.seconds)
+        return
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    rclpy.init()
+    node = rclpy.create_node('bench_loop')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    results = {}
+    try:
+        for row in args.rows:
+            results[row] = measure_floor(node, executor, args.seconds) if row == 'floor' \
+                else measure_suite(node, executor, row, args.seconds)
+            print(f'{row}: {results[row]}', file=sys.stderr, flush=True)
+    finally:
+        rclpy.try_shutdown()
+    floor = results.get('floor', {}).get('rate', float('nan'))
+    print(f'\n## Control loop, {args.seconds:g} s each, one run\n')
+    print('| wiring | updates/s | vs floor | feedback frames/s | frames updated | period p50 / '
+          'p99 / max (ms) | latency p50 / p99 (ms) |')
+    print('|---|---|---|---|---|---|---|')
+    for row, m in results.items():
+        share = m['rate'] / m['frames'] if m['frames'] > 0 else float('nan')
+        print(f"| {NAMES[row]} | {m['rate']:.0f} | {m['rate'] / floor:.2f}x | {m['frames']:.0f} "
+              f"| {100 * share:.1f} % | {m['p50']:.2f} / {m['p99']:.2f} / {m['max']:.1f} | "
+              f"{m['lat50']:.3f} / {m['lat99']:.3f} |")
+
+
+if __name__ == '__main__':
+    main()
