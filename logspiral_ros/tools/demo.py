@@ -4,8 +4,10 @@
 
 Starts the bringup nodes (driver with the emulated GM6020 and the gripper plant, mounted
 with its curl-side face level and a movable cylinder lying on it where the curl scoops it;
-kinematics; controller) and ``record`` as processes, sends close (closure 1.0), hold, open,
-then writes the bag, the Figs. 13-16 plots and ``summary.json`` into --out.
+kinematics; controller) and ``record`` as the launch file does (``--wiring local``: driver
+and controller in one process, the controller on the driver's fast path; ``topics``: each
+node a process), sends close (closure 1.0), hold, open, then writes the bag, the Figs.
+13-16 plots and ``summary.json`` into --out.
 """
 from __future__ import annotations
 
@@ -39,6 +41,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
                         help='object diameter in m (0.02-0.06)')
     parser.add_argument('--out', default='out/demo', help='output folder (replaced)')
     parser.add_argument('--hold', type=float, default=2.0, help='hold time in s (0.5-20)')
+    parser.add_argument('--wiring', choices=('local', 'topics'), default='local',
+                        help='local: driver + controller in one process (the fast path, '
+                        'default); topics: every node a process')
     args = parser.parse_args(argv)
     if not (math.isfinite(args.diameter) and 0.02 <= args.diameter <= 0.06):
         parser.error(f'--diameter: must be in [0.02, 0.06] m, got {args.diameter}')
@@ -53,20 +58,25 @@ def _spawn(*args: str) -> subprocess.Popen:
                             env=os.environ.copy(), text=True)
 
 
-def _spawn_suite(driver_args: list[str]) -> list[subprocess.Popen]:
-    """The bringup nodes as one process each, with their parameter files and the sim
-    driver's, as launch/bringup.launch.py starts them. Not ``bringup`` (one process): there
-    the movable object's plant (0.35 ms per 1 ms step) starves the controller through the
-    GIL, 40 Hz instead of 400 Hz (measured)."""
+def _spawn_suite(driver_args: list[str], wiring: str) -> list[subprocess.Popen]:
+    """The bringup nodes with their parameter files and the sim driver's, as
+    launch/bringup.launch.py starts them: driver and controller in one process (local
+    wiring) or apart, kinematics in a process of its own. The driver first."""
     config = default_params_path().parent
-    procs = []
-    for executable, _, _, files in BRINGUP:
-        extra = driver_args if executable == 'driver' else []
-        files = files + ['driver_sim.yaml'] if executable == 'driver' else files
-        args = [a for f in files for a in ('--params-file', str(config / f))]
-        procs.append(_spawn(executable, '--ros-args', '-r', f'__ns:=/{NAMESPACE}', *args,
-                            *extra))
-    return procs
+    files = {exe: files for exe, _, _, files in BRINGUP}
+    files['driver'] = files['driver'] + ['driver_sim.yaml']
+
+    def ros_args(*exes: str) -> list[str]:
+        names = dict.fromkeys(f for exe in exes for f in files[exe])
+        return ['--ros-args', '-r', f'__ns:=/{NAMESPACE}',
+                *[a for f in names for a in ('--params-file', str(config / f))]]
+    if wiring == 'local':
+        procs = [_spawn('bringup', '--nodes', 'driver', 'controller',
+                        *ros_args('driver', 'controller'), *driver_args)]
+    else:
+        procs = [_spawn('driver', *ros_args('driver'), *driver_args),
+                 _spawn('controller', *ros_args('controller'))]
+    return procs + [_spawn('kinematics', *ros_args('kinematics'))]
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
@@ -157,11 +167,12 @@ def run(args: argparse.Namespace) -> dict:
     progress('starting the simulated suite', f'object {args.diameter * 1e3:.0f} mm, '
              f'{cylinder.mass * 1e3:.0f} g, lying at ({cylinder.center[0] * 1e3:.1f}, '
              f'{cylinder.center[1] * 1e3:.1f}) mm', True)
-    # 500 Hz motor feedback: five processes (suite, recorder, this one) share two cores
+    # motor/joint_states at 500 Hz: the recorder and the topic wiring share two cores (on
+    # the fast path the controller sees every 1 kHz frame whatever this rate)
     suite = _spawn_suite(['-p', 'publish_rate_hz:=500.0',
                           '-p', f'sim.object_diameter_m:={args.diameter!r}',
                           '-p', f'sim.object_mass_kg:={cylinder.mass!r}',
-                          '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}'])
+                          '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}'], args.wiring)
     recorder = _spawn('record', '-o', str(bag), '--namespace', NAMESPACE)
     try:
         with DemoCommander(NAMESPACE) as commander:
