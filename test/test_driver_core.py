@@ -230,13 +230,13 @@ def test_set_zero_at_the_present_rotor_angle_clears_position_uncertain():
         core.set_zero('a')
     for i in range(5):                              # 0 .. 12000 counts: past one wrap
         feed(core, 1, 0.001 * i, angle=3000 * i % 8192)
-    feed(core, 1, 0.3, angle=3900)                  # a gap: uncertain; 12092 counts
+    feed(core, 1, 0.3, angle=3900, rpm=100)         # a gap while turning: uncertain
     assert 'position_uncertain' in core.status(0.3)[0].reasons
     with pytest.raises(ValueError, match='b: no feedback'):
         core.set_zero()                             # all or none: a unchanged
     assert core.motors['a'].cfg.calibration.zero_offset == 0.0
     offset = core.set_zero('a')['a']
-    assert offset == pytest.approx(12092 * 2 * math.pi / 8192)
+    assert offset == pytest.approx(12092 * 2 * math.pi / 8192)   # nearest wrap: +92
     assert core.status(0.3)[0].position == 0.0
     assert 'position_uncertain' not in core.status(0.3)[0].reasons
     feed(core, 1, 0.301, angle=3900 + 2048)         # a quarter turn on

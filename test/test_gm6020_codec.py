@@ -97,7 +97,7 @@ def test_unwrap_exact_below_ambiguity_limit(start, steps):
         assert abs(counts - offset - true) <= 1.0
 
 
-@given(st.floats(LIMIT * 1.01, 2.0), st.floats(-320, 320))
+@given(st.floats(LIMIT * 1.01, 2.0), st.floats(-320, 320).filter(lambda r: abs(r) > 2.5))
 def test_unwrap_flags_larger_gaps(gap, rpm):
     u = gm6020.Unwrapper()
     u.update(0, round(rpm), 0.0)
@@ -124,3 +124,18 @@ def test_units_at_the_edge(direction, offset, counts, rpm, current, kt):
     assert cal.effort(current) == pytest.approx(direction * current * 3 / 16384 * kt)
     effort = cal.effort(current)
     assert cal.current_for(effort) == pytest.approx(current * 3 / 16384, abs=1e-12)
+
+
+@given(st.floats(LIMIT * 1.01, 5.0), st.integers(-2047, 2047), st.integers(-2, 2))
+def test_a_long_gap_at_rest_is_not_flagged(gap, moved, rpm):
+    """At rest on both sides of the gap and within a quarter turn: nearest wrap, no flag."""
+    u = gm6020.Unwrapper()
+    u.update(3000, rpm, 0.0)
+    counts, flagged = u.update((3000 + moved) % 8192, rpm, gap)
+    assert not flagged and counts == 3000 + moved
+
+
+def test_a_long_gap_near_half_a_turn_at_rest_is_still_flagged():
+    u = gm6020.Unwrapper()
+    u.update(0, 0, 0.0)
+    assert u.update(4000, 0, 0.2)[1]

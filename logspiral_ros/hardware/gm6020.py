@@ -152,12 +152,21 @@ def ambiguity_limit(max_speed_rpm: float = MAX_SPEED_RPM) -> float:
     return 0.5 / (max_speed_rpm / 60.0)
 
 
+# A rotor reading at most this speed before and after a long gap, and at most a quarter
+# turn away, is taken to have rested: it would have had to spin half a turn and stop again
+# within the gap to fool the nearest-wrap choice. (Flagging every long gap at rest made a
+# CPU hiccup at start-up stop the controller's position commanding.)
+REST_RPM = 2
+_REST_COUNTS = COUNTS_PER_TURN // 4
+
+
 class Unwrapper:
     """Multi-turn angle from the absolute 0..8191 encoder.
 
     Within :func:`ambiguity_limit` the nearest-wrap choice is exact. A longer gap is
-    flagged; the turn count is then guessed from the speed field (mean of the two rpm
-    readings), which is right for a roughly constant speed but cannot be guaranteed.
+    flagged, unless the rotor rested on both sides of it (:data:`REST_RPM`, within a
+    quarter turn); the turn count is then guessed from the speed field (mean of the two
+    rpm readings), which is right for a roughly constant speed but cannot be guaranteed.
     """
 
     def __init__(self, max_speed_rpm: float = MAX_SPEED_RPM, center: int = 0) -> None:
@@ -183,7 +192,8 @@ class Unwrapper:
         last_angle, last_rpm, last_time = self._last
         gap = now - last_time
         delta = (angle - last_angle + half) % COUNTS_PER_TURN - half
-        flagged = gap > self.limit
+        rested = max(abs(rpm), abs(last_rpm)) <= REST_RPM and abs(delta) <= _REST_COUNTS
+        flagged = gap > self.limit and not rested
         if flagged:
             expected = 0.5 * (rpm + last_rpm) / 60.0 * COUNTS_PER_TURN * gap
             delta += COUNTS_PER_TURN * round((expected - delta) / COUNTS_PER_TURN)
