@@ -132,7 +132,7 @@ def run(n_motors: int, seconds: float) -> dict:
     sniff_thread = threading.Thread(target=sniff, daemon=True)
     sniff_thread.start()
     time.sleep(1.0)   # warm-up: discovery, emulator running
-    emu, drv = node.emulator, node.driver
+    emu, drv = node.rig.emulator, node.driver
     cpu0 = (process_cpu(), thread_cpu(emu.native_id), thread_cpu(drv.canbus.native_id),
             thread_cpu(sniff_tid[0]))
     t0 = time.monotonic()

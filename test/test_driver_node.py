@@ -314,7 +314,7 @@ def test_zero_frames_on_the_bus_at_shutdown_in_process():
         assert sent == [0x1FE, 0x2FE]
         assert any(data != bytes(8) for _, data in frames)       # the command went out ...
         assert dict(frames) == {0x1FE: bytes(8), 0x2FE: bytes(8)}   # ... and zero came last
-        assert node.emulator.snapshot(2).command_raw == 0 and node.emulator.snapshot(5).command_raw == 0
+        assert node.rig.emulator.snapshot(2).command_raw == 0 and node.rig.emulator.snapshot(5).command_raw == 0
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)

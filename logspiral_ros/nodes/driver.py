@@ -4,14 +4,14 @@ Publishes ``motor/joint_states`` (JointState), ``motor/state`` (std_msgs/String,
 latched: enabled, active, level, per-motor reasons) and ``/diagnostics`` (1 Hz);
 subscribes ``motor/command`` (JointState: name + effort in N*m); serves ``motor/enable``
 (std_srvs/SetBool) and ``motor/set_zero`` (std_srvs/Trigger: joint zero at the present
-rotor angle, clears position_uncertain). ``interface: sim`` runs the emulated GM6020 on a
-python-can virtual bus in this process; the driver code path is the one used on hardware. In sim the plant's
-ground truth is published too: ``sim/joint_states`` and, with ``sim.object_diameter_m`` > 0,
-``sim/grasp`` (String, JSON: contacts, enclosed, tension, held, center_m: where the object is).
+rotor angle, clears position_uncertain). The bus comes from a factory: SocketCAN, or with
+``interface: sim`` the simulated rig's end of a virtual bus (``nodes/sim_rig.py``: emulated
+GM6020, gripper plant, object, ``sim/*`` ground truth); the driver code path is the one used
+on hardware. A controller built in the same process attaches to :meth:`attach_loop` and
+runs on every feedback frame in the CAN thread (the fast path).
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import sys
@@ -20,7 +20,6 @@ import time
 from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
@@ -32,9 +31,9 @@ from logspiral_ros.hardware.driver_core import (
     LEVEL_NAMES, ConfigError, Driver, DriverConfig, JointSample, MotorConfig)
 from logspiral_ros.ros.local import register_driver, unregister_driver
 from logspiral_ros.ros.msgs import stamp_from_seconds
-from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
+from logspiral_ros.ros.params import Param, declare, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
-from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions, plant_options_from_dict
+from logspiral_ros.nodes.sim_rig import SIM_FAULT_PARAMS, SIM_PARAMS, open_rig, rig_config
 
 _STATE_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -80,70 +79,6 @@ PARAMS = (
           'once)', range=(10.0, 1000.0)),
     Param('start_enabled', False, 'hardware: start with output enabled'),
 )
-# The simulator (interface sim). Declared on hardware too, so one parameter file serves both.
-SIM_PARAMS = (
-    Param('sim.start_enabled', True, 'sim: start with output enabled'),
-    Param('sim.load', 'gripper', 'sim: first motor drives the gripper plant, or a bare rotor',
-          choices=('gripper', 'inertia')),
-    Param('sim.gripper_params_file', '', "sim: a parameter file whose gripper.* overlay the "
-          "simulated plant's design only (a printed part differs from its model); empty: "
-          'the plant is the design every node uses'),
-    Param('sim.object_diameter_m', 0.0, 'sim, load gripper: diameter of a cylinder in the '
-          'plant (m); 0 = no object', range=(0.0, 0.2)),
-    Param('sim.object_center_m', [], 'sim: the cylinder center (x, y) in the base frame (m); '
-          'empty: a fixed one where the wrap closes on it, a movable one laid on the '
-          'curl-side face to be scooped', kind='float_list', range=(-1.0, 1.0)),
-    Param('sim.object_mass_kg', 0.0, 'sim: 0 = the cylinder is fixed in place; > 0 = a free '
-          'body of this mass under gravity', range=(0.0, 100.0)),
-    Param('sim.mount_pitch_rad', 0.0, 'sim: mount tilted tip-up by this angle (gravity '
-          'rotated); half the taper angle levels the curl-side face', range=(-1.5708, 1.5708)),
-    Param('sim.plant_process', True, "sim, load gripper: step the plant in a process of "
-          "its own (its CPU time then does not hold this process's GIL, which the CAN "
-          "thread and the controller's fast path need); false: in the emulator's thread"),
-    Param('sim.joint_states_rate_hz', 100.0, "sim, load gripper: rate of sim/joint_states "
-          "(the plant's true joints, URDF names); 0 = off", range=(0.0, 1000.0)),
-) + tuple(
-    Param(f'plant.{key}', getattr(PlantOptions, field), f'sim: plant option {field}',
-          range=(0.0, 1e12)) for key, field in PLANT_OPTION_KEYS.items())
-# TEST-ONLY fault injection, declared only with interface sim (settable at run time).
-SIM_FAULT_PARAMS = (
-    Param('sim_fault.drop_feedback', False, 'TEST ONLY: the emulated motors stop answering',
-          dynamic=True),
-    Param('sim_fault.corrupt_feedback', False, 'TEST ONLY: malformed feedback frames',
-          dynamic=True),
-    Param('sim_fault.bus_off', False, 'TEST ONLY: bus-off (error frame, tx queue fills)',
-          dynamic=True),
-    Param('sim_fault.enobufs', False, 'TEST ONLY: every send fails with ENOBUFS', dynamic=True),
-    Param('sim_fault.temperature_c', -1.0, 'TEST ONLY: reported temperature, -1 = model',
-          range=(-1.0, 200.0), dynamic=True),
-)
-
-
-def plant_design(p: dict):
-    """The simulated plant's design: every node's gripper.*, overlaid by the gripper: values
-    of sim.gripper_params_file if one is given."""
-    from logspiral_ros.model.design import DesignError, load_values
-    values = dict(p)
-    if p['sim.gripper_params_file']:
-        try:
-            overlay = load_values(p['sim.gripper_params_file'])
-        except DesignError as err:
-            raise ParamError(f'sim.gripper_params_file: {err}') from None
-        values.update({f'gripper.{k}': v for k, v in overlay.items()})
-    return design_from(values)
-
-
-def sim_fault_update(faults, name: str, value) -> None:
-    """Apply one TEST-ONLY sim_fault.* parameter to the emulator's fault injector."""
-    key = name.split('.', 1)[1]
-    if key == 'bus_off':
-        faults.set_bus_off(bool(value))
-    elif key == 'temperature_c':
-        faults.temperature = None if value < 0 else float(value)
-    else:
-        setattr(faults, key, bool(value))
-
-
 class DriverNode(Node):
     """Thin adapter: parameters -> :class:`Driver`, ROS messages <-> driver calls."""
 
@@ -161,8 +96,7 @@ class DriverNode(Node):
             else PARAMS[0].default
         self.p = declare(self, self.parameter_table(interface))   # nothing opened yet
         self.config = _driver_config(self.p)
-        self.emulator = None
-        self.plant = None                             # sim, load gripper: the ground truth
+        self.rig = None                               # sim: the rig behind the bus
         bus = self._open_bus()
         self.driver = Driver(self.config, bus, output_rate=self.p['output_rate_hz'],
                              on_feedback=self._on_feedback)
@@ -182,17 +116,9 @@ class DriverNode(Node):
         self._last_state_time = 0.0
         self.rejected_commands = 0
         self._fast: tuple[str, Callable[[JointSample, float], None]] | None = None
-        if self.plant is not None and self.p['sim.joint_states_rate_hz'] > 0.0:
-            self.truth_names = self.plant.design.joint_names()
-            self.truth_pub = self.create_publisher(JointState, 'sim/joint_states', 10)
-            self.create_timer(1.0 / self.p['sim.joint_states_rate_hz'], self._publish_truth)
-        if self.plant is not None and self.plant.obstacle is not None:
-            # the simulator's ground truth on the grasp, for the demo and tests
-            self.grasp_pub = self.create_publisher(String, 'sim/grasp', 10)
-            self.create_timer(0.1, self._publish_grasp)
         self.driver.start()
-        if self.emulator is not None:
-            self.emulator.start()
+        if self.rig is not None:
+            self.rig.start()
         register_driver(self.get_namespace(), self)
         self.get_logger().info(
             f"{self.p['interface']} {self.p['channel']}: motors "
@@ -203,65 +129,15 @@ class DriverNode(Node):
     def _open_bus(self):
         ids = [m.motor_id for m in self.config.motors]
         if self.p['interface'] == 'sim':
-            return self._open_sim(ids)
+            self.rig = open_rig(self, self.p, rig_config(
+                self.p, self.p['channel'], tuple(ids), self.config.voltage_full_scale_raw))
+            return self.rig.driver_bus
         from logspiral_ros.hardware.bus import open_bus
         try:
             return open_bus(self.p['interface'], self.p['channel'], self.p['bitrate'], ids)
         except (OSError, Exception) as err:  # python-can raises several types here
             raise ConfigError(f"channel: cannot open {self.p['interface']} "
                               f"{self.p['channel']!r} ({err})") from None
-
-    def _open_sim(self, ids: list[int]):
-        from logspiral_ros.hardware.emulator import GM6020Emulator, RotorLoad, sim_bus_pair
-        driver_end, emulator_end, self.faults = sim_bus_pair(self.p['channel'], ids)
-        loads = {m: RotorLoad() for m in ids}
-        if self.p['sim.load'] == 'gripper':
-            from logspiral_ros.sim.plant import GripperPlant
-            from logspiral_ros.sim.plant_process import PlantProcess
-            design = plant_design(self.p)
-            options = plant_options_from_dict(
-                {k[len('plant.'):]: v for k, v in self.p.items() if k.startswith('plant.')})
-            kind = PlantProcess if self.p['sim.plant_process'] else GripperPlant
-            try:
-                self.plant = kind(design, obstacle=self._sim_object(design),
-                                  pitch=self.p['sim.mount_pitch_rad'],
-                                  supply_voltage=self.p['supply_voltage_v'], **options)
-            except ValueError as err:        # e.g. plant.max_substep_s 0
-                raise ConfigError(f'plant: {err}') from None
-            loads[ids[0]] = self.plant
-        self.emulator = GM6020Emulator(
-            emulator_end, loads, faults=self.faults,
-            voltage_full_scale_raw=self.config.voltage_full_scale_raw)
-        self.add_on_set_parameters_callback(self._on_set_fault)
-        return driver_end
-
-    def _sim_object(self, design):
-        diameter, mass = self.p['sim.object_diameter_m'], self.p['sim.object_mass_kg']
-        if diameter == 0.0:
-            return None
-        from logspiral_ros.sim.grasp import place_object, place_on_top
-        from logspiral_ros.sim.plant import Cylinder
-        center = self.p['sim.object_center_m']
-        try:
-            if center:
-                return Cylinder(tuple(center), diameter, mass or None)
-            return place_on_top(design, diameter, mass=mass) if mass \
-                else place_object(design, diameter)
-        except (TypeError, ValueError) as err:
-            name = 'sim.object_center_m' if center else 'sim.object_diameter_m'
-            raise ConfigError(f'{name}: {err}') from None
-
-    def _publish_grasp(self) -> None:
-        from logspiral_ros.sim.grasp import evaluate_grasp
-        report = evaluate_grasp(self.plant.design, self.plant.obstacle, self.plant.state)
-        if self.context.ok():
-            self.grasp_pub.publish(String(data=json.dumps(dataclasses.asdict(report))))
-
-    def _on_set_fault(self, params) -> SetParametersResult:
-        for param in params:
-            if param.name.startswith('sim_fault.'):
-                sim_fault_update(self.faults, param.name, param.value)
-        return SetParametersResult(successful=True)
 
     # --- the in-process fast path ---------------------------------------------------
     def attach_loop(self, motor: str, update: Callable[[JointSample, float], None]) -> None:
@@ -325,18 +201,6 @@ class DriverNode(Node):
             # between any check and this publish (a SIGTERM test printed a traceback once)
             if self.context.ok():
                 raise
-
-    def _publish_truth(self) -> None:
-        # The emulator thread replaces (never mutates) the plant's state arrays, and
-        # snapshot() copies under its lock: a consistent, complete step.
-        state = self.emulator.snapshot(self.config.motors[0].motor_id).last_load_state
-        if state is None:
-            state = self.plant.state
-        msg = JointState(name=self.truth_names,
-                         position=state.q.tolist(), velocity=state.qd.tolist())
-        msg.header.stamp = self.get_clock().now().to_msg()
-        if self.context.ok():   # a signal may end the context mid-callback
-            self.truth_pub.publish(msg)
 
     def _on_command(self, msg: JointState) -> None:
         reason = self.driver.command(list(msg.name), list(msg.effort))
@@ -416,12 +280,8 @@ class DriverNode(Node):
         unregister_driver(self.get_namespace(), self)
         self._fast = None
         sent = self.driver.shutdown()
-        if self.emulator is not None:
-            self.emulator.stop()
-            self.emulator.advance(1)
-            self.emulator.bus.shutdown()
-        if hasattr(self.plant, 'close'):
-            self.plant.close()
+        if self.rig is not None:
+            self.rig.stop()
         self.driver.canbus.bus.shutdown()
         # The ROS context is usually gone by now (signal): plain stderr, not rosout.
         missing = sorted(set(self.driver.core.command_ids) - set(sent))

@@ -1,0 +1,106 @@
+"""The simulated rig: emulated GM6020 motors on a python-can virtual bus, the gripper plant
+on the first one (or bare rotors), the object, and the test-only faults.
+
+The driver sees only the bus end :attr:`SimRig.driver_bus` (a SocketCAN-like endpoint):
+the driver's code path is the one it runs on hardware, the rig swaps in behind the bus as
+ros2_control's mock components swap in behind the hardware interface.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from logspiral_ros.hardware.emulator import (
+    FaultInjector, GM6020Emulator, RotorLoad, sim_bus_pair)
+from logspiral_ros.model.design import Design
+from logspiral_ros.sim.grasp import GraspReport, evaluate_grasp, place_object, place_on_top
+from logspiral_ros.sim.plant import Cylinder, GripperPlant, PlantState
+
+
+@dataclasses.dataclass(frozen=True)
+class RigConfig:
+    channel: str                              # virtual CAN channel name
+    motor_ids: tuple[int, ...]
+    load: str = 'gripper'                     # gripper (plant on the first motor) | inertia
+    design: Design | None = None              # the plant's design (load gripper)
+    object_diameter: float = 0.0              # m, 0 = no object
+    object_mass: float = 0.0                  # kg, 0 = fixed in place
+    object_center: tuple[float, ...] = ()     # m (x, y); empty: placed automatically
+    pitch: float = 0.0                        # rad, mount tilted tip-up
+    plant_options: tuple[tuple[str, float], ...] = ()
+    supply_voltage: float = 24.0              # V
+    voltage_full_scale_raw: int = 25000
+    plant_process: bool = True                # step the plant in a process of its own
+
+
+def place(design: Design, diameter: float, mass: float,
+          center: tuple[float, ...]) -> Cylinder | None:
+    """The object: at ``center``, else a fixed one where the wrap closes on it, a movable
+    one laid on the curl-side face where the curl scoops it. ValueError if invalid."""
+    if diameter == 0.0:
+        return None
+    if center:
+        return Cylinder(tuple(center), diameter, mass or None)
+    return place_on_top(design, diameter, mass=mass) if mass else place_object(design, diameter)
+
+
+class SimRig:
+    def __init__(self, config: RigConfig) -> None:
+        """ValueError (e.g. a bad object or plant option) before anything starts."""
+        self.config = config
+        self.plant = None
+        loads = {m: RotorLoad() for m in config.motor_ids}
+        if config.load == 'gripper':
+            self.plant = self._plant(config)
+            loads[config.motor_ids[0]] = self.plant
+        self.driver_bus, emulator_end, self.faults = sim_bus_pair(config.channel,
+                                                                  config.motor_ids)
+        self.emulator = GM6020Emulator(emulator_end, loads, faults=self.faults,
+                                       voltage_full_scale_raw=config.voltage_full_scale_raw)
+
+    @staticmethod
+    def _plant(config: RigConfig):
+        from logspiral_ros.sim.plant_process import PlantProcess
+        obstacle = place(config.design, config.object_diameter, config.object_mass,
+                         config.object_center)
+        kind = PlantProcess if config.plant_process else GripperPlant
+        return kind(config.design, obstacle=obstacle, pitch=config.pitch,
+                    supply_voltage=config.supply_voltage, **dict(config.plant_options))
+
+    def start(self) -> None:
+        self.emulator.start()
+
+    def stop(self) -> None:
+        """The emulator consumes the frames sent so far (the driver's zeros last), stops."""
+        self.emulator.stop()
+        self.emulator.advance(1)
+        self.emulator.bus.shutdown()
+        if hasattr(self.plant, 'close'):
+            self.plant.close()
+
+    def truth(self) -> PlantState | None:
+        """The plant's latest complete step (None without a plant)."""
+        if self.plant is None:
+            return None
+        # The emulator thread replaces (never mutates) the plant's state, and snapshot()
+        # copies under its lock: a consistent, complete step.
+        state = self.emulator.snapshot(self.config.motor_ids[0]).last_load_state
+        return state if state is not None else self.plant.state
+
+    def grasp_report(self) -> GraspReport | None:
+        """The simulator's ground truth on the grasp (None without an object)."""
+        if self.plant is None or self.plant.obstacle is None:
+            return None
+        return evaluate_grasp(self.plant.design, self.plant.obstacle, self.truth())
+
+    def set_fault(self, key: str, value) -> None:
+        """One TEST-ONLY fault: drop_feedback, corrupt_feedback, bus_off, enobufs,
+        temperature_c (< 0: the thermal model)."""
+        if key == 'bus_off':
+            self.faults.set_bus_off(bool(value))
+        elif key == 'temperature_c':
+            self.faults.temperature = None if value < 0 else float(value)
+        else:
+            setattr(self.faults, key, bool(value))
+
+
+__all__ = ['FaultInjector', 'RigConfig', 'SimRig', 'place']
