@@ -204,6 +204,7 @@ class SmcController(Node):
         self._pubs()
         self._driver = self._local_driver()
         if self._driver is None:
+            self.cmd_pub = self.create_publisher(JointState, 'motor/command', 10)
             self.create_subscription(JointState, 'motor/joint_states', self._on_joint_state,
                                      _FEEDBACK_QOS)
             self.create_subscription(String, 'motor/state', self._on_motor_state, _LATCHED)
@@ -266,7 +267,6 @@ class SmcController(Node):
 
     # --- publishers -----------------------------------------------------------------------
     def _pubs(self) -> None:
-        self.cmd_pub = self.create_publisher(JointState, 'motor/command', 10)
         self.status_pub = self.create_publisher(String, 'grasp/status', _LATCHED)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.ref_pub = self.create_publisher(PointStamped, 'grasp/reference_tip', 10)

@@ -1,0 +1,95 @@
+"""The fast path: a controller built in the driver's process runs its update in the CAN
+receive thread on every feedback frame and writes the command there (no DDS hop)."""
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from logspiral_ros.nodes.controller import SmcController
+from logspiral_ros.nodes.driver import DriverNode
+from ros_helpers import ROOT
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def suite():
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    driver = DriverNode(context=context, parameter_overrides=[
+        Parameter('interface', value='sim'), Parameter('channel', value='fast-path-test'),
+        Parameter('sim.plant_process', value=False)])
+    yield context, driver
+    driver.stop_output()
+    driver.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def _until(done, timeout: float = 20.0) -> bool:
+    end = time.monotonic() + timeout
+    while not done() and time.monotonic() < end:
+        time.sleep(0.01)            # polls the condition; nothing waits on the sleep
+    return done()
+
+
+def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
+    context, driver = suite
+    ctl = SmcController(context=context)
+    frames, updates = [0], [0]
+    original_update, original_feedback = ctl._on_local_sample, driver._on_feedback
+
+    def counted_feedback(name):            # the driver's CAN thread, every frame
+        frames[0] += 1
+        original_feedback(name)
+
+    def counted_update(sample, received):
+        updates[0] += 1
+        assert threading.current_thread() is not threading.main_thread()
+        original_update(sample, received)
+    driver.driver.on_feedback = counted_feedback
+    driver.attach_loop('gm6020', counted_update)
+    executor = SingleThreadedExecutor(context=context)
+    for node in (driver, ctl):
+        executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        assert ctl._driver is driver
+        assert _until(lambda: ctl.steps > 200), ctl.sup.reason
+        before = driver.driver.status()[0]
+        driver.attach_loop('gm6020', original_update)
+        # every frame that reached the driver ran the update (the frame in flight aside)
+        assert abs(frames[0] - updates[0]) <= 1 and updates[0] > 200
+        assert before.command is not None and before.command_age < 0.05
+        assert driver.count_publishers('motor/command') == 0      # no message on the way
+        subscribed = ctl.get_subscriber_names_and_types_by_node('smc_controller', '/')
+        assert '/motor/joint_states' not in [topic for topic, _ in subscribed]
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        ctl.destroy_node()
+
+
+def test_topics_wiring_beside_a_driver_keeps_the_topics(suite):
+    context, driver = suite
+    ctl = SmcController(context=context, parameter_overrides=[
+        Parameter('wiring', value='topics')])
+    try:
+        assert ctl._driver is None
+        assert driver._fast is None
+        assert ctl.count_publishers('motor/command') == 1
+    finally:
+        ctl.destroy_node()
+
+
+def test_local_wiring_without_a_driver_is_one_line():
+    proc = subprocess.run([sys.executable, '-m', 'logspiral_ros', 'controller', '--ros-args',
+                           '-p', 'wiring:=local'], cwd=ROOT, capture_output=True, text=True,
+                          timeout=60, env={**os.environ, 'PYTHONPATH': str(ROOT)})
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 1 and len(lines) == 1 and 'wiring: local' in lines[0], proc.stderr
