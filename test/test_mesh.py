@@ -1,5 +1,6 @@
 """Printable geometry (model/mesh.py) against the design, the mass model and the cable."""
 import math
+import os
 import subprocess
 import sys
 
@@ -13,6 +14,7 @@ from logspiral_ros.model.design import derive, load_params
 from logspiral_ros.model.mesh import (MM, PrintOptions, joint_positions, part_meshes,
                                       plain_segment, to_trimesh)
 from logspiral_ros.model.segment import outline
+from ros_helpers import ROOT, run_exe
 
 DESIGNS = {
     'default': {},
@@ -168,8 +170,7 @@ def test_cable_runs_through_the_holes_where_the_model_routes_it(exported):
 @pytest.mark.unit
 def test_stl_command_writes_loadable_files(tmp_path):
     out = tmp_path / 'parts'
-    proc = subprocess.run([sys.executable, '-m', 'logspiral_ros', 'model', 'stl', '-o', str(out)],
-                          capture_output=True, text=True, timeout=120)
+    proc = run_exe('model', 'stl', '-o', str(out))
     assert proc.returncode == 0, proc.stderr
     design = derive(load_params())
     files = sorted(out.glob('*.stl'))
@@ -188,7 +189,8 @@ def test_stl_command_writes_loadable_files(tmp_path):
 ])
 def test_bad_output_or_params_is_one_line(args, says, tmp_path):
     proc = subprocess.run([sys.executable, '-m', 'logspiral_ros', 'model', *args],
-                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert proc.returncode == 2
     assert proc.stderr.count('\n') == 1 and says in proc.stderr, proc.stderr
     assert list(tmp_path.iterdir()) == []

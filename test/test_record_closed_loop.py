@@ -17,6 +17,7 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader
 from std_msgs.msg import Float64, String
@@ -73,7 +74,10 @@ def _suite(context, tmp_path) -> list:
         if executable == 'driver':
             paths += [config / 'driver_sim.yaml', sim_driver_file(tmp_path)]
         args = [a for p in paths for a in ('--params-file', str(p))]
-        nodes.append(node_class(target)(context=context,
+        # topics wiring: every hop of the loop (motor/joint_states -> motor/command) is a
+        # message the bag must hold, and the gate holds the loop until the recorder listens
+        overrides = [Parameter('wiring', value='topics')] if executable == 'controller' else []
+        nodes.append(node_class(target)(context=context, parameter_overrides=overrides,
                                         cli_args=['--ros-args', '-r', f'__ns:=/{NS}', *args]))
     return nodes
 
