@@ -25,6 +25,7 @@ from rclpy.node import Node
 from rclpy.validate_namespace import validate_namespace
 from rosbags.rosbag2 import ReaderError
 
+from logspiral_ros.ros.runtime import split_args
 from logspiral_ros.tools.bag import (
     BagSummary, bag_summary, play_schedule, read_raw, reconcile_qos, select)
 from logspiral_ros.tools.bag_ros import message_class, rclpy_qos
@@ -142,7 +143,7 @@ def print_info(summary: BagSummary) -> None:
 
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv[1:] if args is None else args
-    opts = _parse(rclpy.utilities.remove_ros_args(['replay'] + argv)[1:])
+    opts = _parse(split_args('replay', argv)[0])
     try:   # before rclpy: a bag that cannot be read is one line, nothing opened
         summary = bag_summary(opts.bag)
     except (OSError, ReaderError) as err:

@@ -25,6 +25,7 @@ from rclpy.parameter import Parameter
 
 from rosbags.rosbag2 import WriterError
 
+from logspiral_ros.ros.runtime import split_args
 from logspiral_ros.ros.params import Param, ParamError, declare
 from logspiral_ros.tools.cli import OneLineParser
 from logspiral_ros.tools.bag import BagWriter, reconcile_qos
@@ -154,7 +155,7 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv[1:] if args is None else args
-    ros_args = rclpy.utilities.remove_ros_args(['record'] + argv)[1:]
+    ros_args = split_args('record', argv)[0]
     opts = _parse(ros_args)
     rclpy.init(args=['record'] + argv)
     recorder = None

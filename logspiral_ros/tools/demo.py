@@ -58,7 +58,7 @@ def _spawn(*args: str) -> subprocess.Popen:
                             env=os.environ.copy(), text=True)
 
 
-def _spawn_suite(driver_args: list[str], wiring: str) -> list[subprocess.Popen]:
+def spawn_suite(driver_args: list[str], wiring: str) -> list[subprocess.Popen]:
     """The bringup nodes with their parameter files and the sim driver's, as
     launch/bringup.launch.py starts them: driver and controller in one process (local
     wiring) or apart, kinematics in a process of its own. The driver first."""
@@ -169,7 +169,7 @@ def run(args: argparse.Namespace) -> dict:
              f'{cylinder.center[1] * 1e3:.1f}) mm', True)
     # motor/joint_states at 500 Hz: the recorder and the topic wiring share two cores (on
     # the fast path the controller sees every 1 kHz frame whatever this rate)
-    suite = _spawn_suite(['-p', 'publish_rate_hz:=500.0',
+    suite = spawn_suite(['-p', 'publish_rate_hz:=500.0',
                           '-p', f'sim.object_diameter_m:={args.diameter!r}',
                           '-p', f'sim.object_mass_kg:={cylinder.mass!r}',
                           '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}'], args.wiring)

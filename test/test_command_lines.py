@@ -1,0 +1,59 @@
+"""Every executable: a malformed --ros-args part, a missing or broken params file, a bad
+flag are one line and exit 2; --help is usage and exit 0 without opening anything."""
+import pytest
+
+from ros_helpers import one_line_error, run_exe
+
+pytestmark = pytest.mark.slow
+
+NODES = ('driver', 'kinematics', 'controller', 'bringup', 'record')
+
+
+@pytest.fixture(scope='module')
+def bad_yaml(tmp_path_factory):
+    path = tmp_path_factory.mktemp('yaml') / 'bad.yaml'
+    path.write_text('a: [\n')
+    return str(path)
+
+
+@pytest.mark.parametrize('ros_args, says', [
+    (['-p'], 'trailing -p'), (['-p', 'foo'], "'-p foo'"), (['-p', 'channel:='], 'channel:='),
+    (['--params-file', '/nonexistent.yaml'], '/nonexistent.yaml'), (['-r'], 'trailing -r'),
+])
+def test_malformed_ros_arguments_are_one_line(ros_args, says):
+    proc = run_exe('driver', '--ros-args', *ros_args)
+    assert proc.returncode == 2 and says in one_line_error(proc)
+
+
+@pytest.mark.parametrize('exe', NODES + ('replay',))
+def test_every_executable_parses_ros_arguments_first(exe):
+    pre = ['bag'] if exe == 'replay' else []
+    proc = run_exe(exe, *pre, '--ros-args', '-p', 'foo')
+    assert proc.returncode == 2 and "'-p foo'" in one_line_error(proc)
+
+
+@pytest.mark.parametrize('exe', ('kinematics', 'bringup'))
+def test_a_params_file_that_is_not_yaml_is_one_line(exe, bad_yaml):
+    proc = run_exe(exe, '--ros-args', '--params-file', bad_yaml)
+    assert proc.returncode == 2 and 'bad.yaml' in one_line_error(proc)
+
+
+@pytest.mark.parametrize('exe', ('driver', 'kinematics', 'controller'))
+def test_help_is_usage_and_the_parameters_exit_0(exe):
+    proc = run_exe(exe, '--help', '--ros-args', '-p', 'interface:=socketcan')
+    assert proc.returncode == 0 and proc.stderr == ''
+    assert proc.stdout.startswith(f'usage: {exe}') and 'parameters (give with' in proc.stdout
+    assert 'can0' not in proc.stderr                          # no bus was opened
+
+
+@pytest.mark.parametrize('exe, args, says', [
+    ('controller', ['-p', 'smc.kss_n:=15.0'], 'did you mean smc.ks_n?'),
+    ('kinematics', ['-p', 'publish_rate:=10.0'], 'did you mean publish_rate_hz?'),
+    ('kinematics', ['-p', 'source_topic:=bad topic!'], 'source_topic: allowed a valid ROS'),
+    ('driver', ['-p', 'motor.zero_offsets_rad:=[.nan]'], 'motor.zero_offsets_rad: allowed'),
+    ('controller', ['-p', 'smc.ks_n:=15'], 'write it with a decimal point'),
+    ('bringup', ['-p', 'smc.kss_n:=15.0'], 'unknown parameter of any node'),
+])
+def test_bad_parameters_are_one_line_exit_1(exe, args, says):
+    proc = run_exe(exe, '--ros-args', *args)
+    assert proc.returncode == 1 and says in one_line_error(proc)
