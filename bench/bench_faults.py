@@ -37,10 +37,15 @@ FAULTS = {'pause-gripper': 'local', 'pause-controller': 'topics',
 
 class Probe:
     def __init__(self, node) -> None:
+        from rclpy.qos import DurabilityPolicy, QoSProfile
         from std_msgs.msg import Float64, String
         self.grasp: dict = {}
+        self.status: dict = {}
         node.create_subscription(String, f'/{demo.NAMESPACE}/sim/grasp',
                                  lambda m: setattr(self, 'grasp', json.loads(m.data)), 10)
+        node.create_subscription(String, f'/{demo.NAMESPACE}/grasp/status',
+                                 lambda m: setattr(self, 'status', json.loads(m.data)),
+                                 QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.closure = node.create_publisher(Float64, f'/{demo.NAMESPACE}/grasp/closure', 10)
         self.Float64 = Float64
 
@@ -74,10 +79,11 @@ def one_run(fault: str, executor, probe: Probe) -> tuple[bool, bool, int]:
                               '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}'],
                              FAULTS[fault])
     try:
-        probe.grasp = {}
-        if not _spin(executor, 60.0, lambda: bool(probe.grasp)):
-            raise RuntimeError('no sim/grasp: the suite did not start')
-        _spin(executor, 3.0)                 # the controller starts commanding
+        probe.grasp, probe.status = {}, {}
+        started = lambda: probe.grasp and probe.status.get('running') \
+            and probe.closure.get_subscription_count() > 0  # noqa: E731
+        if not _spin(executor, 60.0, started):
+            raise RuntimeError('the suite did not start commanding')
         probe.closure.publish(probe.Float64(data=1.0))
         before = _spin(executor, 10.0, lambda: probe.grasp.get('held', False))
         _spin(executor, 1.0)

@@ -37,6 +37,7 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rclpy.task import Future
@@ -214,8 +215,12 @@ class SmcController(Node):
         self.create_subscription(Float64, 'grasp/closure', self._on_closure, 10)
         self.create_subscription(Float64, 'grasp/diameter', self._on_diameter, 10)
         self.create_service(Trigger, 'grasp/open', self._on_open)
-        self.create_service(Trigger, 'grasp/home', self._on_home)
-        self.set_zero = self.create_client(Trigger, 'motor/set_zero')
+        # grasp/home awaits the homing and then the driver's answer: its own group, or the
+        # pending call would hold the default group (the watchdog that ends the homing,
+        # the client's response) for as long as it waits
+        homing = ReentrantCallbackGroup()
+        self.create_service(Trigger, 'grasp/home', self._on_home, callback_group=homing)
+        self.set_zero = self.create_client(Trigger, 'motor/set_zero', callback_group=homing)
         self.add_post_set_parameters_callback(self._on_params_set)
         self.create_timer(0.01, self._watchdog)
         self.create_timer(1.0 / self.p['telemetry_rate_hz'], self._publish_telemetry)
