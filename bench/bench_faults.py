@@ -9,7 +9,9 @@ ask the simulator whether the object is still held. Faults:
 - pause-controller: topics wiring, the controller process alone stopped 0.2 s (the driver's
   command timeout zeroes the motor after 0.1 s);
 - restart-controller: topics wiring, the controller ended (SIGINT) and started again: the
-  new one finds the motor holding a tension above the free model and re-acquires the hold.
+  new one finds the motor holding a tension above the free model and re-acquires the hold,
+  if the driver still applies it (its command_timeout_s, 0.1 s by default, zeroes first);
+- restart-controller-5s: the same with the driver's command_timeout_s at 5 s.
 
     python bench/bench_faults.py [--runs 5] [--faults pause-gripper ...]
 """
@@ -32,7 +34,9 @@ from logspiral_ros.sim.grasp import level_pitch, place_on_top  # noqa: E402
 from logspiral_ros.tools import demo  # noqa: E402
 
 FAULTS = {'pause-gripper': 'local', 'pause-controller': 'topics',
-          'restart-controller': 'topics'}
+          'restart-controller': 'topics', 'restart-controller-5s': 'topics'}
+# the driver's command timeout (s): how long the motor keeps the last command without one
+COMMAND_TIMEOUT = {'restart-controller-5s': 5.0}
 
 
 class Probe:
@@ -74,7 +78,9 @@ def one_run(fault: str, executor, probe: Probe) -> tuple[bool, bool, int]:
     """(held before the fault, held 3 s after it, contacts then)."""
     design = load_design()
     cylinder = place_on_top(design, 0.04)
-    suite = demo.spawn_suite(['-p', 'sim.object_diameter_m:=0.04',
+    timeout = COMMAND_TIMEOUT.get(fault, 0.1)
+    suite = demo.spawn_suite(['-p', f'command_timeout_s:={timeout!r}',
+                              '-p', 'sim.object_diameter_m:=0.04',
                               '-p', f'sim.object_mass_kg:={cylinder.mass!r}',
                               '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}'],
                              FAULTS[fault])
