@@ -98,6 +98,15 @@ def test_decimation_to_the_control_rate(path):
     assert sup.counts['decimated'] == 30
 
 
+def test_at_the_feedback_rate_every_frame_is_a_step(path):
+    """Frames that arrive bunched (late ones after a delay) are not decimated at 1 kHz."""
+    sup = make(path)                                          # control_rate 1000 Hz
+    feed(sup, 0, 5)
+    bunched = [sup.sample(WALL + (5 + 0.2 * i) * H, MONO + (5 + 0.2 * i) * H, 0.0, 0.0, 0.0)
+               for i in range(3)]
+    assert [d.action for d in bunched] == ['step'] * 3 and sup.counts['decimated'] == 0
+
+
 def test_h_is_the_stamp_difference_bounded(path):
     sup = make(path, feedback_timeout=0.5)
     feed(sup, 0, 10)

@@ -36,6 +36,9 @@ from logspiral_ros.control.grasp_loop import GraspLoop, LoopSample
 from logspiral_ros.control.homing import Homing, HomingConfig, HomingResult
 
 ON_FAULT = ('keep', 'release')
+# The GM6020's feedback rate: a control rate of this (or more) means every frame is a step
+# (frames that arrive bunched after a delay are not "early", they are late).
+FEEDBACK_RATE_HZ = 1000.0
 # Stamps sit on the GM6020's 1 kHz frame grid (+- jitter): a sample up to this much early
 # still counts as due.
 STAMP_TOLERANCE_S = 0.6e-3
@@ -275,7 +278,8 @@ class Supervisor:
         self._meas = (angle, velocity, effort)
         self.loop.feedback(angle, velocity, effort)
         gap = math.inf if self._last_step is None else stamp - self._last_step
-        if gap < self.period - STAMP_TOLERANCE_S:
+        if self.config.control_rate < FEEDBACK_RATE_HZ and \
+                gap < self.period - STAMP_TOLERANCE_S:
             self.counts['decimated'] += 1
             return Decision('skip', gap=gap, events=self._take())
         self._last_step = stamp
