@@ -21,3 +21,4 @@
       gravity_m_s2: 9.81          # along -y in the base frame
       pulley_radius_m: 0.025      # cable drum on the GM6020
       joint_velocity_limit_rad_s: 20.0
+      cable_friction_coefficient: 0.0  # capstan mu in the routing holes (0.05-0.3 published; measure: model identify)

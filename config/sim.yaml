@@ -12,4 +12,6 @@
       obstacle_friction: 0.7              # Coulomb mu, TPU 95A on a typical object (0.6-0.8)
       max_substep_s: 1.0e-3               # implicit substep; stable at the 1 kHz control rate
       motor_viscous_nm_s_per_rad: 0.0     # bearing friction (not in the datasheet)
+      motor_coulomb_nm: 0.0               # dry shaft friction (not in the datasheet; model identify)
+      friction_velocity_m_s: 1.0e-4       # cable speed below which Coulomb terms are regularised
       supply_voltage_v: 24.0

@@ -5,6 +5,15 @@ offset d_i (curl side) and axial distance a_i from the joint. The hole-to-hole s
 L_i(q) = 2 (a_i cos(q/2) - d_i sin(q/2)); inside the segments the cable runs straight
 between the two holes of a segment, which does not depend on q. The moment arms are
 G_c = -dL/dq (joint torque per newton of tension; tau = G_c T by virtual work).
+
+Friction in the holes (capstan): a cable sliding over a curved guide keeps
+T_out = T_in exp(-mu wrap) in the sliding direction (Euler-Eytelwein belt friction). The
+cable turns at every hole: from segment i-1's inside run (angle beta_{i-1} to its axis) onto
+the span of joint i (angle q_i/2, by the holes' symmetry about the joint), then onto segment
+i's run (beta_i). Seen from the drum, span i has passed the holes of joints 1..i-1 and the
+first hole of joint i: its tension is T exp(-s mu Theta_i) with Theta_i the wrap summed over
+them and s in [-1, 1] the sliding direction (+1 cable drawn towards the drum, curling). The
+joint torques become G_c,i T exp(-s mu Theta_i).
 """
 from __future__ import annotations
 
@@ -23,6 +32,8 @@ class Cable:
         self.pulley_radius = design.params.pulley_radius
         self.inside_length = self._inside_length(design)
         self.rest_length = self.length(np.zeros(design.n))
+        self.friction = design.params.cable_friction
+        self.run_angles = self._run_angles(design)
 
     def _inside_length(self, design: Design) -> float:
         """Straight runs inside the segments: hole (a_i, d_i) to hole (l_i - a_{i+1}, d_{i+1});
@@ -31,6 +42,35 @@ class Cable:
         d_next = np.append(self.offset[1:], self.offset[-1])
         runs = np.hypot(design.length - self.half_gap - a_next, d_next - self.offset)
         return float(runs.sum())
+
+    def _run_angles(self, design: Design) -> np.ndarray:
+        """beta_i: direction of the straight run inside segment i relative to its axis (rad)."""
+        a_next = np.append(self.half_gap[1:], 0.0)
+        d_next = np.append(self.offset[1:], self.offset[-1])
+        return np.arctan2(d_next - self.offset, design.length - self.half_gap - a_next)
+
+    def wraps(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Theta_i (rad): wrap from the drum to span i; and dTheta_i/dq_j (lower triangular).
+
+        The cable enters the base hole along the axis (beta_0 = 0)."""
+        half = 0.5 * np.asarray(q, dtype=float)
+        before = half - np.append(0.0, self.run_angles[:-1])   # turn onto span i
+        after = half + self.run_angles                         # turn off span i
+        hole_in, hole_out = np.abs(before), np.abs(after)
+        theta = np.cumsum(hole_in + np.append(0.0, hole_out[:-1]))
+        n = theta.size
+        slope_in, slope_out = 0.5 * np.sign(before), 0.5 * np.sign(after)
+        jac = np.tril(np.broadcast_to(slope_in + slope_out, (n, n)), -1)
+        jac[np.diag_indices(n)] = slope_in
+        return theta, jac
+
+    def tension_factors(self, q: np.ndarray, slide: float
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """f_i = exp(-slide mu Theta_i): tension of span i per newton at the drum; df/dq
+        (N x N) and df/dslide. slide in [-1, 1]: +1 the cable slides towards the drum."""
+        theta, jac = self.wraps(q)
+        f = np.exp(-slide * self.friction * theta)
+        return f, (-slide * self.friction * f)[:, None] * jac, -self.friction * theta * f
 
     def spans(self, q: np.ndarray) -> np.ndarray:
         """Hole-to-hole span L_i(q) at every joint (m)."""

@@ -48,6 +48,7 @@ class DesignParams:
     gravity: float
     pulley_radius: float
     joint_velocity_limit: float
+    cable_friction: float        # capstan coefficient of the cable in its routing holes
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -75,6 +76,7 @@ _YAML_FIELDS = {
     'gravity_m_s2': ('gravity', 1.0),
     'pulley_radius_m': ('pulley_radius', 1.0),
     'joint_velocity_limit_rad_s': ('joint_velocity_limit', 1.0),
+    'cable_friction_coefficient': ('cable_friction', 1.0),
 }
 
 # field -> (low, high, low_open, high_open), checked in SI
@@ -95,6 +97,7 @@ _RANGES = {
     'gravity': (0.0, 100.0, False, False),
     'pulley_radius': (0.0, 1.0, True, False),
     'joint_velocity_limit': (0.0, 1e3, True, False),
+    'cable_friction': (0.0, 2.0, False, False),
 }
 
 

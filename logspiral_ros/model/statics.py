@@ -2,8 +2,13 @@
 
 Unknowns q (N) and, for a given cable displacement x, the tension T:
 
-    r(q, T) = K(q) + G(q) - G_c(q) T = lambda      (lambda: joint-limit contact torque)
+    r(q, T) = K(q) + G(q) - G_c(q) f(q) T = lambda      (lambda: joint-limit contact torque)
     L(q) = L0 - x
+
+T is the tension at the drum; f(q) = exp(-s mu Theta(q)) the capstan loss along the routing
+(``model.cable``) for a sliding direction s in [-1, 1]: +1 while curling (the cable slides
+towards the drum, the joints see less than T), -1 while uncurling (more), 0 no friction. The
+two branches bound the hysteresis of a real tendon drive; mu = 0 is the frictionless model.
 
 with the joint limits as unilateral contacts: lambda >= 0 at q = lower, lambda <= 0 at
 q = upper, lambda = 0 in between. The complementarity is written as the box-NCP equation
@@ -39,6 +44,13 @@ class Equilibrium:
     # ^ joint-limit contact torque lambda per joint (N m): > 0 back stop, < 0 curl stop
 
 
+def _check_slide(slide: float) -> float:
+    if not (isinstance(slide, (int, float, np.floating)) and -1.0 <= slide <= 1.0):
+        raise StaticsError(f'slide: must be a number in [-1, 1] (sliding direction), '
+                           f'got {slide!r}')
+    return float(slide)
+
+
 class QuasiStatic:
     """Equilibrium solver; keeps the last solution as the next warm start."""
 
@@ -58,42 +70,55 @@ class QuasiStatic:
         self._warm: tuple[np.ndarray, float] | None = None
 
     # --- residuals ---------------------------------------------------------------------------
-    def joint_residual(self, q: np.ndarray, tension: float) -> np.ndarray:
-        """r(q, T) = K(q) + G(q) - G_c(q) T (equals the contact torque at equilibrium)."""
-        return self.dynamics.elastic(q) + self.dynamics.gravity(q) \
-            - self.cable.moment_arms(q) * tension
+    def _arms(self, q: np.ndarray, slide: float) -> np.ndarray:
+        """Joint torque per newton at the drum: G_c f (G_c without friction)."""
+        arms = self.cable.moment_arms(q)
+        if self.cable.friction == 0.0 or slide == 0.0:
+            return arms
+        return arms * self.cable.tension_factors(q, slide)[0]
 
-    def _box(self, q: np.ndarray, tension: float) -> tuple[np.ndarray, np.ndarray]:
+    def joint_residual(self, q: np.ndarray, tension: float, slide: float = 0.0) -> np.ndarray:
+        """r(q, T) = K(q) + G(q) - G_c(q) f(q) T (equals the contact torque at equilibrium)."""
+        return self.dynamics.elastic(q) + self.dynamics.gravity(q) \
+            - self._arms(q, slide) * tension
+
+    def _box(self, q: np.ndarray, tension: float, slide: float
+             ) -> tuple[np.ndarray, np.ndarray]:
         """Box-NCP residual phi(q) in rad and the mask of joints that are free."""
-        trial = q - self.joint_residual(q, tension) / self.k
+        trial = q - self.joint_residual(q, tension, slide) / self.k
         clipped = np.clip(trial, self.lower, self.upper)
         return q - clipped, (trial > self.lower) & (trial < self.upper)
 
-    def _joint_jacobian(self, q: np.ndarray, tension: float) -> np.ndarray:
+    def _joint_jacobian(self, q: np.ndarray, tension: float, slide: float) -> np.ndarray:
         """d r / d q."""
         jac = self.dynamics.gravity_jacobian(q)
-        jac[np.diag_indices_from(jac)] += self.k - tension * self.cable.moment_arm_slopes(q)
-        return jac
+        if self.cable.friction == 0.0 or slide == 0.0:
+            jac[np.diag_indices_from(jac)] += self.k - tension * self.cable.moment_arm_slopes(q)
+            return jac
+        f, df_dq, _ = self.cable.tension_factors(q, slide)
+        jac[np.diag_indices_from(jac)] += self.k - tension * self.cable.moment_arm_slopes(q) * f
+        return jac - tension * self.cable.moment_arms(q)[:, None] * df_dq
 
-    def _displacement_system(self, z: np.ndarray, target: float
+    def _displacement_system(self, z: np.ndarray, target: float, slide: float = 0.0
                              ) -> tuple[np.ndarray, np.ndarray]:
         """Residual and generalized Jacobian of (box-NCP rows, cable row) in z = (q, T)."""
         q, tension = z[:-1], z[-1]
         n = q.size
-        phi, free = self._box(q, tension)
+        phi, free = self._box(q, tension, slide)
         jac = np.zeros((n + 1, n + 1))
         jac[:n, :n][~free] = np.eye(n)[~free]
-        jac[:n, :n][free] = self._joint_jacobian(q, tension)[free] / self.k[free, None]
-        jac[:n, n][free] = -self.cable.moment_arms(q)[free] / self.k[free]
+        jac[:n, :n][free] = self._joint_jacobian(q, tension, slide)[free] / self.k[free, None]
+        jac[:n, n][free] = -self._arms(q, slide)[free] / self.k[free]
         scale = self.cable.offset[0]          # cable row in rad-like units
         cable_row = (self.cable.displacement(q) - target) / scale
         jac[n, :n] = self.cable.moment_arms(q) / scale
         return np.append(phi, cable_row), jac
 
-    def _tension_system(self, q: np.ndarray, tension: float) -> tuple[np.ndarray, np.ndarray]:
-        phi, free = self._box(q, tension)
+    def _tension_system(self, q: np.ndarray, tension: float, slide: float = 0.0
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        phi, free = self._box(q, tension, slide)
         jac = np.eye(q.size)
-        jac[free] = self._joint_jacobian(q, tension)[free] / self.k[free, None]
+        jac[free] = self._joint_jacobian(q, tension, slide)[free] / self.k[free, None]
         return phi, jac
 
     # --- Newton ------------------------------------------------------------------------------
@@ -135,16 +160,17 @@ class QuasiStatic:
         q = np.clip(arms * high / self.k, self.lower, self.upper)
         return np.append(q, high)
 
-    def _full_curl_tension(self) -> float:
-        """Least tension that holds every joint on its curl stop."""
+    def _full_curl_tension(self, slide: float = 0.0) -> float:
+        """Least drum tension that holds every joint on its curl stop."""
         q = self.upper
-        need = (self.dynamics.elastic(q) + self.dynamics.gravity(q)) / self.cable.moment_arms(q)
+        need = (self.dynamics.elastic(q) + self.dynamics.gravity(q)) / self._arms(q, slide)
         return float(max(need.max(), 0.0))
 
     # --- public solves -----------------------------------------------------------------------
     def solve_displacement(self, x: float, warm_start: bool = True,
-                           clamp: bool = False) -> Equilibrium:
-        """Configuration and tension for a cable displacement x in [0, max_displacement].
+                           clamp: bool = False, slide: float = 0.0) -> Equilibrium:
+        """Configuration and drum tension for a cable displacement x in [0, max_displacement],
+        on the friction branch of sliding direction ``slide`` (module doc).
 
         clamp=True clips a finite x into the range first (an estimator fed by the motor
         angle sees the cable stretch and encoder noise beyond both ends)."""
@@ -155,13 +181,14 @@ class QuasiStatic:
             raise StaticsError(f'displacement: must be in [0, {self.max_displacement:.6f}] m '
                                f'(straight to fully curled), got {x!r}')
         x = float(min(max(x, 0.0), self.max_displacement))
+        slide = _check_slide(slide)
         if x <= 1e-12:   # straight: the back stops carry gravity, the cable is just taut
-            return self._finish(np.zeros(self.design.n), 0.0, x, 0)
+            return self._finish(np.zeros(self.design.n), 0.0, x, 0, slide)
         if x >= self.max_displacement - 1e-12:
-            return self._finish(self.upper.copy(), self.full_curl_tension, x, 0)
+            return self._finish(self.upper.copy(), self._full_curl_tension(slide), x, 0, slide)
 
         def system(z: np.ndarray):
-            return self._displacement_system(z, x)
+            return self._displacement_system(z, x, slide)
 
         starts = ([np.append(*self._warm)] if warm_start and self._warm is not None else [])
         starts.append(self._linear_guess(x))
@@ -169,28 +196,28 @@ class QuasiStatic:
             found = self._newton(start, system)
             if found is not None and found[0][-1] >= 0.0:
                 z, iterations = found
-                return self._finish(z[:-1], float(z[-1]), x, iterations)
-        found = self._continuation(x)
+                return self._finish(z[:-1], float(z[-1]), x, iterations, slide)
+        found = self._continuation(x, slide)
         if found is None:
-            found = self._minimise(x)
+            found = self._minimise(x, slide)
         if found is None:
             raise StaticsError(f'displacement: no equilibrium found for x = {x!r} m '
                                '(Newton and continuation from straight failed)')
         return found
 
-    def _continuation(self, x: float) -> Equilibrium | None:
+    def _continuation(self, x: float, slide: float) -> Equilibrium | None:
         z = self._linear_guess(x / self.continuation_steps)
         iterations = 0
         for step in range(1, self.continuation_steps + 1):
             target = x * step / self.continuation_steps
-            found = self._newton(z, lambda zz: self._displacement_system(zz, target))
+            found = self._newton(z, lambda zz: self._displacement_system(zz, target, slide))
             if found is None or found[0][-1] < 0.0:
                 return None
             z, used = found
             iterations += used
-        return self._finish(z[:-1], float(z[-1]), x, iterations)
+        return self._finish(z[:-1], float(z[-1]), x, iterations, slide)
 
-    def _minimise(self, x: float) -> Equilibrium | None:
+    def _minimise(self, x: float, slide: float) -> Equilibrium | None:
         """Last resort (soft, gravity-dominated designs): the equilibrium is a minimum of
         hinge + gravity energy on L(q) = L0 - x within the limits; SLSQP finds one, the
         Newton iteration then polishes it (and the tolerance check still applies)."""
@@ -212,20 +239,21 @@ class QuasiStatic:
         arms, rest = self.cable.moment_arms(q)[free], (dyn.elastic(q) + dyn.gravity(q))[free]
         tension = float(arms @ rest / (arms @ arms)) if free.any() else 0.0
         found = self._newton(np.append(q, tension),
-                             lambda z: self._displacement_system(z, x))
+                             lambda z: self._displacement_system(z, x, slide))
         if found is None or found[0][-1] < 0.0:
             return None
-        return self._finish(found[0][:-1], float(found[0][-1]), x, found[1])
+        return self._finish(found[0][:-1], float(found[0][-1]), x, found[1], slide)
 
-    def solve_tension(self, tension: float, warm_start: bool = True) -> Equilibrium:
-        """Configuration held by a cable tension T >= 0 (N)."""
+    def solve_tension(self, tension: float, warm_start: bool = True,
+                      slide: float = 0.0) -> Equilibrium:
+        """Configuration held by a drum tension T >= 0 (N), friction branch ``slide``."""
         if not (isinstance(tension, (int, float, np.floating)) and math.isfinite(tension)
                 and tension >= 0.0):
             raise StaticsError(f'tension: must be a finite number in [0, inf) N, got {tension!r}')
-        tension = float(tension)
+        tension, slide = float(tension), _check_slide(slide)
 
         def system(q: np.ndarray):
-            return self._tension_system(q, tension)
+            return self._tension_system(q, tension, slide)
 
         starts = [self._warm[0]] if warm_start and self._warm is not None else []
         starts += [np.zeros(self.design.n), np.clip(self.cable.offset * tension / self.k,
@@ -234,24 +262,25 @@ class QuasiStatic:
             found = self._newton(start.copy(), system)
             if found is not None:
                 q, iterations = found
-                return self._finish(q, tension, self.cable.displacement(q), iterations)
-        found = self._continuation_tension(tension) or self._minimise_tension(tension)
+                return self._finish(q, tension, self.cable.displacement(q), iterations, slide)
+        found = self._continuation_tension(tension, slide) \
+            or self._minimise_tension(tension, slide)
         if found is None:
             raise StaticsError(f'tension: no equilibrium found for T = {tension!r} N')
         return found
 
-    def _continuation_tension(self, tension: float) -> Equilibrium | None:
+    def _continuation_tension(self, tension: float, slide: float) -> Equilibrium | None:
         q, iterations = np.zeros(self.design.n), 0
         for step in range(1, self.continuation_steps + 1):
             level = tension * step / self.continuation_steps
-            found = self._newton(q, lambda qq: self._tension_system(qq, level))
+            found = self._newton(q, lambda qq: self._tension_system(qq, level, slide))
             if found is None:
                 return None
             q, used = found
             iterations += used
-        return self._finish(q, tension, self.cable.displacement(q), iterations)
+        return self._finish(q, tension, self.cable.displacement(q), iterations, slide)
 
-    def _minimise_tension(self, tension: float) -> Equilibrium | None:
+    def _minimise_tension(self, tension: float, slide: float) -> Equilibrium | None:
         """Last resort: a bounded minimum of hinge + gravity energy - T * displacement."""
         from scipy.optimize import minimize
         dyn, cable, scale = self.dynamics, self.cable, 1.0 / float(self.k.max())
@@ -264,16 +293,18 @@ class QuasiStatic:
                           bounds=list(zip(self.lower, self.upper)),
                           options={'ftol': 1e-15, 'gtol': 1e-12, 'maxiter': 2000})
         found = self._newton(np.clip(result.x, self.lower, self.upper),
-                             lambda q: self._tension_system(q, tension))
+                             lambda q: self._tension_system(q, tension, slide))
         if found is None:
             return None
-        return self._finish(found[0], tension, self.cable.displacement(found[0]), found[1])
+        return self._finish(found[0], tension, self.cable.displacement(found[0]), found[1],
+                            slide)
 
-    def _finish(self, q: np.ndarray, tension: float, x: float, iterations: int) -> Equilibrium:
+    def _finish(self, q: np.ndarray, tension: float, x: float, iterations: int,
+                slide: float = 0.0) -> Equilibrium:
         q = np.clip(q, self.lower, self.upper)
         self._warm = (q.copy(), tension)
         return Equilibrium(q=q, tension=tension, displacement=x, iterations=iterations,
-                           contact=self.joint_residual(q, tension))
+                           contact=self.joint_residual(q, tension, slide))
 
     def reset_warm_start(self) -> None:
         self._warm = None

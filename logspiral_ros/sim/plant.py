@@ -24,7 +24,12 @@ contact point's tangential displacement s from its anchor pulls back with
 k_t s + c_t ds/dt (the normal stiffness and damping, so it goes into the implicit matrix
 like the normal row); when that exceeds mu N the contact slips with mu N (N implicit in the
 step too) and the anchor follows. Stick/slip is part of the end-of-step active set. The drum
-has no friction unless motor_viscous is set.
+has no friction unless motor_viscous or motor_coulomb is set. Cable friction in the routing holes
+(capstan, model.cable; the design's cable_friction_coefficient) scales the joint torques by
+f_i = exp(-s mu Theta_i), s = tanh(G_c.qd / v_e) the regularised sliding direction; the
+shaft's dry friction is tau_c tanh(w r / v_e). Both are linearised into the implicit step (a
+damping v_e^-1 large while crawling), so the regularised Coulomb is stable at 1 ms; below
+v_e a held load creeps at a fraction of v_e instead of sticking.
 
 A Cylinder with a mass is a free body: z grows by its (x, y[, phi]), its mass block joins M,
 gravity (-y, or rotated by the mount's pitch) joins f, and the same contact rows (normal and
@@ -108,6 +113,8 @@ class PlantOptions:
     obstacle_friction: float = 0.7        # Coulomb mu, TPU on a typical object (stated)
     max_substep: float = 1.0e-3           # s
     motor_viscous: float = 0.0            # N m s/rad bearing friction (none stated)
+    motor_coulomb: float = 0.0            # N m dry friction of the shaft (none stated)
+    friction_velocity: float = 1.0e-4     # m/s of cable: Coulomb terms regularised by tanh(v/this)
     supply_voltage: float | None = None   # V; None = the motor's rated voltage
 
 
@@ -122,6 +129,8 @@ _YAML_OPTIONS = {
     'obstacle_friction': 'obstacle_friction',
     'max_substep_s': 'max_substep',
     'motor_viscous_nm_s_per_rad': 'motor_viscous',
+    'motor_coulomb_nm': 'motor_coulomb',
+    'friction_velocity_m_s': 'friction_velocity',
     'supply_voltage_v': 'supply_voltage',
 }
 
@@ -161,6 +170,7 @@ class _Elements:
     limit_side: np.ndarray      # +1: curl stop (upper), -1: back stop (lower)
     cable_p0: float
     cable_jac: np.ndarray
+    cable_force: np.ndarray     # J with the capstan factors: the force is -cable_force T
     obstacle: '_Rows | None'
 
 
@@ -195,6 +205,9 @@ class GripperPlant:
         self.options = PlantOptions(**opts)
         if not self.options.max_substep > 0.0:
             raise ValueError(f'max_substep: must be > 0 s, got {self.options.max_substep!r}')
+        if not self.options.friction_velocity > 0.0:
+            raise ValueError('friction_velocity: must be > 0 m/s, got '
+                             f'{self.options.friction_velocity!r}')
         g = design.params.gravity
         self.dynamics = Dynamics(design, gravity=(-g * math.sin(pitch), -g * math.cos(pitch)))
         self.model, self.data = self.dynamics.model, self.dynamics.data
@@ -339,12 +352,15 @@ class GripperPlant:
         force[:n] = -pin.nonLinearEffects(self.model, self.data, q, qd) \
             - self.dynamics.stiffness * q - self.dynamics.damping_matrix @ qd
         stiffness = self._base_stiffness.copy()
-        elements = self._elements(q, qd, stiffness)
+        base_damping = self._base_damping.copy()
+        elements = self._elements(q, qd, stiffness, base_damping)
+        shaft, shaft_slope = self._shaft_friction(self.omega)
+        base_damping[n, n] += shaft_slope
         branch_omega = self.omega
         for _ in range(3):   # the torque-speed branch must hold at the end of the step
             torque, slope = self._motor_torque(command, self.omega, branch_omega)
-            force[n] = torque - self.options.motor_viscous * self.omega
-            damping = self._base_damping.copy()
+            force[n] = torque - self.options.motor_viscous * self.omega - shaft
+            damping = base_damping.copy()
             damping[n, n] -= slope
             system = mass + h * damping + h * h * stiffness
             rhs = mass @ velocity + h * force + h * (damping @ velocity)
@@ -362,26 +378,58 @@ class GripperPlant:
         self.q = q + h * self.qd
         self.theta += h * self.omega
 
-    def _elements(self, q, qd, stiffness) -> _Elements:
-        """The penalty elements at the start of the step (penetration p0 > 0 = touching)."""
+    def _shaft_friction(self, omega: float) -> tuple[float, float]:
+        """Dry friction torque of the shaft, tau_c tanh(w / w_e), and its d/dw (N m s/rad);
+        w_e = friction_velocity / r, the drum speed of the cable regularisation."""
+        coulomb = self.options.motor_coulomb
+        if coulomb == 0.0:
+            return 0.0, 0.0
+        w_e = self.options.friction_velocity / self.r
+        u = math.tanh(omega / w_e)
+        return coulomb * u, coulomb * (1.0 - u * u) / w_e
+
+    def _elements(self, q, qd, stiffness, damping) -> _Elements:
+        """The penalty elements at the start of the step (penetration p0 > 0 = touching);
+        adds the cable's geometric stiffness and its friction's damping to the matrices."""
         n = self.n
         over, under = q - self.upper, self.lower - q
         side = np.where(over > under, 1.0, -1.0)   # the nearer stop of each joint
         length, arms, slopes = self.cable.geometry(q)
         stretch = self.r * self.theta - (self.cable.rest_length - length)
+        tension = 0.0
         if stretch > 0.0:
-            # the moment arm grows with q: geometric stiffness -T dG_c/dq (destabilising)
             tension = max(self.options.cable_stiffness * stretch + self.cable_damping
                           * (self.r * self.omega - arms @ qd), 0.0)
+        jac = np.concatenate([-arms, [self.r], np.zeros(self._object_dof)])
+        force_jac = jac
+        if self.cable.friction == 0.0:
+            # the moment arm grows with q: geometric stiffness -T dG_c/dq (destabilising)
             stiffness[self._diag] -= tension * slopes
+        else:
+            force_jac = self._capstan(q, qd, arms, slopes, tension, jac, stiffness, damping)
         obstacle = None
         if self.obstacle is not None:
             obstacle = _obstacle_rows(self.design, self.current_obstacle, q, self.options,
                                       self._object_dof)
         return _Elements(limit_p0=np.maximum(over, under), limit_side=side,
-                         cable_p0=stretch, cable_jac=np.concatenate(
-                             [-arms, [self.r], np.zeros(self._object_dof)]),
+                         cable_p0=stretch, cable_jac=jac, cable_force=force_jac,
                          obstacle=obstacle)
+
+    def _capstan(self, q, qd, arms, slopes, tension, jac, stiffness, damping) -> np.ndarray:
+        """Cable friction in the holes: the joints get G_c f T, f = exp(-s mu Theta(q)) with
+        s = tanh(G_c.qd / v_e) (Coulomb, regularised); linearised into the implicit step:
+        stiffness -T d(G_c f)/dq, damping -T G_c df/ds ds/dqd."""
+        n, v_e = self.n, self.options.friction_velocity
+        slide = math.tanh(float(arms @ qd) / v_e)
+        f, df_dq, df_ds = self.cable.tension_factors(q, slide)
+        force_jac = jac.copy()
+        force_jac[:n] = -arms * f
+        if tension > 0.0:
+            stiffness[self._diag] -= tension * slopes * f
+            stiffness[:n, :n] -= tension * arms[:, None] * df_dq
+            damping[:n, :n] -= tension * np.outer(arms * df_ds * (1.0 - slide * slide) / v_e,
+                                                  arms)
+        return force_jac
 
     def _solve_unilateral(self, system, rhs, el: _Elements, h: float) -> np.ndarray:
         """Implicit Euler with the active set decided at the end of the step.
@@ -406,8 +454,8 @@ class GripperPlant:
             lhs[idx, idx] += h * (h * k_l[idx] + c_l[idx])
             right[idx] -= h * k_l[idx] * el.limit_p0[idx] * el.limit_side[idx]
             if on_c:
-                lhs += (h * (h * k_c + c_c)) * np.outer(el.cable_jac, el.cable_jac)
-                right -= (h * k_c * el.cable_p0) * el.cable_jac
+                lhs += (h * (h * k_c + c_c)) * np.outer(el.cable_force, el.cable_jac)
+                right -= (h * k_c * el.cable_p0) * el.cable_force
             if on_o is not None and on_o.any():
                 _add_rows(lhs, right, el.obstacle, on_o, h)
                 _add_friction(lhs, right, el.obstacle, on_o, slip, self._bristle,
