@@ -179,7 +179,7 @@ def test_shaft_coulomb_friction_holds_below_and_slips_above_its_torque():
         plant.reset(motor_angle=-5.0)       # cable slack: the bare rotor
         state = [plant.step(1e-3, command) for _ in range(200)][-1]
         if expected == 0.0:
-            assert abs(state.motor_velocity) < 1e-4 / R     # creeps slower than v_e
+            assert abs(state.motor_velocity) < plant.options.friction_velocity / R   # creeps
         else:
             accel = (command - coulomb) / plant.motor.rotor_inertia
             # (the regularised breakaway costs a few steps)

@@ -34,6 +34,8 @@ class Cable:
         self.rest_length = self.length(np.zeros(design.n))
         self.friction = design.params.cable_friction
         self.run_angles = self._run_angles(design)
+        self._before_runs = np.append(0.0, self.run_angles[:-1])
+        self._strict_lower = np.tri(design.n, k=-1)
 
     def _inside_length(self, design: Design) -> float:
         """Straight runs inside the segments: hole (a_i, d_i) to hole (l_i - a_{i+1}, d_{i+1});
@@ -54,14 +56,13 @@ class Cable:
 
         The cable enters the base hole along the axis (beta_0 = 0)."""
         half = 0.5 * np.asarray(q, dtype=float)
-        before = half - np.append(0.0, self.run_angles[:-1])   # turn onto span i
-        after = half + self.run_angles                         # turn off span i
+        before = half - self._before_runs       # turn onto span i
+        after = half + self.run_angles          # turn off span i
         hole_in, hole_out = np.abs(before), np.abs(after)
-        theta = np.cumsum(hole_in + np.append(0.0, hole_out[:-1]))
-        n = theta.size
+        theta = np.cumsum(hole_in) + np.cumsum(hole_out) - hole_out
         slope_in, slope_out = 0.5 * np.sign(before), 0.5 * np.sign(after)
-        jac = np.tril(np.broadcast_to(slope_in + slope_out, (n, n)), -1)
-        jac[np.diag_indices(n)] = slope_in
+        jac = self._strict_lower * (slope_in + slope_out)
+        jac.flat[::theta.size + 1] = slope_in
         return theta, jac
 
     def tension_factors(self, q: np.ndarray, slide: float

@@ -77,15 +77,18 @@ class QuasiStatic:
             return arms
         return arms * self.cable.tension_factors(q, slide)[0]
 
-    def joint_residual(self, q: np.ndarray, tension: float, slide: float = 0.0) -> np.ndarray:
-        """r(q, T) = K(q) + G(q) - G_c(q) f(q) T (equals the contact torque at equilibrium)."""
-        return self.dynamics.elastic(q) + self.dynamics.gravity(q) \
+    def joint_residual(self, q: np.ndarray, tension: float, slide: float = 0.0,
+                       load: np.ndarray | None = None) -> np.ndarray:
+        """r(q, T) = K(q) + G(q) - G_c(q) f(q) T [+ load] (equals the contact torque at
+        equilibrium); load: a given joint torque resisting the curl (e.g. damping B qd)."""
+        residual = self.dynamics.elastic(q) + self.dynamics.gravity(q) \
             - self._arms(q, slide) * tension
+        return residual if load is None else residual + load
 
-    def _box(self, q: np.ndarray, tension: float, slide: float
-             ) -> tuple[np.ndarray, np.ndarray]:
+    def _box(self, q: np.ndarray, tension: float, slide: float,
+             load: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Box-NCP residual phi(q) in rad and the mask of joints that are free."""
-        trial = q - self.joint_residual(q, tension, slide) / self.k
+        trial = q - self.joint_residual(q, tension, slide, load) / self.k
         clipped = np.clip(trial, self.lower, self.upper)
         return q - clipped, (trial > self.lower) & (trial < self.upper)
 
@@ -114,9 +117,9 @@ class QuasiStatic:
         jac[n, :n] = self.cable.moment_arms(q) / scale
         return np.append(phi, cable_row), jac
 
-    def _tension_system(self, q: np.ndarray, tension: float, slide: float = 0.0
-                        ) -> tuple[np.ndarray, np.ndarray]:
-        phi, free = self._box(q, tension, slide)
+    def _tension_system(self, q: np.ndarray, tension: float, slide: float = 0.0,
+                        load: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        phi, free = self._box(q, tension, slide, load)
         jac = np.eye(q.size)
         jac[free] = self._joint_jacobian(q, tension, slide)[free] / self.k[free, None]
         return phi, jac
@@ -244,16 +247,17 @@ class QuasiStatic:
             return None
         return self._finish(found[0][:-1], float(found[0][-1]), x, found[1], slide)
 
-    def solve_tension(self, tension: float, warm_start: bool = True,
-                      slide: float = 0.0) -> Equilibrium:
-        """Configuration held by a drum tension T >= 0 (N), friction branch ``slide``."""
+    def solve_tension(self, tension: float, warm_start: bool = True, slide: float = 0.0,
+                      load: np.ndarray | None = None) -> Equilibrium:
+        """Configuration held by a drum tension T >= 0 (N), friction branch ``slide``, with
+        an optional joint torque ``load`` (N m) added to the chain's."""
         if not (isinstance(tension, (int, float, np.floating)) and math.isfinite(tension)
                 and tension >= 0.0):
             raise StaticsError(f'tension: must be a finite number in [0, inf) N, got {tension!r}')
         tension, slide = float(tension), _check_slide(slide)
 
         def system(q: np.ndarray):
-            return self._tension_system(q, tension, slide)
+            return self._tension_system(q, tension, slide, load)
 
         starts = [self._warm[0]] if warm_start and self._warm is not None else []
         starts += [np.zeros(self.design.n), np.clip(self.cable.offset * tension / self.k,
@@ -262,25 +266,28 @@ class QuasiStatic:
             found = self._newton(start.copy(), system)
             if found is not None:
                 q, iterations = found
-                return self._finish(q, tension, self.cable.displacement(q), iterations, slide)
-        found = self._continuation_tension(tension, slide) \
-            or self._minimise_tension(tension, slide)
+                return self._finish(q, tension, self.cable.displacement(q), iterations, slide,
+                                    load)
+        found = self._continuation_tension(tension, slide, load) \
+            or self._minimise_tension(tension, slide, load)
         if found is None:
             raise StaticsError(f'tension: no equilibrium found for T = {tension!r} N')
         return found
 
-    def _continuation_tension(self, tension: float, slide: float) -> Equilibrium | None:
+    def _continuation_tension(self, tension: float, slide: float,
+                              load: np.ndarray | None = None) -> Equilibrium | None:
         q, iterations = np.zeros(self.design.n), 0
         for step in range(1, self.continuation_steps + 1):
             level = tension * step / self.continuation_steps
-            found = self._newton(q, lambda qq: self._tension_system(qq, level, slide))
+            found = self._newton(q, lambda qq: self._tension_system(qq, level, slide, load))
             if found is None:
                 return None
             q, used = found
             iterations += used
-        return self._finish(q, tension, self.cable.displacement(q), iterations, slide)
+        return self._finish(q, tension, self.cable.displacement(q), iterations, slide, load)
 
-    def _minimise_tension(self, tension: float, slide: float) -> Equilibrium | None:
+    def _minimise_tension(self, tension: float, slide: float,
+                          load: np.ndarray | None = None) -> Equilibrium | None:
         """Last resort: a bounded minimum of hinge + gravity energy - T * displacement."""
         from scipy.optimize import minimize
         dyn, cable, scale = self.dynamics, self.cable, 1.0 / float(self.k.max())
@@ -293,18 +300,18 @@ class QuasiStatic:
                           bounds=list(zip(self.lower, self.upper)),
                           options={'ftol': 1e-15, 'gtol': 1e-12, 'maxiter': 2000})
         found = self._newton(np.clip(result.x, self.lower, self.upper),
-                             lambda q: self._tension_system(q, tension, slide))
+                             lambda q: self._tension_system(q, tension, slide, load))
         if found is None:
             return None
         return self._finish(found[0], tension, self.cable.displacement(found[0]), found[1],
-                            slide)
+                            slide, load)
 
     def _finish(self, q: np.ndarray, tension: float, x: float, iterations: int,
-                slide: float = 0.0) -> Equilibrium:
+                slide: float = 0.0, load: np.ndarray | None = None) -> Equilibrium:
         q = np.clip(q, self.lower, self.upper)
         self._warm = (q.copy(), tension)
         return Equilibrium(q=q, tension=tension, displacement=x, iterations=iterations,
-                           contact=self.joint_residual(q, tension, slide))
+                           contact=self.joint_residual(q, tension, slide, load))
 
     def reset_warm_start(self) -> None:
         self._warm = None

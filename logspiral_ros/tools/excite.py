@@ -1,0 +1,113 @@
+"""Excitation bags: a simulated run with a known truth written as the nodes would record it,
+and the reader that turns any such bag (simulated or from hardware) into a Record.
+
+Topics (the real nodes' names and types): ``motor/joint_states`` (JointState: position rad,
+velocity rad/s, effort N m from the measured current), ``motor/command`` (JointState effort
+N m), ``sim/joint_states`` (the plant's joints; a tracker publishes ``joint_states``) and
+``excitation/profile`` (std_msgs/String: the profile as JSON, once at the start).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from logspiral_ros.control.excitation import Excitation
+from logspiral_ros.model.design import Design, DesignError, derive, load_params
+from logspiral_ros.sim.excite import Record
+from logspiral_ros.sim.plant import load_plant_options
+from logspiral_ros.tools.bag import BagWriter, jazzy_typestore, read_messages
+
+MOTOR_TOPIC, COMMAND_TOPIC, PROFILE_TOPIC = 'motor/joint_states', 'motor/command', \
+    'excitation/profile'
+JOINT_TOPICS = ('sim/joint_states', 'joint_states')
+JOINT_STATE, STRING = 'sensor_msgs/msg/JointState', 'std_msgs/msg/String'
+
+
+def load_truth(path: str | Path | None) -> tuple[Design, dict]:
+    """Design (``gripper:``) and plant options (``plant:``, over config/sim.yaml) of a
+    parameter file such as the one ``model identify`` writes; None: the nominal ones."""
+    options = load_plant_options()
+    if path is None:
+        return derive(load_params()), options
+    design = derive(load_params(path))
+    try:
+        options.update(load_plant_options(path))
+    except ValueError as err:
+        if 'no <node>' not in str(err):
+            raise DesignError(str(err)) from None
+    return design, options
+
+
+def _stamp(store, t: float):
+    sec = int(t // 1)
+    return store.types['std_msgs/msg/Header'](
+        stamp=store.types['builtin_interfaces/msg/Time'](sec=sec, nanosec=int(round(
+            (t - sec) * 1e9)) % 1_000_000_000), frame_id='')
+
+
+def _joint_state(store, t: float, names: list[str], position=(), velocity=(), effort=()):
+    msg = store.types[JOINT_STATE](header=_stamp(store, t), name=names,
+                                   position=np.asarray(position, dtype=float),
+                                   velocity=np.asarray(velocity, dtype=float),
+                                   effort=np.asarray(effort, dtype=float))
+    return store.serialize_cdr(msg, JOINT_STATE)
+
+
+def write_bag(record: Record, excitation: Excitation, design: Design, path: str | Path,
+              motor_name: str = 'gm6020') -> Path:
+    """The record as a rosbag2 bag (MCAP) at ``path`` (a new folder)."""
+    store = jazzy_typestore()
+    ns = 1_000_000_000
+    with BagWriter(path) as bag:
+        profile = bag.add_topic(PROFILE_TOPIC, STRING)
+        motor = bag.add_topic(MOTOR_TOPIC, JOINT_STATE)
+        command = bag.add_topic(COMMAND_TOPIC, JOINT_STATE)
+        joints = bag.add_topic(JOINT_TOPICS[0], JOINT_STATE)
+        bag.write(profile, 0, store.serialize_cdr(store.types[STRING](data=excitation.to_json()),
+                                                  STRING))
+        names = design.joint_names()
+        j = 0
+        for k, t in enumerate(record.time):
+            t_ns = int(round(t * ns))
+            while j < record.joint_time.size and record.joint_time[j] <= t + 1e-9:
+                bag.write(joints, t_ns, _joint_state(store, t, names, record.joints[j]))
+                j += 1
+            bag.write(motor, t_ns, _joint_state(
+                store, t, [motor_name], [record.angle[k]], [record.velocity[k]],
+                [record.effort[k]]))
+            bag.write(command, t_ns, _joint_state(store, t, [motor_name],
+                                                  effort=[record.command[k]]))
+    return Path(path)
+
+
+def read_record(path: str | Path, motor_name: str = 'gm6020') -> tuple[Record, Excitation]:
+    """A Record (times from the profile message: the excitation's t = 0) and the excitation.
+
+    Raises ValueError naming what is missing."""
+    profile, start, motor, joints, joint_times = None, 0.0, [], {}, {}
+    for m in read_messages(path, [MOTOR_TOPIC, PROFILE_TOPIC, *JOINT_TOPICS]):
+        t = 1e-9 * m.t_ns        # the recorder's clock: one clock for every topic
+        if m.topic == PROFILE_TOPIC:
+            profile, start = m.msg.data, t
+        elif m.topic == MOTOR_TOPIC:
+            names = list(m.msg.name)
+            if motor_name in names:
+                i = names.index(motor_name)
+                motor.append((t, m.msg.position[i], m.msg.velocity[i],
+                              m.msg.effort[i]))
+        else:
+            joints.setdefault(m.topic, []).append(np.asarray(m.msg.position, dtype=float))
+            joint_times.setdefault(m.topic, []).append(t)
+    if profile is None:
+        raise ValueError(f'{path}: no {PROFILE_TOPIC} message (not an excitation bag)')
+    if len(motor) < 100:
+        raise ValueError(f'{path}: {len(motor)} {MOTOR_TOPIC} samples of {motor_name!r}, '
+                         'need >= 100')
+    data = np.array(motor)
+    topic = next((name for name in JOINT_TOPICS if name in joints), None)
+    record = Record(time=data[:, 0] - start, angle=data[:, 1], velocity=data[:, 2],
+                    effort=data[:, 3], command=np.full(data.shape[0], np.nan),
+                    joint_time=np.array(joint_times.get(topic, [])) - start,
+                    joints=np.array(joints.get(topic, [])))
+    return record, Excitation.from_json(profile)
