@@ -13,5 +13,5 @@
       max_substep_s: 1.0e-3               # implicit substep; stable at the 1 kHz control rate
       motor_viscous_nm_s_per_rad: 0.0     # bearing friction (not in the datasheet)
       motor_coulomb_nm: 0.0               # dry shaft friction (not in the datasheet; model identify)
-      friction_velocity_m_s: 1.0e-5       # cable speed below which Coulomb terms are regularised
+      friction_velocity_m_s: 1.0e-4       # cable speed below which Coulomb terms are regularised
       supply_voltage_v: 24.0

@@ -2,14 +2,15 @@
 
 The profile (a pure function of time) is what ``model identify`` fits:
 
-1. ``settle``: the least tension (friction lets the gripper straighten), then a small
-   holding tension, the cable taut;
-2. ``ramp_up`` / ``ramp_down``: slow (cubic) ramps to a peak beyond full curl and back: the
-   quasi-static curl and uncurl branches (stiffness, cable friction hysteresis, and, with
-   the joints on their stops, the cable's stretch alone). They come first: from straight
-   the ramp up starts on the curl branch;
-3. ``dynamic``: two tension steps (up, then part way down) held ~0.6 s each: the ring-down
-   of the chain's modes and of the drum-on-cable spring (damping ratio, shaft friction);
+1. ``settle``: a small holding tension, the cable taut, the gripper straight;
+2. ``ramp_up`` / ``ramp_down``: slow (cubic) ramps to a peak beyond full curl and back to
+   the first step tension: the quasi-static curl and uncurl branches (stiffness, cable
+   friction hysteresis, and, with the joints on their stops, the cable's stretch alone).
+   From straight the ramp up starts on the curl branch;
+3. ``dynamic``: decreasing tension steps held 0.6 s each after a short settle: the uncurl
+   transients (damping ratio). Only decreasing: the cable keeps sliding one way, so the
+   capstan does not reverse (a reversal holds the chain in a stick band whose exit is too
+   sensitive to fit);
 4. ``settle`` at the holding tension.
 
 The motor command is the tension times the drum radius (current mode: the GM6020's current
@@ -53,7 +54,8 @@ class Segment:
 @dataclasses.dataclass(frozen=True)
 class ExcitationConfig:
     hold_tension: float = 0.3        # N: taut, straight
-    step_tensions: tuple[float, ...] = (2.5, 1.0)   # N: the dynamic steps, in order
+    step_tensions: tuple[float, ...] = (4.0, 2.0, 0.8)   # N: ramp down to the first, then
+    # step down to the others (decreasing: the cable keeps sliding one way)
     step_hold: float = 0.6           # s per step
     peak_tension: float = 24.0       # N: beyond full curl for E up to 1.5x, mu up to 0.3
     ramp_time: float = 8.0           # s per ramp
@@ -69,13 +71,13 @@ class Excitation:
     def __init__(self, config: ExcitationConfig, pulley_radius: float) -> None:
         self.config, self.radius = config, pulley_radius
         c = config
-        plan = [(SETTLE, c.settle_time, c.tension_min, c.tension_min),   # let it straighten
-                (SETTLE, c.settle_time, c.hold_tension, c.hold_tension),
+        first, steps = c.step_tensions[0], c.step_tensions[1:]
+        plan = [(SETTLE, c.settle_time, c.hold_tension, c.hold_tension),
                 (RAMP_UP, c.ramp_time, c.hold_tension, c.peak_tension),
                 (SETTLE, c.settle_time, c.peak_tension, c.peak_tension),
-                (RAMP_DOWN, c.ramp_time, c.peak_tension, c.hold_tension),
-                (SETTLE, c.settle_time, c.hold_tension, c.hold_tension)]
-        plan += [(DYNAMIC, c.step_hold, level, level) for level in c.step_tensions]
+                (RAMP_DOWN, c.ramp_time, c.peak_tension, first),
+                (SETTLE, c.settle_time, first, first)]
+        plan += [(DYNAMIC, c.step_hold, level, level) for level in steps]
         plan += [(SETTLE, c.settle_time, c.hold_tension, c.hold_tension)]
         self.segments, t = [], 0.0
         for purpose, length, start, end in plan:
@@ -86,6 +88,12 @@ class Excitation:
 
     def _check(self) -> None:
         c = self.config
+        steps = list(c.step_tensions)
+        if len(steps) < 2 or any(b >= a for a, b in zip(steps, steps[1:])) \
+                or not c.hold_tension < steps[-1] < steps[0] < c.peak_tension:
+            raise ExcitationError(
+                'step_tensions: must be two or more decreasing tensions between peak_tension '
+                f'{c.peak_tension:g} N and hold_tension {c.hold_tension:g} N, got {steps}')
         for s in self.segments:
             if not s.end > s.start:
                 raise ExcitationError(f'{s.purpose}: segment length must be > 0 s')

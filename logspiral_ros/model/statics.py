@@ -30,6 +30,9 @@ from logspiral_ros.model.design import Design
 from logspiral_ros.model.dynamics import Dynamics
 
 
+Lag = tuple[np.ndarray, np.ndarray]     # (C, q_prev): a joint torque C (q - q_prev)
+
+
 class StaticsError(RuntimeError):
     """No equilibrium found (or the input is out of range); the message says which."""
 
@@ -78,17 +81,18 @@ class QuasiStatic:
         return arms * self.cable.tension_factors(q, slide)[0]
 
     def joint_residual(self, q: np.ndarray, tension: float, slide: float = 0.0,
-                       load: np.ndarray | None = None) -> np.ndarray:
-        """r(q, T) = K(q) + G(q) - G_c(q) f(q) T [+ load] (equals the contact torque at
-        equilibrium); load: a given joint torque resisting the curl (e.g. damping B qd)."""
+                       lag: Lag | None = None) -> np.ndarray:
+        """r(q, T) = K(q) + G(q) - G_c(q) f(q) T [+ C (q - q_prev)] (equals the contact
+        torque at equilibrium); lag = (C, q_prev), e.g. C = B / dt: the damping of a slow
+        motion from q_prev, one backward-Euler step of the overdamped chain."""
         residual = self.dynamics.elastic(q) + self.dynamics.gravity(q) \
             - self._arms(q, slide) * tension
-        return residual if load is None else residual + load
+        return residual if lag is None else residual + lag[0] @ (q - lag[1])
 
     def _box(self, q: np.ndarray, tension: float, slide: float,
-             load: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+             lag: Lag | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Box-NCP residual phi(q) in rad and the mask of joints that are free."""
-        trial = q - self.joint_residual(q, tension, slide, load) / self.k
+        trial = q - self.joint_residual(q, tension, slide, lag) / self.k
         clipped = np.clip(trial, self.lower, self.upper)
         return q - clipped, (trial > self.lower) & (trial < self.upper)
 
@@ -118,10 +122,13 @@ class QuasiStatic:
         return np.append(phi, cable_row), jac
 
     def _tension_system(self, q: np.ndarray, tension: float, slide: float = 0.0,
-                        load: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        phi, free = self._box(q, tension, slide, load)
+                        lag: Lag | None = None) -> tuple[np.ndarray, np.ndarray]:
+        phi, free = self._box(q, tension, slide, lag)
         jac = np.eye(q.size)
-        jac[free] = self._joint_jacobian(q, tension, slide)[free] / self.k[free, None]
+        joint = self._joint_jacobian(q, tension, slide)
+        if lag is not None:
+            joint = joint + lag[0]
+        jac[free] = joint[free] / self.k[free, None]
         return phi, jac
 
     # --- Newton ------------------------------------------------------------------------------
@@ -248,16 +255,16 @@ class QuasiStatic:
         return self._finish(found[0][:-1], float(found[0][-1]), x, found[1], slide)
 
     def solve_tension(self, tension: float, warm_start: bool = True, slide: float = 0.0,
-                      load: np.ndarray | None = None) -> Equilibrium:
-        """Configuration held by a drum tension T >= 0 (N), friction branch ``slide``, with
-        an optional joint torque ``load`` (N m) added to the chain's."""
+                      lag: Lag | None = None) -> Equilibrium:
+        """Configuration held by a drum tension T >= 0 (N), friction branch ``slide``;
+        with ``lag`` (joint_residual) the next step of a slow, damped motion."""
         if not (isinstance(tension, (int, float, np.floating)) and math.isfinite(tension)
                 and tension >= 0.0):
             raise StaticsError(f'tension: must be a finite number in [0, inf) N, got {tension!r}')
         tension, slide = float(tension), _check_slide(slide)
 
         def system(q: np.ndarray):
-            return self._tension_system(q, tension, slide, load)
+            return self._tension_system(q, tension, slide, lag)
 
         starts = [self._warm[0]] if warm_start and self._warm is not None else []
         starts += [np.zeros(self.design.n), np.clip(self.cable.offset * tension / self.k,
@@ -267,27 +274,27 @@ class QuasiStatic:
             if found is not None:
                 q, iterations = found
                 return self._finish(q, tension, self.cable.displacement(q), iterations, slide,
-                                    load)
-        found = self._continuation_tension(tension, slide, load) \
-            or self._minimise_tension(tension, slide, load)
+                                    lag)
+        found = self._continuation_tension(tension, slide, lag) \
+            or self._minimise_tension(tension, slide, lag)
         if found is None:
             raise StaticsError(f'tension: no equilibrium found for T = {tension!r} N')
         return found
 
     def _continuation_tension(self, tension: float, slide: float,
-                              load: np.ndarray | None = None) -> Equilibrium | None:
+                              lag: Lag | None = None) -> Equilibrium | None:
         q, iterations = np.zeros(self.design.n), 0
         for step in range(1, self.continuation_steps + 1):
             level = tension * step / self.continuation_steps
-            found = self._newton(q, lambda qq: self._tension_system(qq, level, slide, load))
+            found = self._newton(q, lambda qq: self._tension_system(qq, level, slide, lag))
             if found is None:
                 return None
             q, used = found
             iterations += used
-        return self._finish(q, tension, self.cable.displacement(q), iterations, slide, load)
+        return self._finish(q, tension, self.cable.displacement(q), iterations, slide, lag)
 
     def _minimise_tension(self, tension: float, slide: float,
-                          load: np.ndarray | None = None) -> Equilibrium | None:
+                          lag: Lag | None = None) -> Equilibrium | None:
         """Last resort: a bounded minimum of hinge + gravity energy - T * displacement."""
         from scipy.optimize import minimize
         dyn, cable, scale = self.dynamics, self.cable, 1.0 / float(self.k.max())
@@ -300,18 +307,18 @@ class QuasiStatic:
                           bounds=list(zip(self.lower, self.upper)),
                           options={'ftol': 1e-15, 'gtol': 1e-12, 'maxiter': 2000})
         found = self._newton(np.clip(result.x, self.lower, self.upper),
-                             lambda q: self._tension_system(q, tension, slide, load))
+                             lambda q: self._tension_system(q, tension, slide, lag))
         if found is None:
             return None
         return self._finish(found[0], tension, self.cable.displacement(found[0]), found[1],
-                            slide, load)
+                            slide, lag)
 
     def _finish(self, q: np.ndarray, tension: float, x: float, iterations: int,
-                slide: float = 0.0, load: np.ndarray | None = None) -> Equilibrium:
+                slide: float = 0.0, lag: Lag | None = None) -> Equilibrium:
         q = np.clip(q, self.lower, self.upper)
         self._warm = (q.copy(), tension)
         return Equilibrium(q=q, tension=tension, displacement=x, iterations=iterations,
-                           contact=self.joint_residual(q, tension, slide, load))
+                           contact=self.joint_residual(q, tension, slide, lag))
 
     def reset_warm_start(self) -> None:
         self._warm = None

@@ -18,7 +18,9 @@ Two least-squares fits (scipy.optimize.least_squares, trust-region reflective, b
    fit 1, from rest on the uncurl branch at the measured angle.
 
 Each value's standard uncertainty is from the fit's Jacobian, sigma^2 diag((J^T J)^-1) with
-the residual variance sigma^2 = |r|^2 / (m - p) (the usual least-squares estimate).
+the residual variance sigma^2 = |r|^2 / (m - p), widened for the residuals' correlation in
+time (an AR(1) effective sample size): the misfit is model error, smooth, not white noise.
+The reported uncertainty is the expanded one, k = 2 (about 95 % coverage).
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize_scalar
 from scipy.signal import savgol_filter
 
 from logspiral_ros.control.excitation import DYNAMIC, RAMP_DOWN, RAMP_UP, Excitation
@@ -38,9 +40,12 @@ from logspiral_ros.sim.excite import Record
 from logspiral_ros.sim.plant import GripperPlant, PlantOptions
 
 ANGLE_SCALE = 2e-3      # rad: residual unit of the motor angle (~50 um of cable)
+ANGLE_QUANTUM = 2 * math.pi / 8192 / math.sqrt(12)   # rad: the encoder's rounding (std)
+SPEED_NOISE = 0.5       # rad per m/s of cable speed: stick-slip scatter while the chain moves
 JOINT_SCALE = 2e-3      # rad: residual unit of a measured joint
 RAMP_RATE = 25.0        # Hz: samples of the ramps used by fit 1
 SKIP_AFTER_TURN = 0.3   # s: the start of each ramp (the friction reverses) is left out
+COVERAGE = 2.0          # the reported uncertainty: expanded, k = 2 (about 95 %)
 
 # fitted quantity -> (YAML key, SI unit factor for printing)
 KEYS = {
@@ -49,7 +54,6 @@ KEYS = {
     'cable_friction': 'gripper.cable_friction_coefficient',
     'cable_stiffness': 'plant.cable_stiffness_n_per_m',
     'motor_coulomb': 'plant.motor_coulomb_nm',
-    'motor_viscous': 'plant.motor_viscous_nm_s_per_rad',
 }
 
 
@@ -60,8 +64,8 @@ class IdentifyError(ValueError):
 @dataclasses.dataclass
 class Estimate:
     values: dict[str, float]          # KEYS' names, SI
-    uncertainty: dict[str, float]     # one standard deviation, SI
-    residual: dict[str, float]        # RMS residual per fit (rad)
+    uncertainty: dict[str, float]     # expanded, k = 2 (about 95 %), SI
+    residual: dict[str, float]        # RMS of each fit's weighted residual (1 = the noise)
     evaluations: int
 
     def yaml_values(self) -> dict[str, float]:
@@ -86,11 +90,21 @@ class Model:
         return derive(self.params.replace(**changes))
 
 
-def _sigma(result) -> np.ndarray:
+def _correlation_factor(series: np.ndarray) -> float:
+    """sqrt((1 + rho) / (1 - rho)), rho the lag-1 autocorrelation of a residual series:
+    the model error is smooth in time, not white, so m samples carry only about
+    m (1 - rho) / (1 + rho) independent ones (AR(1) effective sample size)."""
+    r = series - series.mean()
+    rho = float(r[1:] @ r[:-1] / max(r @ r, 1e-300))
+    rho = min(max(rho, 0.0), 0.9999)
+    return math.sqrt((1.0 + rho) / (1.0 - rho))
+
+
+def _sigma(result, series: np.ndarray) -> np.ndarray:
     m, p = result.fun.size, result.x.size
     variance = 2.0 * result.cost / max(m - p, 1)
     jtj = result.jac.T @ result.jac
-    return np.sqrt(np.diag(np.linalg.pinv(jtj)) * variance)
+    return np.sqrt(np.diag(np.linalg.pinv(jtj)) * variance) * _correlation_factor(series)
 
 
 def _rates(record: Record) -> tuple[np.ndarray, np.ndarray]:
@@ -128,28 +142,33 @@ def _joints_at(record: Record, times: np.ndarray) -> np.ndarray | None:
 
 
 class _QuasiStaticFit:
-    """Fit 1: z = (E ratio, k_c ratio, mu, tau_c, damping ratio).
+    """Fit 1: z = (E ratio, k_c ratio, mu, tau_c, damping ratio); the shaft's viscous
+    friction b is held (the ramps are too slow to separate it from tau_c).
 
-    The ramps are slow, not infinitely slow: each equilibrium carries the damping torque
-    B qd with qd from the two previous equilibria of the same ramp (the lag of the curl
-    behind a quasi-static one, a millimetre of cable at the nominal ramp)."""
+    The ramps are slow, not infinitely slow: each sample is one backward-Euler step of the
+    overdamped chain from the previous one, damping B (q - q_prev) / dt (the lag of the curl
+    behind the quasi-static one, a millimetre of cable at the nominal ramp; implicit, so it
+    stays stable where the tension softens the chain near full curl)."""
 
-    def __init__(self, model: Model, record: Record, excitation: Excitation,
-                 motor_viscous: float) -> None:
+    def __init__(self, model: Model, record: Record, excitation: Excitation) -> None:
         self.model, self.record = model, record
+        self.viscous = model.options.motor_viscous
         self.k, self.slide, self.first = _ramp_samples(record, excitation)
         speed, accel = _rates(record)
         self.speed, self.accel = speed[self.k], accel[self.k]
         self.effort, self.angle = record.effort[self.k], record.angle[self.k]
         self.joints = _joints_at(record, record.time[self.k])
+        # per-sample angle noise: the encoder's rounding at rest, the chain's stick-slip
+        # while the cable moves (the locked-joint samples weigh most: they carry k_c)
+        cable_speed = np.abs(self.speed) * model.params.pulley_radius
+        self.angle_noise = np.hypot(ANGLE_QUANTUM, SPEED_NOISE * cable_speed)
         self.r = model.params.pulley_radius
-        self.viscous = motor_viscous
         self.evaluations = 0
 
-    def tension(self, coulomb: float) -> np.ndarray:
+    def tension(self, coulomb: float, viscous: float) -> np.ndarray:
         """Drum tension: the shaft's dry friction opposes the ramp's known direction of
         motion (a speed from the quantised angle is too coarse for its sign at ~1 count/s)."""
-        torque = self.effort - GM6020.rotor_inertia * self.accel - self.viscous * self.speed \
+        torque = self.effort - GM6020.rotor_inertia * self.accel - viscous * self.speed \
             - coulomb * self.slide
         return np.maximum(torque / self.r, 0.0)
 
@@ -158,30 +177,29 @@ class _QuasiStaticFit:
         youngs, stiffness, mu, coulomb, damping = z
         solver = QuasiStatic(self.model.design(youngs, mu, damping))
         k_c = self.model.options.cable_stiffness * stiffness
-        tensions = self.tension(coulomb)
+        tensions = self.tension(coulomb, self.viscous)
         times = self.record.time[self.k]
         angles, qs = np.empty(tensions.size), []
-        rate = np.zeros(self.model.params.n_segments)
+        damping = solver.dynamics.damping_matrix
         for i, (t, s) in enumerate(zip(tensions, self.slide)):
-            if self.first[i]:
-                rate[:] = 0.0
-            elif i >= 2 and not self.first[i - 1]:
-                rate = (qs[-1] - qs[-2]) / (times[i - 1] - times[i - 2])
-            load = solver.dynamics.damping_matrix @ rate
+            # one backward-Euler step from the last sample (each ramp starts at rest)
+            lag = None if self.first[i] else (damping / (times[i] - times[i - 1]), qs[-1])
             try:
-                eq = solver.solve_tension(float(t), slide=float(s), load=load)
+                eq = solver.solve_tension(float(t), slide=float(s), lag=lag)
             except StaticsError:
-                eq = solver.solve_tension(float(t), warm_start=False, slide=float(s), load=load)
+                eq = solver.solve_tension(float(t), warm_start=False, slide=float(s), lag=lag)
             angles[i] = (eq.displacement + t / k_c) / self.r
             qs.append(eq.q)
-        parts = [(angles - self.angle) / ANGLE_SCALE]
+        parts = [(angles - self.angle) / self.angle_noise]
         if self.joints is not None:
             parts.append(((np.array(qs) - self.joints) / JOINT_SCALE).ravel())
         return np.concatenate(parts)
 
 
 class _DynamicFit:
-    """Fit 2: z = (damping ratio, shaft viscous friction) by running the plant."""
+    """Fit 2: the damping ratio, by running the plant over the steps' transients."""
+
+    window = 0.25       # s after each step: the transient (later the chain sticks)
 
     def __init__(self, model: Model, record: Record, excitation: Excitation,
                  fixed: dict[str, float]) -> None:
@@ -191,22 +209,28 @@ class _DynamicFit:
         if not dynamic:
             raise IdentifyError('record: the excitation has no dynamic (step) segments')
         self.h = round(float(np.median(np.diff(record.time))), 6)
-        self.first = int(np.searchsorted(record.time, dynamic[0].start))
+        # from the settle before the steps (its second half: the sim's own creep settles)
+        before = excitation.segments[excitation.segments.index(dynamic[0]) - 1]
+        self.first = int(np.searchsorted(record.time, 0.5 * (before.start + before.end)))
         self.last = int(np.searchsorted(record.time, dynamic[-1].end))
         if self.last >= record.time.size or self.last - self.first < 100:
             raise IdentifyError('record: ends before the dynamic segments do')
         self.times = record.time[self.first:self.last]
-        self.angle = record.angle[self.first:self.last:2]   # 500 Hz is plenty
+        self.mask = np.zeros(self.times.size, dtype=bool)
+        for s in dynamic:
+            self.mask |= (self.times >= s.start) & (self.times < s.start + self.window)
+        self.angle = record.angle[self.first:self.last][self.mask]
         self.joint_rows = None
         if record.joints.size:
             rows = np.searchsorted(self.times, record.joint_time)
             keep = (record.joint_time >= self.times[0]) & (rows < self.times.size)
+            keep[keep] &= self.mask[rows[keep]]
             self.joint_rows = (rows[keep], record.joints[keep])
         self.evaluations = 0
 
     def _start(self, plant: GripperPlant, design) -> None:
         """At rest on the uncurl branch (the ramp down came before) at the measured angle:
-        x = r (theta - zero) - T(x) / k_c by fixed-point iteration."""
+        x = r theta - T(x) / k_c by fixed-point iteration."""
         solver, k_c = QuasiStatic(design), plant.options.cable_stiffness
         drum = design.params.pulley_radius * self.record.angle[self.first]
         x, eq = drum, None
@@ -216,15 +240,12 @@ class _DynamicFit:
         plant.reset(q=eq.q, motor_angle=(eq.displacement + eq.tension / k_c) / plant.r,
                     time=float(self.times[0]))
 
-    def residual(self, z: np.ndarray) -> np.ndarray:
+    def residual(self, damping: float) -> np.ndarray:
         self.evaluations += 1
-        damping, viscous = z[0], 1e-3 * z[1]
         design = self.model.design(self.fixed['youngs_ratio'], self.fixed['cable_friction'],
                                    damping)
-        options = dataclasses.replace(self.model.options,
-                                      cable_stiffness=self.fixed['cable_stiffness'],
-                                      motor_coulomb=self.fixed['motor_coulomb'],
-                                      motor_viscous=viscous)
+        options = dataclasses.replace(self.model.options, **{
+            k: self.fixed[k] for k in ('cable_stiffness', 'motor_coulomb', 'motor_viscous')})
         plant = GripperPlant(design, **dataclasses.asdict(options))
         self._start(plant, design)
         n = self.times.size
@@ -235,11 +256,33 @@ class _DynamicFit:
             angles[k], joints[k] = state.motor_angle, state.q
             state = plant.step(self.h, torque)
             torque = self.excitation.torque(float(t))
-        parts = [(angles[::2] - self.angle) / ANGLE_SCALE]
+        parts = [(angles[self.mask] - self.angle) / ANGLE_SCALE]
         if self.joint_rows is not None:
             rows, measured = self.joint_rows
             parts.append(((joints[rows] - measured) / JOINT_SCALE).ravel())
         return np.concatenate(parts)
+
+    def fit(self) -> tuple[float, float, float]:
+        """(zeta, its standard uncertainty, RMS residual). The cost is kinked (stick-slip
+        inside the transients): a coarse grid, a bounded 1-D search in the best bracket,
+        then the uncertainty from the Jacobian over a 3 % step."""
+        def cost(z: float) -> float:
+            r = self.residual(z)
+            return float(r @ r)
+        grid = np.geomspace(0.02, 0.8, 9)            # covers 0.05 .. 0.3 with room
+        costs = [cost(z) for z in grid]
+        k = int(np.argmin(costs))
+        low, high = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+        best = minimize_scalar(cost, bounds=(low, high), method='bounded',
+                               options={'xatol': 1e-3 * grid[k], 'maxiter': 12})
+        zeta = float(best.x)
+        r0 = self.residual(zeta)
+        step = 0.03 * zeta
+        jac = (self.residual(zeta + step) - self.residual(zeta - step)) / (2 * step)
+        variance = float(r0 @ r0) / max(r0.size - 1, 1)
+        sigma = math.sqrt(variance / float(jac @ jac)) \
+            * _correlation_factor(r0[:self.angle.size])
+        return zeta, sigma, float(np.sqrt(np.mean(r0 ** 2)))
 
 
 def identify(record: Record, excitation: Excitation, params: DesignParams,
@@ -251,43 +294,35 @@ def identify(record: Record, excitation: Excitation, params: DesignParams,
                                      joint_time=np.zeros(0))
     model = Model(params, options)
     progress('fit 1/2: quasi-static ramps (modulus, cable stiffness, friction)')
-    fit1 = _QuasiStaticFit(model, record, excitation, options.motor_viscous)
+    fit1 = _QuasiStaticFit(model, record, excitation)
     start1 = np.array([1.0, 1.0, max(params.cable_friction, 0.05), options.motor_coulomb,
                        params.damping_ratio])
     low1, high1 = [0.2, 0.1, 0.0, 0.0, 0.005], [5.0, 10.0, 1.0, 0.2, 2.0]
     result1 = least_squares(fit1.residual, np.clip(start1, low1, high1), bounds=(low1, high1),
                             x_scale=[0.1, 0.1, 0.05, 0.005, 0.05], diff_step=1e-4,
                             xtol=1e-6, ftol=1e-6, max_nfev=15)
-    sigma1 = _sigma(result1)
+    sigma1 = _sigma(result1, result1.fun[:fit1.k.size])
     youngs, stiffness, mu, coulomb, damping1 = result1.x
     progress(f'  E x{youngs:.3f}, k_c x{stiffness:.3f}, mu {mu:.3f}, tau_c {coulomb:.4f} N m, '
              f'zeta {damping1:.3f} ({fit1.evaluations} evaluations)')
-    progress('fit 2/2: dynamic steps on the plant (damping, shaft viscous friction)')
+    progress('fit 2/2: step transients on the plant (damping ratio)')
     fixed = {'youngs_ratio': youngs, 'cable_friction': mu, 'motor_coulomb': coulomb,
-             'cable_stiffness': options.cable_stiffness * stiffness}
+             'cable_stiffness': options.cable_stiffness * stiffness,
+             'motor_viscous': options.motor_viscous}
     fit2 = _DynamicFit(model, record, excitation, fixed)
-    # b in mN m s/rad; steps of 3 %: the shaft and the holes stick and slip, so the
-    # residual is smooth only on that scale (a finer difference sees the stick events)
-    low2, high2 = [0.005, 0.0], [2.0, 50.0]
-    start2 = np.clip([damping1, 1e3 * options.motor_viscous], low2, high2)
-    result2 = least_squares(fit2.residual, start2, bounds=(low2, high2), x_scale=[0.02, 0.1],
-                            diff_step=0.03, xtol=1e-4, ftol=1e-4, max_nfev=8)
-    sigma2 = _sigma(result2) * [1.0, 1e-3]
-    result2.x[1] *= 1e-3
-    progress(f'  zeta {result2.x[0]:.4f}, b {result2.x[1]:.2e} N m s/rad '
-             f'({fit2.evaluations} evaluations)')
+    zeta, zeta_sigma, rms2 = fit2.fit()
+    progress(f'  zeta {zeta:.4f} ({fit2.evaluations} evaluations)')
     values = {'youngs_modulus': params.youngs_modulus * youngs,
-              'damping_ratio': float(result2.x[0]),
+              'damping_ratio': zeta,
               'cable_friction': float(mu),
               'cable_stiffness': options.cable_stiffness * stiffness,
-              'motor_coulomb': float(coulomb),
-              'motor_viscous': float(result2.x[1])}
+              'motor_coulomb': float(coulomb)}
+    sigma1, zeta_sigma = COVERAGE * sigma1, COVERAGE * zeta_sigma
     uncertainty = {'youngs_modulus': params.youngs_modulus * sigma1[0],
-                   'damping_ratio': float(sigma2[0]),
+                   'damping_ratio': zeta_sigma,
                    'cable_friction': float(sigma1[2]),
                    'cable_stiffness': options.cable_stiffness * sigma1[1],
-                   'motor_coulomb': float(sigma1[3]),
-                   'motor_viscous': float(sigma2[1])}
-    residual = {'quasi_static_rms_rad': float(ANGLE_SCALE * np.sqrt(np.mean(result1.fun ** 2))),
-                'dynamic_rms_rad': float(ANGLE_SCALE * np.sqrt(np.mean(result2.fun ** 2)))}
+                   'motor_coulomb': float(sigma1[3])}
+    residual = {'quasi_static_rms': float(np.sqrt(np.mean(result1.fun ** 2))),
+                'dynamic_rms': rms2}
     return Estimate(values, uncertainty, residual, fit1.evaluations + fit2.evaluations)

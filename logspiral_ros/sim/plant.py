@@ -114,7 +114,7 @@ class PlantOptions:
     max_substep: float = 1.0e-3           # s
     motor_viscous: float = 0.0            # N m s/rad bearing friction (none stated)
     motor_coulomb: float = 0.0            # N m dry friction of the shaft (none stated)
-    friction_velocity: float = 1.0e-5     # m/s of cable: Coulomb terms regularised by tanh(v/this)
+    friction_velocity: float = 1.0e-4     # m/s of cable: Coulomb terms regularised by tanh(v/this)
     supply_voltage: float | None = None   # V; None = the motor's rated voltage
 
 
