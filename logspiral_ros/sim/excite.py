@@ -10,7 +10,8 @@ import dataclasses
 
 import numpy as np
 
-from logspiral_ros.control.excitation import Excitation, ExcitationGuard, guard_limits
+from logspiral_ros.control.excitation import (Excitation, ExcitationGuard, GuardLimits,
+                                              guard_limits)
 from logspiral_ros.model.cable import max_displacement
 from logspiral_ros.model.design import Design
 from logspiral_ros.sim.closed_loop import COUNTS, CURRENT, RPM
@@ -32,11 +33,14 @@ class Record:
 
 
 def run_excitation(design: Design, excitation: Excitation, plant_options: dict | None = None,
-                   h: float = 1e-3, joint_rate: float = 100.0) -> Record:
-    """Run the whole profile on a plant of ``design`` with ``plant_options``."""
+                   h: float = 1e-3, joint_rate: float = 100.0,
+                   limits: GuardLimits | None = None) -> Record:
+    """Run the whole profile on a plant of ``design`` with ``plant_options``; the guard's
+    limits default to guard_limits() of the design. A tripped guard ends the record (the
+    command that follows is zero)."""
     plant = GripperPlant(design, **(plant_options or {}))
-    guard = ExcitationGuard(guard_limits(excitation.config, design.params.pulley_radius,
-                                         max_displacement(design)))
+    guard = ExcitationGuard(limits or guard_limits(
+        excitation.config, design.params.pulley_radius, max_displacement(design)))
     steps = round(excitation.duration / h)
     every = max(1, round(1.0 / (joint_rate * h)))
     rows, joint_rows, joint_times = np.zeros((steps, 4)), [], []
@@ -51,12 +55,12 @@ def run_excitation(design: Design, excitation: Excitation, plant_options: dict |
             joint_times.append(t)
             joint_rows.append(state.q.copy())
         reason = guard.check(t, t, angle, velocity)
-        command = 0.0 if reason else excitation.torque(t)
-        state = plant.step(h, torque)
-        torque = command
         if reason:
+            rows[k, 3] = 0.0           # the stop: zero from here on
             rows = rows[:k + 1]
             break
+        state = plant.step(h, torque)
+        torque = excitation.torque(t)
     return Record(time=np.arange(rows.shape[0]) * h, angle=rows[:, 0], velocity=rows[:, 1],
                   effort=rows[:, 2], command=rows[:, 3], joint_time=np.array(joint_times),
                   joints=np.array(joint_rows), stop_reason=guard.reason)

@@ -47,7 +47,7 @@ RAMP_RATE = 25.0        # Hz: samples of the ramps used by fit 1
 SKIP_AFTER_TURN = 0.3   # s: the start of each ramp (the friction reverses) is left out
 COVERAGE = 2.0          # the reported uncertainty: expanded, k = 2 (about 95 %)
 
-# fitted quantity -> (YAML key, SI unit factor for printing)
+# fitted quantity -> its key in the parameter files
 KEYS = {
     'youngs_modulus': 'gripper.youngs_modulus_pa',
     'damping_ratio': 'gripper.damping_ratio',
@@ -67,6 +67,7 @@ class Estimate:
     uncertainty: dict[str, float]     # expanded, k = 2 (about 95 %), SI
     residual: dict[str, float]        # RMS of each fit's weighted residual (1 = the noise)
     evaluations: int
+    curves: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)   # for plots
 
     def yaml_values(self) -> dict[str, float]:
         return {KEYS[k]: v for k, v in self.values.items()}
@@ -190,6 +191,7 @@ class _QuasiStaticFit:
                 eq = solver.solve_tension(float(t), warm_start=False, slide=float(s), lag=lag)
             angles[i] = (eq.displacement + t / k_c) / self.r
             qs.append(eq.q)
+        self.fitted = (tensions, angles)
         parts = [(angles - self.angle) / self.angle_noise]
         if self.joints is not None:
             parts.append(((np.array(qs) - self.joints) / JOINT_SCALE).ravel())
@@ -256,6 +258,7 @@ class _DynamicFit:
             angles[k], joints[k] = state.motor_angle, state.q
             state = plant.step(self.h, torque)
             torque = self.excitation.torque(float(t))
+        self.last_angles = angles
         parts = [(angles[self.mask] - self.angle) / ANGLE_SCALE]
         if self.joint_rows is not None:
             rows, measured = self.joint_rows
@@ -293,8 +296,9 @@ def identify(record: Record, excitation: Excitation, params: DesignParams,
         record = dataclasses.replace(record, joints=np.zeros((0, params.n_segments)),
                                      joint_time=np.zeros(0))
     model = Model(params, options)
-    progress('fit 1/2: quasi-static ramps (modulus, cable stiffness, friction)')
     fit1 = _QuasiStaticFit(model, record, excitation)
+    fit2 = _DynamicFit(model, record, excitation, {})     # checks the record up front
+    progress('fit 1/2: quasi-static ramps (modulus, cable stiffness, friction)')
     start1 = np.array([1.0, 1.0, max(params.cable_friction, 0.05), options.motor_coulomb,
                        params.damping_ratio])
     low1, high1 = [0.2, 0.1, 0.0, 0.0, 0.005], [5.0, 10.0, 1.0, 0.2, 2.0]
@@ -309,7 +313,7 @@ def identify(record: Record, excitation: Excitation, params: DesignParams,
     fixed = {'youngs_ratio': youngs, 'cable_friction': mu, 'motor_coulomb': coulomb,
              'cable_stiffness': options.cable_stiffness * stiffness,
              'motor_viscous': options.motor_viscous}
-    fit2 = _DynamicFit(model, record, excitation, fixed)
+    fit2.fixed = fixed
     zeta, zeta_sigma, rms2 = fit2.fit()
     progress(f'  zeta {zeta:.4f} ({fit2.evaluations} evaluations)')
     values = {'youngs_modulus': params.youngs_modulus * youngs,
@@ -325,4 +329,12 @@ def identify(record: Record, excitation: Excitation, params: DesignParams,
                    'motor_coulomb': float(sigma1[3])}
     residual = {'quasi_static_rms': float(np.sqrt(np.mean(result1.fun ** 2))),
                 'dynamic_rms': rms2}
-    return Estimate(values, uncertainty, residual, fit1.evaluations + fit2.evaluations)
+    fit1.residual(result1.x)
+    fit2.residual(zeta)
+    curves = {'ramp_time': record.time[fit1.k], 'ramp_angle': fit1.angle,
+              'ramp_tension': fit1.fitted[0], 'ramp_fitted': fit1.fitted[1],
+              'ramp_slide': fit1.slide, 'step_time': fit2.times,
+              'step_angle': record.angle[fit2.first:fit2.last],
+              'step_fitted': fit2.last_angles}
+    return Estimate(values, uncertainty, residual, fit1.evaluations + fit2.evaluations,
+                    curves)

@@ -111,3 +111,81 @@ def read_record(path: str | Path, motor_name: str = 'gm6020') -> tuple[Record, E
                     joint_time=np.array(joint_times.get(topic, [])) - start,
                     joints=np.array(joints.get(topic, [])))
     return record, Excitation.from_json(profile)
+
+
+# --- the identified parameter file ----------------------------------------------------
+
+PLANT_SECTION = '/**/sim_plant'   # no node has this name: ROS ignores it; load_plant_options reads it
+
+
+def identified_document(params, estimate, source: str) -> tuple[str, dict]:
+    """(header comment, document) of the parameter file ``model identify`` writes: the whole
+    ``gripper:`` table with the identified values (every node reads it as
+    gripper_params_file or as an overlay of config/gripper.yaml), the cable stiffness for the
+    kinematics and controller nodes, the plant's options for simulating this gripper."""
+    from logspiral_ros.model.design import params_to_yaml_dict
+    values = estimate.yaml_values()
+    gripper = params_to_yaml_dict(params.replace(
+        youngs_modulus=values['gripper.youngs_modulus_pa'],
+        damping_ratio=values['gripper.damping_ratio'],
+        cable_friction=values['gripper.cable_friction_coefficient']))
+    plant = {key.split('.', 1)[1]: float(v) for key, v in values.items()
+             if key.startswith('plant.')}
+    def stiffness() -> dict:   # a copy per section (no YAML anchors)
+        return {'ros__parameters': {'cable_stiffness_n_per_m': plant['cable_stiffness_n_per_m']}}
+    gripper = {k: v if k == 'n_segments' else float(f'{v:.12g}') for k, v in gripper.items()}
+    document = {'/**': {'ros__parameters': {'gripper': gripper}},
+                '/**/kinematics': stiffness(), '/**/smc_controller': stiffness(),
+                PLANT_SECTION: {'ros__parameters': {'plant': plant}}}
+    header = (f'# Identified by `model identify {source}`: the printed gripper\'s physical\n'
+              '# parameters (gripper.*), the cable stiffness of the estimator and controller,\n'
+              '# and the simulated plant\'s options. Expanded uncertainties (k = 2):\n'
+              + ''.join(f'#   {k}: +- {u:.4g}\n' for k, u in estimate.yaml_uncertainty().items()))
+    return header, document
+
+
+def write_identified(path: str | Path, params, estimate, source: str) -> Path:
+    """Write atomically (a half-written file never replaces a good one)."""
+    import os
+    import yaml
+    header, document = identified_document(params, estimate, source)
+    path = Path(path)
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_text(header + yaml.safe_dump(document, sort_keys=False))
+    os.replace(tmp, path)
+    return path
+
+
+def plot_identification(estimate, record: Record, out_dir: str | Path) -> list[Path]:
+    """Measured vs fitted: motor angle and current over the run, the hysteresis loop."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    c, out = estimate.curves, Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    axes[0].plot(record.time, record.angle, color='0.6', lw=1, label='measured')
+    axes[0].plot(c['ramp_time'], c['ramp_fitted'], '.', ms=2, label='fitted: quasi-static')
+    axes[0].plot(c['step_time'], c['step_fitted'], lw=1, label='fitted: plant, steps')
+    axes[0].set(ylabel='motor angle (rad)')
+    axes[0].legend(loc='upper right')
+    axes[1].plot(record.time, record.effort, lw=1)
+    axes[1].set(xlabel='time (s)', ylabel='torque from current (N m)')
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    paths.append(out / 'identify_time.png')
+    fig.savefig(paths[-1], dpi=110, bbox_inches='tight')
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for slide, name in ((1.0, 'curl (ramp up)'), (-1.0, 'uncurl (ramp down)')):
+        m = c['ramp_slide'] == slide
+        ax.plot(c['ramp_tension'][m], c['ramp_angle'][m], '.', ms=3, label=f'measured, {name}')
+        ax.plot(c['ramp_tension'][m], c['ramp_fitted'][m], '-', lw=1, label=f'fitted, {name}')
+    ax.set(xlabel='drum tension (N)', ylabel='motor angle (rad)', title='hysteresis loop')
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc='lower right', fontsize=8)
+    paths.append(out / 'identify_hysteresis.png')
+    fig.savefig(paths[-1], dpi=110, bbox_inches='tight')
+    plt.close(fig)
+    return paths

@@ -7,6 +7,8 @@
     model workspace --taper-deg 5 10 15 20 [-o plot.png] [--json]
     model layer --thickness-pct 2 5 10 15 [--json]
     model plot-bag BAG [-o DIR]
+    model excite [--plant-params FILE] -o BAG
+    model identify BAG [--params FILE] [-o identified.yaml] [--json] [--plots DIR] [--motor-only]
 """
 from __future__ import annotations
 
@@ -188,6 +190,70 @@ def _cmd_plot_bag(args: argparse.Namespace) -> None:
         print(f'wrote {path}')
 
 
+def _cmd_excite(args: argparse.Namespace) -> None:
+    """Simulate the identification excitation on a plant whose parameters come from
+    --plant-params (a perturbed 'printed' gripper) and record it as a bag."""
+    from pathlib import Path
+
+    from logspiral_ros.control.excitation import Excitation, ExcitationConfig
+    from logspiral_ros.sim.excite import run_excitation
+    from logspiral_ros.tools.excite import load_truth, write_bag
+    if Path(args.output).exists():
+        raise UsageError(f'excite: output {args.output} exists (choose a new folder)')
+    try:
+        design, options = load_truth(args.plant_params)
+    except (OSError, ValueError) as err:
+        raise UsageError(f'excite: --plant-params: {err}') from None
+    excitation = Excitation(ExcitationConfig(), design.params.pulley_radius)
+    print(f'excite: {excitation.duration:.1f} s profile on the plant', file=sys.stderr)
+    record = run_excitation(design, excitation, options)
+    if record.stop_reason:
+        print(f'excite: stopped: {record.stop_reason}', file=sys.stderr)
+    print(f'wrote {write_bag(record, excitation, design, args.output)}')
+
+
+def _cmd_identify(args: argparse.Namespace) -> None:
+    import time
+
+    from rosbags.rosbag2.errors import ReaderError
+
+    from logspiral_ros.model.statics import StaticsError
+    from logspiral_ros.sim.identify import IdentifyError, identify
+    from logspiral_ros.sim.plant import PlantOptions
+    from logspiral_ros.tools.excite import (load_truth, plot_identification, read_record,
+                                            write_identified)
+    design, options = load_truth(args.params)
+    try:
+        record, excitation = read_record(args.bag)
+    except (OSError, ValueError, KeyError, ReaderError) as err:
+        raise UsageError(f'identify: {err}') from None
+    start = time.monotonic()
+    try:
+        estimate = identify(record, excitation, design.params, PlantOptions(**options),
+                            progress=lambda text: print(f'identify: {text}', file=sys.stderr),
+                            use_joints=not args.motor_only)
+    except (IdentifyError, StaticsError) as err:
+        raise UsageError(f'identify: {err}') from None
+    print(f'identify: {time.monotonic() - start:.1f} s, {estimate.evaluations} model runs',
+          file=sys.stderr)
+    if args.output:
+        print(f'wrote {write_identified(args.output, design.params, estimate, args.bag)}',
+              file=sys.stderr)
+    if args.plots:
+        for path in plot_identification(estimate, record, args.plots):
+            print(f'wrote {path}', file=sys.stderr)
+    if args.json:
+        print(json.dumps({'parameters': estimate.yaml_values(),
+                          'uncertainty': estimate.yaml_uncertainty(),
+                          'residual': estimate.residual}, indent=2))
+        return
+    uncertainty = estimate.yaml_uncertainty()
+    for key, value in estimate.yaml_values().items():
+        print(f'{key:38s} {value:12.5g} +- {uncertainty[key]:.3g}')
+    print('residual (RMS, 1 = the noise model): '
+          + ', '.join(f'{k} {v:.2f}' for k, v in estimate.residual.items()))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog='model', description='Offline tools on the gripper model.')
     sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
@@ -222,6 +288,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = add('plot-bag', _cmd_plot_bag, 'the Figs. 13-16 plots from a recorded run')
     p.add_argument('bag', help='rosbag2 folder written by `record` or `demo`')
     p.add_argument('-o', '--output', default='plots', help='output folder')
+    p = add('excite', _cmd_excite, 'simulate the identification excitation into a bag')
+    p.add_argument('--plant-params', help='parameter file of the simulated gripper (the '
+                   'truth: gripper: and optionally plant:); default: the nominal one')
+    p.add_argument('-o', '--output', required=True, help='new bag folder')
+    p = add('identify', _cmd_identify, 'fit the physical parameters to an excitation bag')
+    p.add_argument('bag', help='rosbag2 folder with motor/joint_states and excitation/profile')
+    p.add_argument('-o', '--output', help='write the identified parameter file (YAML)')
+    p.add_argument('--plots', help='folder for measured-vs-fitted plots')
+    p.add_argument('--motor-only', action='store_true',
+                   help='ignore measured joints (sim/joint_states, joint_states) in the bag')
+    p.add_argument('--json', action='store_true')
     return parser
 
 
