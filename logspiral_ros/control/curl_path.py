@@ -20,6 +20,7 @@ Everything is tabulated once on a grid in x and interpolated with cubic splines.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -149,7 +150,12 @@ class JointEstimator:
     tension it holds, solved by fixed-point iteration (a contraction: dT/dx << k_c), then
     q = the exact equilibrium for x (warm-started Newton solve of ``model.statics``).
     A slack cable (x <= 0) leaves the gripper straight; beyond full curl it stays curled.
+    With cable friction (the design's cable_friction_coefficient) the equilibrium is the
+    curl branch while the drum last turned to pull in, the uncurl branch while it last
+    turned to let out (the sign of the motor velocity, remembered while it reads 0).
     """
+
+    moving_speed = 0.05     # rad/s: below this the drum counts as still (GM6020: 1 rpm steps)
 
     def __init__(self, design: Design, cable_stiffness: float = 2.0e4,
                  statics: QuasiStatic | None = None) -> None:
@@ -158,21 +164,33 @@ class JointEstimator:
         self.radius = design.params.pulley_radius
         self.cable_stiffness = cable_stiffness
         self._tension = 0.0
+        self.slide = 0.0      # friction branch: +1 curl, -1 uncurl, 0 not moved yet
+        self._q: np.ndarray | None = None
 
     def displacement(self, motor_angle: float) -> float:
         drum = self.radius * motor_angle
         x = drum - self._tension / self.cable_stiffness
         for _ in range(4):
             x = min(max(x, 0.0), self.statics.max_displacement)
-            tension = self.statics.solve_displacement(x).tension
+            tension = self.statics.solve_displacement(x, slide=self.slide).tension
             x_new = drum - tension / self.cable_stiffness
             if abs(x_new - x) < 1e-9:
                 break
             x = x_new
         return min(max(x, 0.0), self.statics.max_displacement)
 
-    def estimate(self, motor_angle: float) -> np.ndarray:
+    def estimate(self, motor_angle: float, motor_velocity: float | None = None,
+                 dt: float | None = None) -> np.ndarray:
+        """Joint angles for a motor angle; with the velocity, on its friction branch; with
+        dt (s since the last estimate), damped: one backward-Euler step of the overdamped
+        chain from the last estimate (the curl lags its quasi-static shape while it moves)."""
+        if motor_velocity is not None and abs(motor_velocity) >= self.moving_speed:
+            self.slide = math.copysign(1.0, motor_velocity)
         x = self.displacement(motor_angle)
-        eq = self.statics.solve_displacement(x)
+        lag = None
+        if dt is not None and dt > 0.0 and self._q is not None:
+            lag = (self.statics.dynamics.damping_matrix / dt, self._q)
+        eq = self.statics.solve_displacement(x, slide=self.slide, lag=lag)
+        self._q = eq.q
         self._tension = eq.tension
         return eq.q

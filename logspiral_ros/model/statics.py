@@ -106,15 +106,18 @@ class QuasiStatic:
         jac[np.diag_indices_from(jac)] += self.k - tension * self.cable.moment_arm_slopes(q) * f
         return jac - tension * self.cable.moment_arms(q)[:, None] * df_dq
 
-    def _displacement_system(self, z: np.ndarray, target: float, slide: float = 0.0
-                             ) -> tuple[np.ndarray, np.ndarray]:
+    def _displacement_system(self, z: np.ndarray, target: float, slide: float = 0.0,
+                             lag: Lag | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Residual and generalized Jacobian of (box-NCP rows, cable row) in z = (q, T)."""
         q, tension = z[:-1], z[-1]
         n = q.size
-        phi, free = self._box(q, tension, slide)
+        phi, free = self._box(q, tension, slide, lag)
         jac = np.zeros((n + 1, n + 1))
         jac[:n, :n][~free] = np.eye(n)[~free]
-        jac[:n, :n][free] = self._joint_jacobian(q, tension, slide)[free] / self.k[free, None]
+        joint = self._joint_jacobian(q, tension, slide)
+        if lag is not None:
+            joint = joint + lag[0]
+        jac[:n, :n][free] = joint[free] / self.k[free, None]
         jac[:n, n][free] = -self._arms(q, slide)[free] / self.k[free]
         scale = self.cable.offset[0]          # cable row in rad-like units
         cable_row = (self.cable.displacement(q) - target) / scale
@@ -177,10 +180,11 @@ class QuasiStatic:
         return float(max(need.max(), 0.0))
 
     # --- public solves -----------------------------------------------------------------------
-    def solve_displacement(self, x: float, warm_start: bool = True,
-                           clamp: bool = False, slide: float = 0.0) -> Equilibrium:
+    def solve_displacement(self, x: float, warm_start: bool = True, clamp: bool = False,
+                           slide: float = 0.0, lag: Lag | None = None) -> Equilibrium:
         """Configuration and drum tension for a cable displacement x in [0, max_displacement],
-        on the friction branch of sliding direction ``slide`` (module doc).
+        on the friction branch of sliding direction ``slide`` (module doc); with ``lag``
+        (joint_residual) the next step of a slow, damped motion (fallbacks: without it).
 
         clamp=True clips a finite x into the range first (an estimator fed by the motor
         angle sees the cable stretch and encoder noise beyond both ends)."""
@@ -198,7 +202,7 @@ class QuasiStatic:
             return self._finish(self.upper.copy(), self._full_curl_tension(slide), x, 0, slide)
 
         def system(z: np.ndarray):
-            return self._displacement_system(z, x, slide)
+            return self._displacement_system(z, x, slide, lag)
 
         starts = ([np.append(*self._warm)] if warm_start and self._warm is not None else [])
         starts.append(self._linear_guess(x))
@@ -206,7 +210,7 @@ class QuasiStatic:
             found = self._newton(start, system)
             if found is not None and found[0][-1] >= 0.0:
                 z, iterations = found
-                return self._finish(z[:-1], float(z[-1]), x, iterations, slide)
+                return self._finish(z[:-1], float(z[-1]), x, iterations, slide, lag)
         found = self._continuation(x, slide)
         if found is None:
             found = self._minimise(x, slide)

@@ -7,11 +7,12 @@ GM6020 (sim.closed_loop) with one period of command delay, the guard checks ever
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
-from logspiral_ros.control.excitation import (Excitation, ExcitationGuard, GuardLimits,
-                                              guard_limits)
+from logspiral_ros.control.excitation import (Excitation, ExcitationConfig, ExcitationGuard,
+                                              GuardLimits, guard_limits)
 from logspiral_ros.model.cable import max_displacement
 from logspiral_ros.model.design import Design
 from logspiral_ros.sim.closed_loop import COUNTS, CURRENT, RPM
@@ -64,3 +65,53 @@ def run_excitation(design: Design, excitation: Excitation, plant_options: dict |
     return Record(time=np.arange(rows.shape[0]) * h, angle=rows[:, 0], velocity=rows[:, 1],
                   effort=rows[:, 2], command=rows[:, 3], joint_time=np.array(joint_times),
                   joints=np.array(joint_rows), stop_reason=guard.reason)
+
+
+class HeldOutCurl:
+    """A run the identification never saw: straight, a 1 s curl (a smooth tension rise),
+    1.5 s at rest, a 1 s partial release, 1 s at rest. Same interface as Excitation."""
+
+    config = ExcitationConfig()
+    phases = ((0.5, 'straight'), (1.5, 'curl'), (3.0, 'rest'), (4.0, 'release'),
+              (5.0, 'rest after release'))
+
+    def __init__(self, pulley_radius: float, hold: float = 0.3, curled: float = 6.0,
+                 released: float = 2.5) -> None:
+        self.radius, self.hold, self.curled, self.released = pulley_radius, hold, curled, \
+            released
+        self.duration = self.phases[-1][0]
+
+    def phase(self, t: float) -> str:
+        return next((name for end, name in self.phases if t < end), 'after')
+
+    def tension(self, t: float) -> float:
+        def smooth(u: float) -> float:
+            return 0.5 - 0.5 * math.cos(math.pi * min(max(u, 0.0), 1.0))
+        if t < 3.0:
+            return self.hold + (self.curled - self.hold) * smooth(t - 0.5)
+        return self.curled + (self.released - self.curled) * smooth(t - 3.0)
+
+    def torque(self, t: float) -> float:
+        return self.radius * self.tension(t) if t < self.duration else 0.0
+
+
+def tip_errors(record: Record, profile: HeldOutCurl, truth: Design, estimator,
+               damped: bool = False) -> dict:
+    """Tip-estimate error (m) of a motor-only estimator against the plant's true tip,
+    max and RMS per phase of the held-out run (at the record's joint samples)."""
+    from logspiral_ros.model.kinematics import batch_tip
+    h = float(np.median(np.diff(record.time)))
+    every = round(np.median(np.diff(record.joint_time)) / h)
+    true_tips = batch_tip(truth, record.joints)
+    errors, phases = [], []
+    for k in range(record.time.size):
+        q = estimator.estimate(float(record.angle[k]), float(record.velocity[k]),
+                               h if damped else None)
+        if k % every == 0 and k // every < true_tips.shape[0]:
+            tip = batch_tip(estimator.design, q[None, :])[0]
+            errors.append(float(np.linalg.norm(tip - true_tips[k // every])))
+            phases.append(profile.phase(float(record.time[k])))
+    errors, phases = np.array(errors), np.array(phases)
+    return {name: {'max_m': float(errors[phases == name].max()),
+                   'rms_m': float(np.sqrt(np.mean(errors[phases == name] ** 2)))}
+            for _, name in profile.phases}

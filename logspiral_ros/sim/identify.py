@@ -242,12 +242,13 @@ class _DynamicFit:
         plant.reset(q=eq.q, motor_angle=(eq.displacement + eq.tension / k_c) / plant.r,
                     time=float(self.times[0]))
 
-    def residual(self, damping: float) -> np.ndarray:
+    def residual(self, damping: float, **changes: float) -> np.ndarray:
+        """changes: fit 1's values varied (the keys of ``fixed``), for the propagation."""
         self.evaluations += 1
-        design = self.model.design(self.fixed['youngs_ratio'], self.fixed['cable_friction'],
-                                   damping)
+        fixed = {**self.fixed, **changes}
+        design = self.model.design(fixed['youngs_ratio'], fixed['cable_friction'], damping)
         options = dataclasses.replace(self.model.options, **{
-            k: self.fixed[k] for k in ('cable_stiffness', 'motor_coulomb', 'motor_viscous')})
+            k: fixed[k] for k in ('cable_stiffness', 'motor_coulomb', 'motor_viscous')})
         plant = GripperPlant(design, **dataclasses.asdict(options))
         self._start(plant, design)
         n = self.times.size
@@ -265,10 +266,12 @@ class _DynamicFit:
             parts.append(((joints[rows] - measured) / JOINT_SCALE).ravel())
         return np.concatenate(parts)
 
-    def fit(self) -> tuple[float, float, float]:
+    def fit(self, upstream: dict[str, float]) -> tuple[float, float, float]:
         """(zeta, its standard uncertainty, RMS residual). The cost is kinked (stick-slip
         inside the transients): a coarse grid, a bounded 1-D search in the best bracket,
-        then the uncertainty from the Jacobian over a 3 % step."""
+        then the uncertainty from the Jacobian over a 3 % step, plus what fit 1's
+        uncertainties ``upstream`` (standard, per key of ``fixed``) carry into zeta: the
+        transients depend on mu and tau_c too (linearised: dzeta/dp = -J_z.J_p / J_z.J_z)."""
         def cost(z: float) -> float:
             r = self.residual(z)
             return float(r @ r)
@@ -285,7 +288,13 @@ class _DynamicFit:
         variance = float(r0 @ r0) / max(r0.size - 1, 1)
         sigma = math.sqrt(variance / float(jac @ jac)) \
             * _correlation_factor(r0[:self.angle.size])
-        return zeta, sigma, float(np.sqrt(np.mean(r0 ** 2)))
+        propagated = 0.0
+        for key, spread in upstream.items():
+            dp = 0.5 * spread
+            j_p = (self.residual(zeta, **{key: self.fixed[key] + dp})
+                   - self.residual(zeta, **{key: self.fixed[key] - dp})) / (2 * dp)
+            propagated += (float(jac @ j_p) / float(jac @ jac) * spread) ** 2
+        return zeta, math.hypot(sigma, math.sqrt(propagated)), float(np.sqrt(np.mean(r0 ** 2)))
 
 
 def identify(record: Record, excitation: Excitation, params: DesignParams,
@@ -314,7 +323,8 @@ def identify(record: Record, excitation: Excitation, params: DesignParams,
              'cable_stiffness': options.cable_stiffness * stiffness,
              'motor_viscous': options.motor_viscous}
     fit2.fixed = fixed
-    zeta, zeta_sigma, rms2 = fit2.fit()
+    zeta, zeta_sigma, rms2 = fit2.fit({'cable_friction': float(sigma1[2]),
+                                       'motor_coulomb': float(sigma1[3])})
     progress(f'  zeta {zeta:.4f} ({fit2.evaluations} evaluations)')
     values = {'youngs_modulus': params.youngs_modulus * youngs,
               'damping_ratio': zeta,
