@@ -291,8 +291,9 @@ class _DynamicFit:
         propagated = 0.0
         for key, spread in upstream.items():
             dp = 0.5 * spread
-            j_p = (self.residual(zeta, **{key: self.fixed[key] + dp})
-                   - self.residual(zeta, **{key: self.fixed[key] - dp})) / (2 * dp)
+            low = max(self.fixed[key] - dp, 0.0)      # friction values stay >= 0
+            j_p = (self.residual(zeta, **{key: low + 2 * dp})
+                   - self.residual(zeta, **{key: low})) / (2 * dp)
             propagated += (float(jac @ j_p) / float(jac @ jac) * spread) ** 2
         return zeta, math.hypot(sigma, math.sqrt(propagated)), float(np.sqrt(np.mean(r0 ** 2)))
 
