@@ -138,10 +138,7 @@ def test_bag_round_trip_and_identify_cli_recovers_the_truth(perturbed_bag, tmp_p
 @pytest.mark.slow
 @pytest.mark.parametrize('youngs, zeta, stiffness, mu, joints', [
     (0.6, 0.05, 2.0, 0.0, False),
-    pytest.param(1.5, 0.15, 0.5, 0.3, False, marks=pytest.mark.xfail(
-        raises=AssertionError, strict=True,
-        reason='damping +9 % at mu 0.3: the step fit inherits the ramps\' tau_c error '
-               '(-10 %); its uncertainty covers it, the 5 % target does not hold')),
+    (1.5, 0.15, 0.5, 0.3, False),
     (0.8, 0.1, 1.5, 0.2, True),
 ])
 def test_identification_recovers_perturbed_truths(youngs, zeta, stiffness, mu, joints):

@@ -19,8 +19,9 @@ Two least-squares fits (scipy.optimize.least_squares, trust-region reflective, b
 
 Each value's standard uncertainty is from the fit's Jacobian, sigma^2 diag((J^T J)^-1) with
 the residual variance sigma^2 = |r|^2 / (m - p), widened for the residuals' correlation in
-time (an AR(1) effective sample size): the misfit is model error, smooth, not white noise.
-The reported uncertainty is the expanded one, k = 2 (about 95 % coverage).
+time (their integrated autocorrelation time): the misfit is model error, smooth, not white.
+The reported uncertainty is the expanded one, k = 2 (about 95 % coverage), combined with a
+Type B part for the model error seen on simulated truths (MODEL_ERROR).
 """
 from __future__ import annotations
 
@@ -46,6 +47,13 @@ JOINT_SCALE = 2e-3      # rad: residual unit of a measured joint
 RAMP_RATE = 25.0        # Hz: samples of the ramps used by fit 1
 SKIP_AFTER_TURN = 0.3   # s: the start of each ramp (the friction reverses) is left out
 COVERAGE = 2.0          # the reported uncertainty: expanded, k = 2 (about 95 %)
+STILL_SPEED = 0.02      # rad/s: slower ramp samples are left out (the shaft may stick)
+# Type B part of the expanded uncertainty (GUM): the fits' own model error, seen on simulated
+# truths (bench/bench_identify.py, test/test_identify.py) where the statistical part alone
+# was up to 5x too small (the ramps' model is overdamped, mu and tau_c trade off).
+# Relative, except mu (absolute). Combined in quadrature with the statistical part.
+MODEL_ERROR = {'youngs_modulus': 0.01, 'damping_ratio': 0.03, 'cable_friction': 0.01,
+               'cable_stiffness': 0.02, 'motor_coulomb': 0.05}
 
 # fitted quantity -> its key in the parameter files
 KEYS = {
@@ -92,13 +100,20 @@ class Model:
 
 
 def _correlation_factor(series: np.ndarray) -> float:
-    """sqrt((1 + rho) / (1 - rho)), rho the lag-1 autocorrelation of a residual series:
-    the model error is smooth in time, not white, so m samples carry only about
-    m (1 - rho) / (1 + rho) independent ones (AR(1) effective sample size)."""
+    """sqrt(tau), tau = 1 + 2 sum_k rho_k the integrated autocorrelation time of a residual
+    series (summed until rho_k falls below 0.05): the model error is smooth in time, not
+    white, so m samples carry only about m / tau independent ones."""
     r = series - series.mean()
-    rho = float(r[1:] @ r[:-1] / max(r @ r, 1e-300))
-    rho = min(max(rho, 0.0), 0.9999)
-    return math.sqrt((1.0 + rho) / (1.0 - rho))
+    power = float(r @ r)
+    if power <= 0.0:
+        return 1.0
+    tau = 1.0
+    for lag in range(1, r.size // 2):
+        rho = float(r[lag:] @ r[:-lag]) / power
+        if rho < 0.05:
+            break
+        tau += 2.0 * rho
+    return math.sqrt(tau)
 
 
 def _sigma(result, series: np.ndarray) -> np.ndarray:
@@ -154,8 +169,14 @@ class _QuasiStaticFit:
     def __init__(self, model: Model, record: Record, excitation: Excitation) -> None:
         self.model, self.record = model, record
         self.viscous = model.options.motor_viscous
-        self.k, self.slide, self.first = _ramp_samples(record, excitation)
+        k, slide, _ = _ramp_samples(record, excitation)
         speed, accel = _rates(record)
+        # a still shaft sticks: its friction is anywhere in [-tau_c, tau_c], not -s tau_c
+        moving = np.abs(speed[k]) >= STILL_SPEED
+        if moving.sum() < 20:
+            raise IdentifyError('record: the motor hardly moves on the ramps')
+        self.k, self.slide = k[moving], slide[moving]
+        self.first = np.append(True, self.slide[1:] != self.slide[:-1])
         self.speed, self.accel = speed[self.k], accel[self.k]
         self.effort, self.angle = record.effort[self.k], record.angle[self.k]
         self.joints = _joints_at(record, record.time[self.k])
@@ -163,6 +184,7 @@ class _QuasiStaticFit:
         # while the cable moves (the locked-joint samples weigh most: they carry k_c)
         cable_speed = np.abs(self.speed) * model.params.pulley_radius
         self.angle_noise = np.hypot(ANGLE_QUANTUM, SPEED_NOISE * cable_speed)
+        self.joint_noise = np.hypot(JOINT_SCALE, SPEED_NOISE * cable_speed)[:, None]
         self.r = model.params.pulley_radius
         self.evaluations = 0
 
@@ -194,7 +216,7 @@ class _QuasiStaticFit:
         self.fitted = (tensions, angles)
         parts = [(angles - self.angle) / self.angle_noise]
         if self.joints is not None:
-            parts.append(((np.array(qs) - self.joints) / JOINT_SCALE).ravel())
+            parts.append(((np.array(qs) - self.joints) / self.joint_noise).ravel())
         return np.concatenate(parts)
 
 
@@ -338,6 +360,9 @@ def identify(record: Record, excitation: Excitation, params: DesignParams,
                    'cable_friction': float(sigma1[2]),
                    'cable_stiffness': options.cable_stiffness * sigma1[1],
                    'motor_coulomb': float(sigma1[3])}
+    uncertainty = {k: math.hypot(u, MODEL_ERROR[k] * (1.0 if k == 'cable_friction'
+                                                      else abs(values[k])))
+                   for k, u in uncertainty.items()}
     residual = {'quasi_static_rms': float(np.sqrt(np.mean(result1.fun ** 2))),
                 'dynamic_rms': rms2}
     fit1.residual(result1.x)
