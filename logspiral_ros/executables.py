@@ -12,6 +12,7 @@ EXECUTABLES = {
     'controller': 'logspiral_ros.nodes.controller:main',
     'bringup': 'logspiral_ros.nodes.bringup:main',
     'demo': 'logspiral_ros.tools.demo:main',
+    'excite': 'logspiral_ros.nodes.exciter:main',
 }
 
 # What `bringup` (one process) and launch/bringup.launch.py (one process per node) start:
