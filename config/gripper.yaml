@@ -22,3 +22,4 @@
       pulley_radius_m: 0.025      # cable drum on the GM6020
       joint_velocity_limit_rad_s: 20.0
       cable_stiffness_n_per_m: 2.0e+4  # braided line, about 0.3 m free length (estimate)
+      cable_friction_coefficient: 0.0  # capstan mu in the routing holes (0.05-0.3 published; measure: model identify)

@@ -49,6 +49,7 @@ class DesignParams:
     pulley_radius: float
     joint_velocity_limit: float
     cable_stiffness: float
+    cable_friction: float        # capstan coefficient of the cable in its routing holes
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -77,6 +78,7 @@ _YAML_FIELDS = {
     'pulley_radius_m': ('pulley_radius', 1.0),
     'joint_velocity_limit_rad_s': ('joint_velocity_limit', 1.0),
     'cable_stiffness_n_per_m': ('cable_stiffness', 1.0),
+    'cable_friction_coefficient': ('cable_friction', 1.0),
 }
 
 # field -> (low, high, low_open, high_open), checked in SI
@@ -98,6 +100,7 @@ _RANGES = {
     'pulley_radius': (0.0, 1.0, True, False),
     'joint_velocity_limit': (0.0, 1e3, True, False),
     'cable_stiffness': (0.0, 1e9, True, False),
+    'cable_friction': (0.0, 2.0, False, False),
 }
 
 

@@ -22,7 +22,6 @@ caught that way, a changed float value cannot be.
 from __future__ import annotations
 
 import sqlite3
-import struct
 import tempfile
 import zlib
 from collections.abc import Callable
