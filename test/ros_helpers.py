@@ -19,9 +19,11 @@ ROOT = Path(__file__).resolve().parents[1]
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def start_node(exe: str, *param_files: Path, args: tuple[str, ...] = ()) -> subprocess.Popen:
-    """``python -m logspiral_ros exe`` with parameter files; stderr kept for failures."""
-    cmd = [sys.executable, '-m', 'logspiral_ros', exe, '--ros-args']
+def start_node(exe: str, *param_files: Path, args: tuple[str, ...] = (),
+               flags: tuple[str, ...] = ()) -> subprocess.Popen:
+    """``python -m logspiral_ros exe [flags]`` with parameter files and ROS ``args``; stderr
+    kept for failures."""
+    cmd = [sys.executable, '-m', 'logspiral_ros', exe, *flags, '--ros-args']
     for path in param_files:
         cmd += ['--params-file', str(path)]
     # PYTHONFAULTHANDLER: SIGABRT (stop_nodes on a hang) prints every thread's stack

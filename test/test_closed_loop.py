@@ -7,8 +7,6 @@ from geometry_msgs.msg import PointStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
-from logspiral_ros.control.curl_path import CurlPath
-from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import batch_tip
 from logspiral_ros.sim.closed_loop import step_response
 
@@ -16,11 +14,6 @@ from ros_helpers import LATCHED, ROOT, Recorder, sim_driver_file, start_node, st
 
 pytestmark = pytest.mark.ros
 
-
-
-@pytest.fixture(scope='module')
-def path():
-    return CurlPath(load_design())
 
 
 def chatter(tension: np.ndarray, window: int) -> float:
@@ -98,9 +91,9 @@ def acknowledge_position(rec: Recorder) -> None:
     assert rec.wait(valid, 10.0), rec.rows['grasp/status'][-1]
 
 
-def test_three_processes_wrap_40mm(path, tmp_path):
-    """Driver (sim gripper) + kinematics + controller, 3 processes, the paper's gains:
-    0 -> wrap of a 40 mm object. Checked on the plant's ground truth (sim/joint_states)."""
+def test_through_the_nodes_wrap_40mm(path, tmp_path):
+    """Driver (sim gripper) + controller on the fast path, kinematics apart, the paper's
+    gains: 0 -> wrap of a 40 mm object. Checked on the plant's ground truth."""
     gains = tmp_path / 'paper_gains.yaml'
     gains.write_text(PAPER_GAINS)
     rec = Recorder('closed_loop_test')
@@ -108,9 +101,11 @@ def test_three_processes_wrap_40mm(path, tmp_path):
     rec.record(Float64, 'grasp/tension', lambda m: m.data)
     rec.record(PointStamped, 'grasp/reference_tip', lambda m: (m.point.x, m.point.y))
     true_tip_recorder(rec, path.design)
-    procs = [start_node('driver', ROOT / 'config/driver_sim.yaml', sim_driver_file(tmp_path)),
-             start_node('kinematics', ROOT / 'config/kinematics.yaml'),
-             start_node('controller', ROOT / 'config/controller.yaml', gains)]
+    # as the launch file starts the suite: driver + controller in one process (the fast
+    # path), kinematics in its own
+    procs = [start_node('bringup', ROOT / 'config/driver_sim.yaml', sim_driver_file(tmp_path),
+                        gains, flags=('--nodes', 'driver', 'controller')),
+             start_node('kinematics', ROOT / 'config/kinematics.yaml')]
     try:
         running = lambda: any(r[1]['running'] for r in rec.rows['grasp/status'])  # noqa: E731
         assert rec.wait(running, 40.0), 'controller never started commanding'

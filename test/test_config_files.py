@@ -52,3 +52,16 @@ def test_the_check_refuses_what_a_file_could_hold_wrongly():
                      ('contact.enabled', 'yes')):
         with pytest.raises(ParamError, match=key):
             check(table[key], bad)
+
+
+def test_bringup_hands_each_override_to_the_nodes_that_have_it():
+    from logspiral_ros.nodes.bringup import route_overrides
+    everyone = ['driver', 'kinematics', 'controller']
+    routed = route_overrides({'smc.ks_n': 15.0, 'gripper.scale': 0.9, 'interface': 'sim'},
+                             everyone)
+    names = {exe: {p.name for p in params} for exe, params in routed.items()}
+    assert names == {'driver': {'gripper.scale', 'interface'},
+                     'kinematics': {'gripper.scale'},
+                     'controller': {'smc.ks_n', 'gripper.scale'}}
+    with pytest.raises(ParamError, match='smc.ks_n'):     # no node of the process has it
+        route_overrides({'smc.ks_n': 15.0}, ['driver', 'kinematics'])

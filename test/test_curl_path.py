@@ -4,16 +4,10 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.interpolate import CubicSpline
 
-from logspiral_ros.control.curl_path import CurlPath, CurlPathError, JointEstimator
+from logspiral_ros.control.curl_path import CurlPathError, JointEstimator
 from logspiral_ros.control.spline import FastSpline
-from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import batch_tip, geometric_fk, wrap_configuration
 from logspiral_ros.model.statics import QuasiStatic
-
-
-@pytest.fixture(scope='module')
-def path():
-    return CurlPath(load_design())
 
 
 # --- FastSpline against scipy ------------------------------------------------------------------

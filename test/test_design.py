@@ -6,14 +6,9 @@ import numpy as np
 import pytest
 
 from logspiral_ros.model.design import (
-    DesignError, derive, load_design, load_params, params_from_dict, params_to_yaml_dict,
+    DesignError, derive, load_params, params_from_dict, params_to_yaml_dict,
     taper_angle, with_taper)
 from logspiral_ros.model.segment import outline
-
-
-@pytest.fixture(scope='module')
-def design():
-    return load_design()
 
 
 def test_spiral_parameters_match_reference(design):

@@ -8,9 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import CONTACT, PathObserver
-from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import batch_tip, geometric_fk
 from logspiral_ros.sim.closed_loop import grasp
 from logspiral_ros.sim.grasp import level_pitch, place_on_top
@@ -18,11 +16,6 @@ from logspiral_ros.sim.grasp import level_pitch, place_on_top
 H = 1e-3
 CLOSE_AT, OPEN_AT, END = 0.5, 4.5, 8.5
 V_MAX = 0.3   # m/s: GraspLoop's default trajectory limit
-
-
-@pytest.fixture(scope='module')
-def path():
-    return CurlPath(load_design())
 
 
 def _cycle(path, obstacle):

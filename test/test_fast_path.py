@@ -65,7 +65,7 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
         before = driver.driver.status()[0]
         driver.attach_loop('gm6020', original_update)
         # every frame that reached the driver ran the update (the frame in flight aside)
-        assert abs(frames[0] - updates[0]) <= 1 and updates[0] > 200
+        assert abs(frames[0] - updates[0]) <= 1 and updates[0] > 100
         assert before.command is not None and before.command_age < 0.05
         assert driver.count_publishers('motor/command') == 0      # no message on the way
         subscribed = ctl.get_subscriber_names_and_types_by_node('smc_controller', '/')

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from logspiral_ros.control.contact import ContactDetector, ContactThresholds
-from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import wrap_configuration
 from logspiral_ros.sim.grasp import (
     evaluate_grasp, largest_gap, level_pitch, place_object, place_on_top, scoop_fraction)
@@ -15,11 +14,6 @@ from logspiral_ros.sim.plant import GripperPlant, segment_contacts
 DIAMETERS = [0.02, 0.03, 0.04, 0.05, 0.06]
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope='module')
-def design():
-    return load_design()
 
 
 @pytest.mark.parametrize('diameter', DIAMETERS)
@@ -114,12 +108,6 @@ def _closed_loop(path, obstacle, closure, seconds):
         if loop.in_contact and contact_time is None:
             contact_time = t
     return loop, state, contact_time
-
-
-@pytest.fixture(scope='module')
-def path(design):
-    from logspiral_ros.control.curl_path import CurlPath
-    return CurlPath(design)
 
 
 def test_controller_detects_contact_from_the_motor_and_holds_tension(design, path):

@@ -6,15 +6,9 @@ import pinocchio as pin
 import pytest
 from scipy.optimize import least_squares
 
-from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import (
     PinocchioFK, batch_fk, batch_tip, dh_fk, fk, geometric_fk, pinocchio_model, segment_outlines)
 from logspiral_ros.model.urdf import URDF_PATH, generate_urdf
-
-
-@pytest.fixture(scope='module')
-def design():
-    return load_design()
 
 
 def test_three_methods_agree_on_random_configurations(design):

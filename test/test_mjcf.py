@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from logspiral_ros.model.cable import Cable
-from logspiral_ros.model.design import load_design
 from logspiral_ros.model.dynamics import Dynamics
 from logspiral_ros.model.kinematics import batch_tip, geometric_fk
 from logspiral_ros.model.mjcf import generate_mjcf
@@ -21,11 +20,6 @@ from logspiral_ros.sim.plant import GripperPlant
 from logspiral_ros.tools.model_cli import plant_drum
 
 mujoco = pytest.importorskip('mujoco')
-
-
-@pytest.fixture(scope='module')
-def design():
-    return load_design()
 
 
 def _model(design, **kwargs):

@@ -4,11 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import GraspLoop
 from logspiral_ros.control.supervisor import (
     DriverStatus, Event, EventThrottle, Supervisor, SupervisorConfig, parse_driver_state)
-from logspiral_ros.model.design import load_design
 from logspiral_ros.sim.closed_loop import measure
 from logspiral_ros.sim.grasp import place_object
 from logspiral_ros.sim.plant import GripperPlant
@@ -19,11 +17,6 @@ H = 1e-3
 OK_STATE = {'enabled': True, 'active': False, 'level': 'WARN',
             'motors': {'gm6020': {'active': False, 'level': 'WARN',
                                   'reasons': ['command_timeout']}}}
-
-
-@pytest.fixture(scope='module')
-def path():
-    return CurlPath(load_design())
 
 
 def make(path, **config) -> Supervisor:
@@ -169,11 +162,6 @@ class Rig:
             self.plant.step(H, self.torque)
             self.k += 1
         return out
-
-
-@pytest.fixture(scope='module')
-def design():
-    return load_design()
 
 
 def holding_rig(path, design, **config) -> Rig:

@@ -6,36 +6,47 @@ update that runs in it. Here the emulator's thread sends ``(dt, torque)`` down a
 waits for the new state with the GIL released, so the plant's CPU time is spent in another
 process (on the other core). Same interface as the plant for the emulator and the sim
 topics: ``step``, ``state``, ``design``, ``obstacle``.
+
+The child is ``python -m logspiral_ros.sim.plant_process`` speaking pickle over its stdin
+and stdout (not multiprocessing: its spawn re-runs the parent's main script, which breaks
+any user script without a ``__main__`` guard).
 """
 from __future__ import annotations
 
-import multiprocessing
+import os
+import pickle
 import signal
+import subprocess
+import sys
+from pathlib import Path
 
 from logspiral_ros.model.design import Design
 from logspiral_ros.sim.plant import Cylinder, GripperPlant, PlantState
 
+_PACKAGE_PARENT = str(Path(__file__).resolve().parents[2])
 
-def _serve(conn, design: Design, obstacle: Cylinder | None, pitch: float,
-           options: dict) -> None:
-    # Ctrl-C reaches the whole process group: the parent ends this one by closing the pipe
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+def serve(inp, out) -> None:
+    """The child: build the plant from the first message, then answer every step."""
     try:
+        design, obstacle, pitch, options = pickle.load(inp)
         plant = GripperPlant(design, obstacle=obstacle, pitch=pitch, **options)
+        reply = plant.state
     except Exception as err:  # noqa: BLE001 - handed to the parent, which raises it
-        conn.send(err)
-        return
-    conn.send(plant.state)
+        plant, reply = None, err
     while True:
-        try:
-            dt, torque = conn.recv()
-        except (EOFError, OSError):
+        pickle.dump(reply, out)
+        out.flush()
+        if plant is None:
             return
         try:
-            conn.send(plant.step(dt, torque))
+            dt, torque = pickle.load(inp)
+        except EOFError:
+            return
+        try:
+            reply = plant.step(dt, torque)
         except Exception as err:  # noqa: BLE001 - PlantError and the like, raised there
-            conn.send(err)
-            return
+            plant, reply = None, err
 
 
 class PlantProcess:
@@ -43,18 +54,26 @@ class PlantProcess:
 
     def __init__(self, design: Design, obstacle: Cylinder | None = None, pitch: float = 0.0,
                  **options: float) -> None:
-        context = multiprocessing.get_context('spawn')   # no fork of a threaded process
-        self._conn, child = context.Pipe()
-        self._proc = context.Process(target=_serve, args=(child, design, obstacle, pitch,
-                                                          options), daemon=True)
-        self._proc.start()
-        child.close()
+        path = os.pathsep.join(p for p in (_PACKAGE_PARENT, os.environ.get('PYTHONPATH'))
+                               if p)
+        self._proc = subprocess.Popen(
+            [sys.executable, '-m', 'logspiral_ros.sim.plant_process'],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            env=dict(os.environ, PYTHONPATH=path),
+            # its own session: a terminal's Ctrl-C is the parent's to handle; the child
+            # ends when the parent closes the pipe (or dies: end of file)
+            start_new_session=True)
         self.design, self.obstacle, self.pitch = design, obstacle, pitch
+        self._send((design, obstacle, pitch, options))
         self.state: PlantState = self._reply()
+
+    def _send(self, message) -> None:
+        pickle.dump(message, self._proc.stdin)
+        self._proc.stdin.flush()
 
     def _reply(self) -> PlantState:
         try:
-            reply = self._conn.recv()
+            reply = pickle.load(self._proc.stdout)
         except EOFError:
             raise RuntimeError('the plant process ended') from None
         if isinstance(reply, Exception):
@@ -63,12 +82,22 @@ class PlantProcess:
         return reply
 
     def step(self, dt: float, motor_torque: float) -> PlantState:
-        self._conn.send((dt, motor_torque))
+        self._send((dt, motor_torque))
         self.state = self._reply()
         return self.state
 
     def close(self) -> None:
-        self._conn.close()
-        self._proc.join(timeout=2.0)
-        if self._proc.is_alive():
+        if self._proc.stdin and not self._proc.stdin.closed:
+            self._proc.stdin.close()
+        try:
+            self._proc.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
             self._proc.kill()
+            self._proc.wait()
+
+
+if __name__ == '__main__':
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent ends it by closing the pipe
+    protocol = sys.stdout.buffer
+    sys.stdout = sys.stderr          # nothing else may write into the protocol stream
+    serve(sys.stdin.buffer, protocol)
