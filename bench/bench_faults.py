@@ -94,6 +94,7 @@ def one_run(fault: str, executor, probe: Probe) -> tuple[bool, bool, int]:
         before = _spin(executor, 10.0, lambda: probe.grasp.get('held', False))
         _spin(executor, 1.0)
         _inject(fault, suite)
+        probe.grasp = {}                     # only what the simulator says after the fault
         _spin(executor, 3.0)
         return before, bool(probe.grasp.get('held')), int(probe.grasp.get('contacts', 0))
     finally:

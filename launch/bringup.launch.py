@@ -49,7 +49,8 @@ def generate_launch_description():
     driver = {'interface': PythonExpression(["'sim' if '", sim, "' == 'true' else 'socketcan'"]),
               'channel': channel}
     return LaunchDescription([
-        DeclareLaunchArgument('sim', default_value='true',
+        # exactly true or false: anything else (True, 1) would silently mean hardware
+        DeclareLaunchArgument('sim', default_value='true', choices=['true', 'false'],
                               description='true: emulated GM6020 + simulated gripper'),
         DeclareLaunchArgument('namespace', default_value='',
                               description='namespace for every topic, e.g. gripper1'),

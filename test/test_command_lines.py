@@ -43,7 +43,6 @@ def test_help_is_usage_and_the_parameters_exit_0(exe):
     proc = run_exe(exe, '--help', '--ros-args', '-p', 'interface:=socketcan')
     assert proc.returncode == 0 and proc.stderr == ''
     assert proc.stdout.startswith(f'usage: {exe}') and 'parameters (give with' in proc.stdout
-    assert 'can0' not in proc.stderr                          # no bus was opened
 
 
 @pytest.mark.parametrize('exe, args, says', [

@@ -65,3 +65,16 @@ def test_bringup_hands_each_override_to_the_nodes_that_have_it():
                      'controller': {'smc.ks_n', 'gripper.scale'}}
     with pytest.raises(ParamError, match='smc.ks_n'):     # no node of the process has it
         route_overrides({'smc.ks_n': 15.0}, ['driver', 'kinematics'])
+
+
+def test_bringup_reads_values_and_node_prefixes_as_rcl_does():
+    from logspiral_ros.nodes.bringup import rcl_value, route_overrides
+    assert rcl_value('1e-3') == 1e-3 and rcl_value('5e2') == 500.0 and rcl_value('2') == 2
+    assert rcl_value('[1, 2]') == [1, 2] and rcl_value('can1') == 'can1'
+    routed = route_overrides({'smc_controller:feedback_timeout_s': 0.2,
+                              'publish_rate_hz': 100.0}, ['driver', 'kinematics', 'controller'])
+    names = {exe: {p.name for p in params} for exe, params in routed.items()}
+    assert names == {'driver': {'publish_rate_hz'}, 'kinematics': {'publish_rate_hz'},
+                     'controller': {'feedback_timeout_s'}}
+    with pytest.raises(ParamError, match='no node'):
+        route_overrides({'gm6020:channel': 'x'}, ['driver'])

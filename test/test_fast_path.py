@@ -41,18 +41,19 @@ def _until(done, timeout: float = 20.0) -> bool:
 def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
     context, driver = suite
     ctl = SmcController(context=context)
-    frames, updates = [0], [0]
+    frames, updates, threads, counting = [0], [0], set(), [True]
     original_update, original_feedback = ctl._on_local_sample, driver._on_feedback
 
     def counted_feedback(name):            # the driver's CAN thread, every frame
-        frames[0] += 1
+        frames[0] += counting[0]
         original_feedback(name)
 
     def counted_update(sample, received):
-        updates[0] += 1
-        assert threading.current_thread() is not threading.main_thread()
+        updates[0] += counting[0]
+        threads.add(threading.get_ident())
         original_update(sample, received)
     driver.driver.on_feedback = counted_feedback
+    driver.detach_loop(original_update)            # one controller per driver
     driver.attach_loop('gm6020', counted_update)
     executor = SingleThreadedExecutor(context=context)
     for node in (driver, ctl):
@@ -61,15 +62,18 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
     thread.start()
     try:
         assert ctl._driver is driver
-        assert _until(lambda: ctl.steps > 200), ctl.sup.reason
+        assert _until(lambda: updates[0] > 200), ctl.sup.reason
+        counting[0] = False
         before = driver.driver.status()[0]
-        driver.attach_loop('gm6020', original_update)
-        # every frame that reached the driver ran the update (the frame in flight aside)
-        assert abs(frames[0] - updates[0]) <= 1 and updates[0] > 100
+        # every frame that reached the driver ran the update (the frame in flight aside),
+        # in the CAN receive thread and nowhere else
+        assert abs(frames[0] - updates[0]) <= 1
+        assert threads == {driver.driver.canbus._thread.ident}
         assert before.command is not None and before.command_age < 0.05
         assert driver.count_publishers('motor/command') == 0      # no message on the way
-        subscribed = ctl.get_subscriber_names_and_types_by_node('smc_controller', '/')
-        assert '/motor/joint_states' not in [topic for topic, _ in subscribed]
+        subscribed = [t for t, _ in ctl.get_subscriber_names_and_types_by_node(
+            'smc_controller', '/')]
+        assert '/grasp/closure' in subscribed and '/motor/joint_states' not in subscribed
     finally:
         executor.shutdown(timeout_sec=2.0)
         ctl.destroy_node()

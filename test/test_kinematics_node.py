@@ -104,6 +104,21 @@ def tips_by_stamp(rows, design) -> tuple[np.ndarray, np.ndarray]:
     return np.array(times), batch_tip(design, np.array(q))
 
 
+def resting_since(rows, after: float, window: float = 0.3, speed: float = 0.01) -> float | None:
+    """The first truth stamp after ``after`` from which every joint stayed below ``speed``
+    rad/s for ``window`` s (None: not yet)."""
+    msgs = [m for _, m in rows if stamp(m) > after]
+    start = None
+    for m in msgs:
+        if max(abs(v) for v in m.velocity) >= speed:
+            start = None
+        elif start is None:
+            start = stamp(m)
+        if start is not None and stamp(m) - start >= window:
+            return start
+    return None
+
+
 def tip_errors(rec, design, t0: float, t1: float) -> np.ndarray:
     """|estimated tip - true tip| at each estimate stamp in [t0, t1] (truth interpolated)."""
     t_est, est = tips_by_stamp(rec.snapshot('joint_states'), design)
@@ -151,9 +166,12 @@ def test_motor_estimate_against_ground_truth(tmp_path):
         low, high = 0.05, 0.5        # N*m: 2 N and 20 N of cable tension
         t_start = now()
         # quasi-static: a smooth 1 s ramp (a step makes rotor + cable + chain ring for ~3 s),
-        # 1 s to settle, then 1 s compared
+        # then at rest by the plant's own joint velocities (the simulated time can lag the
+        # wall clock on a loaded machine), then 1 s compared
         source.torque = smooth_ramp(t_start, 1.0, 0.0, low)
-        t_quiet = t_start + 2.0
+        assert rec.wait(lambda: resting_since(rec.rows['sim/joint_states'], t_start + 1.0),
+                        20.0), 'the plant did not come to rest'
+        t_quiet = resting_since(rec.snapshot('sim/joint_states'), t_start + 1.0)
         assert rec.wait(lambda: stamp(rec.rows['joint_states'][-1][1]) > t_quiet + 1.0, 15.0)
         quiet = tip_errors(rec, design, t_quiet, t_quiet + 1.0)
         t_curl = now() + 0.1

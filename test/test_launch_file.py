@@ -60,6 +60,9 @@ def test_launch_starts_the_suite_with_installed_config(launch_description):
                  if type(a).__name__ == 'DeclareLaunchArgument'}
     assert arguments == {'sim': 'true', 'namespace': '', 'can_channel': 'can0',
                          'wiring': 'local'}
+    choices = {a.args[0]: a.kwargs.get('choices') for a in actions
+               if type(a).__name__ == 'DeclareLaunchArgument'}
+    assert choices['sim'] == ['true', 'false'] and choices['wiring'] == ['local', 'topics']
     nodes = _nodes(launch_description)
     for node in nodes:
         assert node.kwargs['executable'] in EXECUTABLES

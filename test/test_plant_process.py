@@ -28,6 +28,9 @@ def test_errors_of_the_child_are_raised_here(design):
         PlantProcess(design, pitch=3.0)
     motor = dataclasses.replace(GM6020, rotor_inertia=1e-7)
     plant = PlantProcess(design, motor=motor, supply_voltage=2400.0)
-    with pytest.raises(PlantError):
-        for _ in range(200):
-            plant.step(1e-3, 1.2)
+    try:
+        with pytest.raises(PlantError):
+            for _ in range(200):
+                plant.step(1e-3, 1.2)
+    finally:
+        plant.close()

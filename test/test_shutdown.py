@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -46,6 +47,9 @@ def test_ctrl_c_twice_to_the_process_group_ends_every_node_cleanly(tmp_path):
              'kinematics': _start('kinematics', driver.pid),
              'controller': _start('controller', driver.pid)}
     logs = {}
+    # a node that hangs before it is ready must not hang the suite: killed after 90 s
+    watchdog = threading.Timer(90.0, lambda: [p.kill() for p in procs.values()])
+    watchdog.start()
     try:
         logs = {exe: _wait_ready(p, READY[exe]) for exe, p in procs.items()}
     finally:
@@ -62,6 +66,7 @@ def test_ctrl_c_twice_to_the_process_group_ends_every_node_cleanly(tmp_path):
         for exe, p in procs.items():
             _, rest = p.communicate(timeout=30)
             logs[exe] = ''.join(logs.get(exe, [])) + rest
+        watchdog.cancel()
     for exe, p in procs.items():
         assert p.returncode == 0, (exe, logs[exe])
         assert 'Traceback' not in logs[exe] and 'KeyboardInterrupt' not in logs[exe], logs[exe]

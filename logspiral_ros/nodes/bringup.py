@@ -51,16 +51,26 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     return args, ros_args
 
 
+_FLOAT = re.compile(r'^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$')
+
+
+def rcl_value(text: str) -> object:
+    """A ``-p`` value as rcl reads it: YAML, and ``1e-3``-style numbers are doubles (YAML
+    1.1 would leave them strings)."""
+    value = yaml.safe_load(text)
+    return float(value) if isinstance(value, str) and _FLOAT.match(value) else value
+
+
 def split_overrides(ros_args: list[str]) -> tuple[list[str], dict[str, object]]:
-    """The user's ``-p NAME:=VALUE`` rules (values parsed as rcl does: YAML) apart from the
-    rest of the ROS arguments."""
+    """The user's ``-p [NODE:]NAME:=VALUE`` rules apart from the rest of the ROS arguments;
+    keys are NAME, or ``NODE:NAME`` for one node."""
     rest, overrides = [], {}
     i = 0
     while i < len(ros_args):
         arg = ros_args[i]
         if arg in ('-p', '--param') and i + 1 < len(ros_args) and ':=' in ros_args[i + 1]:
             name, value = ros_args[i + 1].split(':=', 1)
-            overrides[name] = yaml.safe_load(value)
+            overrides[name] = rcl_value(value)
             i += 2
             continue
         rest.append(arg)
@@ -70,13 +80,19 @@ def split_overrides(ros_args: list[str]) -> tuple[list[str], dict[str, object]]:
 
 def route_overrides(overrides: dict[str, object], nodes: list[str]
                     ) -> dict[str, list[Parameter]]:
-    """executable -> the user's overrides its node has; ParamError for a name no node of
-    ``nodes`` has."""
+    """executable -> the user's overrides its node has (``NODE:NAME``: that node only, as
+    rcl reads it); ParamError for a name no node of ``nodes`` has."""
     tables = {exe: {p.name for p in node_class(target).parameter_table()}
               for exe, _, target, _ in BRINGUP if exe in nodes}
+    node_names = {name: exe for exe, name, _, _ in BRINGUP if exe in nodes}
     routed: dict[str, list[Parameter]] = {exe: [] for exe in tables}
-    for name, value in overrides.items():
-        owners = [exe for exe, names in tables.items() if name in names]
+    for key, value in overrides.items():
+        node, _, name = key.rpartition(':')
+        if node and node not in node_names:
+            raise ParamError(f'{key}: no node {node!r} in this process; allowed: '
+                             + ', '.join(node_names))
+        candidates = [node_names[node]] if node else list(tables)
+        owners = [exe for exe in candidates if name in tables[exe]]
         if not owners:
             raise unknown_error(name, sorted(set().union(*tables.values())), 'any node')
         for exe in owners:

@@ -6,24 +6,24 @@ Commands: ``grasp/closure`` (Float64, 0..1), ``grasp/diameter`` (Float64, m), se
 (JointState: name + effort in N*m).
 
 The supervision is :class:`~logspiral_ros.control.supervisor.Supervisor` (pure, injected
-time); this node feeds it and publishes what it decides. The control law runs in the
-feedback callback, once per NEW motor sample (repeated or out-of-line stamps are skipped),
-with h = the stamp difference, and the command is published at once: the loop delay is
-one transport hop each way. ``control_rate_hz`` below the driver's publish rate decimates
-the samples. It holds (no commands, integral frozen) while motor/state says the driver
-cannot be commanded, or no sample came for ``feedback_timeout_s``; a held object keeps its
-tension across these (``hold.on_fault``). Service ``grasp/home`` (Trigger) homes the real
-gripper and calls the driver's ``motor/set_zero``. Events are logged at most once per
-second per kind. Run it in a
-single-threaded executor: with driver + kinematics + controller in one process, a
-MultiThreadedExecutor(3) gave ~40 Hz and 0.4 s period p99 under the GIL (single: ~500 Hz,
-stable). Telemetry every ``telemetry_rate_hz``: ``grasp/reference_tip``,
+time); this node feeds it and publishes what it decides. Two wirings (``wiring``): next to the
+driver in one process (``local``, the fast path) the update runs in the driver's CAN receive
+thread on every feedback frame and the command is written there; in another process
+(``topics``) it runs on every new ``motor/joint_states`` sample and publishes
+``motor/command`` at once. Repeated or out-of-line stamps are skipped, h = the stamp
+difference; ``control_rate_hz`` below the 1 kHz feedback rate decimates. It holds (no
+commands, integral frozen) while the driver cannot be commanded or no sample came for
+``feedback_timeout_s``; a held object keeps its tension across these (``hold.on_fault``).
+Service ``grasp/home`` (Trigger) homes the real gripper and calls the driver's
+``motor/set_zero``. Events are logged at most once per second per kind. Telemetry every
+``telemetry_rate_hz``, from a timer: ``grasp/reference_tip``,
 ``grasp/tip`` (PointStamped), ``grasp/error`` (m), ``grasp/tip_velocity`` (m/s),
 ``grasp/sliding`` (m/s), ``grasp/tension`` (N, commanded), ``grasp/estimate_valid`` (Bool:
 false while the loop holds against a detected object, when tip, error and tip_velocity are
 the free-space pose of the measured cable, not the gripper's shape), ``grasp/status``
 (String JSON, latched; ``estimate``: ``free_space`` or ``contact``, the same fact);
-``/diagnostics`` (1 Hz): achieved rate, period jitter, feedback age, compute time.
+``/diagnostics`` (1 Hz): achieved rate, period p50/p99/max, feedback age, latency from the
+sample's arrival to the command written.
 """
 from __future__ import annotations
 
@@ -64,12 +64,6 @@ from logspiral_ros.ros.runtime import node_args, run_nodes
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Only the newest motor sample matters: a controller that fell behind skips the backlog.
 _FEEDBACK_QOS = QoSProfile(depth=1)
-# Driver reasons that do not stop us: our own silence (command_timeout) and a WARN that
-# keeps the output active.
-_HARMLESS_REASONS = {'command_timeout', 'position_uncertain'}
-# Stamps sit on the GM6020's 1 kHz frame grid (+- jitter): a sample up to this much early
-# still counts as due.
-_STAMP_TOLERANCE_S = 0.6e-3
 
 # ROS name -> Gains field; settable at run time.
 GAIN_PARAMS = {'smc.lambda_per_s': 'lam', 'smc.ki_per_s2': 'ki', 'smc.ks_n': 'ks',
@@ -83,8 +77,9 @@ PARAMS = (
           'feedback frame (the driver must be in this process: bringup, the launch file); '
           'topics: motor/joint_states in, motor/command out (a controller elsewhere); auto: '
           'local when the driver is in this process', choices=WIRINGS),
-    Param('control_rate_hz', 1000.0, "steps run on new motor samples, so at most the "
-          "driver's publish_rate_hz", range=(10.0, 1000.0)),
+    Param('control_rate_hz', 1000.0, 'steps on new motor samples, decimated below the 1 kHz '
+          "feedback rate (over topics also bounded by the driver's publish_rate_hz)",
+          range=(10.0, 1000.0)),
     Param('telemetry_rate_hz', 200.0, 'rate of the grasp/* telemetry', range=(1.0, 1000.0)),
     Param('feedback_timeout_s', 0.1, 'no motor feedback for longer: stop commanding, '
           'freeze the integral', range=(0.002, 1.0), dynamic=True),
@@ -259,15 +254,17 @@ class SmcController(Node):
 
     def _on_params_set(self, params) -> None:
         # Ranges were enforced by the descriptors before this runs (bad values are refused).
-        # Callbacks of one node never run concurrently (default mutually exclusive group).
+        # The lock: on the fast path the loop steps in the driver's CAN thread meanwhile.
         changed = False
-        for param in params:
-            if param.name in GAIN_PARAMS or param.name == 'feedback_timeout_s':
-                self.p[param.name] = float(param.value)
-                changed = changed or param.name in GAIN_PARAMS
-        self.sup.set_feedback_timeout(self.p['feedback_timeout_s'])
+        with self._lock:
+            for param in params:
+                if param.name in GAIN_PARAMS or param.name == 'feedback_timeout_s':
+                    self.p[param.name] = float(param.value)
+                    changed = changed or param.name in GAIN_PARAMS
+            self.sup.set_feedback_timeout(self.p['feedback_timeout_s'])
+            if changed:
+                self.loop.smc.set_gains(self._gains())
         if changed:
-            self.loop.smc.set_gains(self._gains())
             self.get_logger().info(f'gains now {self._gains()}')
 
     # --- publishers -----------------------------------------------------------------------
@@ -287,10 +284,16 @@ class SmcController(Node):
                           estimate=CONTACT if self.loop.in_contact else FREE_SPACE)
         self.status_pub.publish(String(data=json.dumps(status, sort_keys=True)))
 
+    def destroy_node(self) -> None:
+        if self._driver is not None:        # no update may run for a controller gone
+            self._driver.detach_loop(self._on_local_sample)
+        super().destroy_node()
+
     def _local_driver(self):
         """The driver node of this process when the wiring is local (or auto and it is)."""
         wiring = self.p['wiring']
-        driver = None if wiring == 'topics' else local_driver(self.get_namespace())
+        driver = None if wiring == 'topics' else local_driver(self.context,
+                                                              self.get_namespace())
         if driver is None and wiring == 'local':
             raise ParamError('wiring: local needs the driver in this process (bringup, the '
                              "launch file's gripper process); allowed here: auto, topics")
@@ -414,9 +417,10 @@ class SmcController(Node):
             self.stats.add(stamp, decision.gap, time.time() - stamp, now - received)
 
     def _watchdog(self) -> None:
+        status = None if self._driver is None else \
+            parse_driver_state(self._driver.state(), self.p['motor_name'])   # driver's lock
         with self._lock:
-            if self._driver is not None:
-                status = parse_driver_state(self._driver.state(), self.p['motor_name'])
+            if status is not None:
                 if status != self._driver_status:
                     self._driver_status = status
                     self._after(self.sup.driver_state(status))
@@ -436,7 +440,10 @@ class SmcController(Node):
         if decision.torque is not None:
             name, torque = self.p['motor_name'], decision.torque
             if self._driver is not None:
-                self._driver.command_local([name], [torque])
+                reason = self._driver.command_local([name], [torque])
+                if reason is not None:
+                    self._events.append(Event('rejected', f'the driver refused the command: '
+                                                          f'{reason}', True))
             else:
                 cmd = JointState(name=[name], effort=[torque])
                 cmd.header.stamp = self.get_clock().now().to_msg()

@@ -17,6 +17,7 @@ import math
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -98,6 +99,14 @@ class DriverNode(Node):
         self.config = _driver_config(self.p)
         self.rig = None                               # sim: the rig behind the bus
         bus = self._open_bus()
+        try:
+            self._build(bus)
+        except BaseException:
+            if self.rig is not None:                  # no plant process may outlive us
+                self.rig.stop()
+            raise
+
+    def _build(self, bus) -> None:
         self.driver = Driver(self.config, bus, output_rate=self.p['output_rate_hz'],
                              on_feedback=self._on_feedback)
         self.joint_pub = self.create_publisher(JointState, 'motor/joint_states', 10)
@@ -116,10 +125,11 @@ class DriverNode(Node):
         self._last_state_time = 0.0
         self.rejected_commands = 0
         self._fast: tuple[str, Callable[[JointSample, float], None]] | None = None
+        self._fast_failures = 0
         self.driver.start()
         if self.rig is not None:
             self.rig.start()
-        register_driver(self.get_namespace(), self)
+        register_driver(self.context, self.get_namespace(), self)
         self.get_logger().info(
             f"{self.p['interface']} {self.p['channel']}: motors "
             f"{[(m.name, m.motor_id) for m in self.config.motors]}, {self.config.mode.value} "
@@ -139,6 +149,10 @@ class DriverNode(Node):
             raise ConfigError(f"channel: cannot open {self.p['interface']} "
                               f"{self.p['channel']!r} ({err})") from None
 
+    def destroy_node(self) -> None:
+        unregister_driver(self.context, self.get_namespace(), self)
+        super().destroy_node()
+
     # --- the in-process fast path ---------------------------------------------------
     def attach_loop(self, motor: str, update: Callable[[JointSample, float], None]) -> None:
         """``update(sample, received)`` runs in the CAN receive thread on every feedback
@@ -146,7 +160,14 @@ class DriverNode(Node):
         if motor not in [m.name for m in self.config.motors]:
             raise ConfigError(f'motor_name: the driver has no motor {motor[:64]!r}; allowed: '
                               + ', '.join(m.name for m in self.config.motors))
+        if self._fast is not None and self._fast[1] != update:
+            raise ConfigError('wiring: a controller already runs on this driver\'s fast '
+                              'path; allowed here: topics')
         self._fast = (motor, update)
+
+    def detach_loop(self, update: Callable[[JointSample, float], None]) -> None:
+        if self._fast is not None and self._fast[1] == update:
+            self._fast = None
 
     def command_local(self, names: list[str], efforts: list[float]) -> str | None:
         """motor/command without the message (the fast path): the rejection, or None."""
@@ -175,7 +196,14 @@ class DriverNode(Node):
         now = time.monotonic()
         fast = self._fast
         if fast is not None and fast[0] == name:
-            fast[1](self.driver.sample(), now)      # read -> update -> write, this thread
+            try:
+                fast[1](self.driver.sample(), now)   # read -> update -> write, this thread
+            except Exception:  # noqa: BLE001 - the samples must still go out (logged once)
+                self._fast_failures += 1
+                if self._fast_failures == 1:
+                    self.get_logger().error('the fast-path update raised; detached:\n'
+                                            + traceback.format_exc())
+                self._fast = None
         # Publish on a fixed schedule (no drift) once every motor has reported, or after
         # two periods, so one silent motor does not stop the others'. Half a feedback
         # period (0.5 ms) of tolerance: at 1 kHz every frame is published.
@@ -277,7 +305,7 @@ class DriverNode(Node):
     # --- shutdown ------------------------------------------------------------------
     def stop_output(self) -> list[int]:
         """Zero frames on every used command ID; the emulator (sim) consumes them last."""
-        unregister_driver(self.get_namespace(), self)
+        unregister_driver(self.context, self.get_namespace(), self)
         self._fast = None
         sent = self.driver.shutdown()
         if self.rig is not None:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -116,10 +115,9 @@ def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
                 grasp.publish(String(data=json.dumps(dataclasses.asdict(report))))
         node.create_timer(0.1, publish_grasp)
 
-    def on_set(params) -> SetParametersResult:
+    def on_set(params) -> None:
         for param in params:
             if param.name.startswith('sim_fault.'):
                 rig.set_fault(param.name.split('.', 1)[1], param.value)
-        return SetParametersResult(successful=True)
-    node.add_on_set_parameters_callback(on_set)
+    node.add_post_set_parameters_callback(on_set)   # after the table's checks
     return rig

@@ -11,21 +11,21 @@ import threading
 from typing import Any
 
 _lock = threading.Lock()
-_drivers: dict[str, Any] = {}
+_drivers: dict[tuple[int, str], Any] = {}
 
 
-def register_driver(namespace: str, driver: Any) -> None:
+def register_driver(context: Any, namespace: str, driver: Any) -> None:
     with _lock:
-        _drivers[namespace] = driver
+        _drivers[id(context), namespace] = driver
 
 
-def unregister_driver(namespace: str, driver: Any) -> None:
+def unregister_driver(context: Any, namespace: str, driver: Any) -> None:
     with _lock:
-        if _drivers.get(namespace) is driver:
-            del _drivers[namespace]
+        if _drivers.get((id(context), namespace)) is driver:
+            del _drivers[id(context), namespace]
 
 
-def local_driver(namespace: str) -> Any | None:
-    """The driver node of this process in ``namespace``, if one was built."""
+def local_driver(context: Any, namespace: str) -> Any | None:
+    """The driver node of this process in rclpy ``context`` and ``namespace``, if any."""
     with _lock:
-        return _drivers.get(namespace)
+        return _drivers.get((id(context), namespace))

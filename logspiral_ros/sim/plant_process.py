@@ -75,6 +75,7 @@ class PlantProcess:
         try:
             reply = pickle.load(self._proc.stdout)
         except EOFError:
+            self._proc.wait()
             raise RuntimeError('the plant process ended') from None
         if isinstance(reply, Exception):
             self.close()
