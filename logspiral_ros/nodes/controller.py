@@ -57,7 +57,7 @@ from logspiral_ros.control.supervisor import (
 from logspiral_ros.control.trajectory import Limits
 from logspiral_ros.hardware.driver_core import JointSample
 from logspiral_ros.ros.local import local_driver
-from logspiral_ros.ros.msgs import point
+from logspiral_ros.ros.msgs import point, stamp_from_seconds
 from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
 
@@ -196,7 +196,8 @@ class SmcController(Node):
         # the supervisor is shared by the CAN thread (local wiring) and the callbacks
         self._lock = threading.Lock()
         self._events: collections.deque[Event] = collections.deque(maxlen=1000)
-        self._telemetry: LoopSample | None = None     # newest, published by a timer
+        # the newest (feedback stamp, sample), published by a timer
+        self._telemetry: tuple[float, LoopSample] | None = None
         self._pubs()
         self._driver = self._local_driver()
         if self._driver is None:
@@ -300,10 +301,11 @@ class SmcController(Node):
         return driver
 
     def _publish_telemetry(self) -> None:
-        s, self._telemetry = self._telemetry, None
-        if s is None:
+        newest, self._telemetry = self._telemetry, None
+        if newest is None:
             return
-        stamp = self.get_clock().now().to_msg()
+        # the time of the motor sample the step used (as motor/joint_states), not of this timer
+        stamp, s = stamp_from_seconds(newest[0]), newest[1]
         for pub, xy in ((self.ref_pub, s.tip_ref), (self.tip_pub, s.tip)):
             msg = PointStamped(point=point(xy))
             msg.header.stamp, msg.header.frame_id = stamp, 'base_link'
@@ -412,6 +414,8 @@ class SmcController(Node):
         with self._lock:
             decision = self.sup.sample(stamp, received, angle, velocity, effort)
             self._apply(decision)
+            if decision.sample is not None:
+                self._telemetry = (stamp, decision.sample)
         if decision.action == 'step' and math.isfinite(decision.gap):
             now = time.monotonic()
             self.stats.add(stamp, decision.gap, time.time() - stamp, now - received)
@@ -448,8 +452,6 @@ class SmcController(Node):
                 cmd = JointState(name=[name], effort=[torque])
                 cmd.header.stamp = self.get_clock().now().to_msg()
                 self.cmd_pub.publish(cmd)
-        if decision.sample is not None:
-            self._telemetry = decision.sample
         self._after(decision.events)
 
     def _after(self, events: tuple[Event, ...]) -> None:
