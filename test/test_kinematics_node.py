@@ -192,3 +192,30 @@ def test_motor_estimate_against_ground_truth(tmp_path):
     assert quiet.size >= 20 and quiet.max() < QUASI_STATIC_TIP_M
     assert curl.size >= 20 and curl.max() < CURL_TIP_MAX_M
     assert np.sqrt(np.mean(curl ** 2)) < CURL_TIP_RMS_M
+
+
+def test_the_motor_velocity_picks_the_cable_friction_branch():
+    """With cable friction the same motor angle means a tighter curl while reeling in than
+    while letting out; the node hands the motor's velocity to the estimator."""
+    from rclpy.serialization import serialize_message
+
+    from logspiral_ros.control.curl_path import JointEstimator
+    from logspiral_ros.model.design import derive, load_params
+    design = derive(load_params().replace(cable_friction=0.2))
+    context = Context()
+    rclpy.init(context=context)
+    node = KinematicsNode(context=context, parameter_overrides=[
+        Parameter('gripper.cable_friction_coefficient', value=0.2)])
+    try:
+        estimates = {}
+        for velocity in (2.0, -2.0):              # rad/s: reeling in, then letting out
+            node._on_motor(serialize_message(JointState(
+                name=['gm6020'], position=[1.2], velocity=[velocity], effort=[0.0])))
+            estimates[velocity] = node._current_q()
+        reference = JointEstimator(design)
+        curl, uncurl = reference.estimate(1.2, 2.0), reference.estimate(1.2, -2.0)
+        assert np.allclose(estimates[2.0], curl) and np.allclose(estimates[-2.0], uncurl)
+        assert not np.allclose(curl, uncurl, atol=1e-4)     # the branches differ
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

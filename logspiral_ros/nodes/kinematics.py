@@ -100,6 +100,7 @@ class KinematicsNode(Node):
         self.lock = threading.Lock()
         self.q: np.ndarray | None = None
         self._motor_angle: float | None = None
+        self._motor_velocity: float | None = None   # picks the cable friction's branch
         self._motor_raw: bytes | None = None
         self._stamp: Time | None = None         # of the sample the joints come from
         self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
@@ -137,11 +138,14 @@ class KinematicsNode(Node):
             return self._motor_angle
         msg = deserialize_message(raw, JointState)
         try:
-            angle = float(msg.position[list(msg.name).index(self.p['motor_name'])])
+            i = list(msg.name).index(self.p['motor_name'])
+            angle = float(msg.position[i])
         except (ValueError, IndexError):
             return self._motor_angle
         if math.isfinite(angle):
             self._motor_angle, self._stamp = angle, msg.header.stamp
+            velocity = float(msg.velocity[i]) if len(msg.velocity) > i else math.nan
+            self._motor_velocity = velocity if math.isfinite(velocity) else None
         return self._motor_angle
 
     def _on_joints(self, msg: JointState) -> None:
@@ -163,7 +167,7 @@ class KinematicsNode(Node):
             q = self.q
         if angle is not None:
             try:
-                q = self.estimator.estimate(angle)
+                q = self.estimator.estimate(angle, self._motor_velocity)
             except StaticsError as err:
                 self.get_logger().warning(f'estimate failed: {err}', throttle_duration_sec=5.0)
                 return None
