@@ -52,6 +52,7 @@ def test_help_is_usage_and_the_parameters_exit_0(exe):
     ('driver', ['-p', 'motor.zero_offsets_rad:=[.nan]'], 'motor.zero_offsets_rad: allowed'),
     ('controller', ['-p', 'smc.ks_n:=15'], 'write it with a decimal point'),
     ('bringup', ['-p', 'smc.kss_n:=15.0'], 'unknown parameter of any node'),
+    ('driver', ['-p', 'interface:=sim', '-p', 'plant.max_substep_s:=0.0'], 'plant: '),
 ])
 def test_bad_parameters_are_one_line_exit_1(exe, args, says):
     proc = run_exe(exe, '--ros-args', *args)

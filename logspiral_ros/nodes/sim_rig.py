@@ -17,7 +17,7 @@ from std_msgs.msg import String
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.ros.params import Param, ParamError, design_from
 from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions, plant_options_from_dict
-from logspiral_ros.sim.rig import RigConfig, SimRig
+from logspiral_ros.sim.rig import RigConfig, RigError, SimRig
 
 # The simulator (interface sim). Declared on hardware too, so one parameter file serves both.
 SIM_PARAMS = (
@@ -91,9 +91,9 @@ def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
     truth from ``node`` and route the sim_fault.* parameters to it."""
     try:
         rig = SimRig(config)
-    except (TypeError, ValueError) as err:
-        name = 'sim.object_center_m' if config.object_center else 'sim.object_diameter_m'
-        name = 'plant' if 'substep' in str(err) else name
+    except RigError as err:
+        name = 'plant' if err.part == 'plant' else \
+            'sim.object_center_m' if config.object_center else 'sim.object_diameter_m'
         raise ConfigError(f'{name}: {err}') from None
     if rig.plant is not None and p['sim.joint_states_rate_hz'] > 0.0:
         names = rig.plant.design.joint_names()

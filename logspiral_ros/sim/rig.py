@@ -16,6 +16,14 @@ from logspiral_ros.sim.grasp import GraspReport, evaluate_grasp, place_object, p
 from logspiral_ros.sim.plant import Cylinder, GripperPlant, PlantState
 
 
+class RigError(ValueError):
+    """A rig that cannot be built; ``part`` says which: 'object' or 'plant'."""
+
+    def __init__(self, part: str, err: Exception) -> None:
+        super().__init__(str(err))
+        self.part = part
+
+
 @dataclasses.dataclass(frozen=True)
 class RigConfig:
     channel: str                              # virtual CAN channel name
@@ -45,7 +53,7 @@ def place(design: Design, diameter: float, mass: float,
 
 class SimRig:
     def __init__(self, config: RigConfig) -> None:
-        """ValueError (e.g. a bad object or plant option) before anything starts."""
+        """RigError (a bad object or plant option) before anything starts."""
         self.config = config
         self.plant = None
         loads = {m: RotorLoad() for m in config.motor_ids}
@@ -60,11 +68,17 @@ class SimRig:
     @staticmethod
     def _plant(config: RigConfig):
         from logspiral_ros.sim.plant_process import PlantProcess
-        obstacle = place(config.design, config.object_diameter, config.object_mass,
-                         config.object_center)
+        try:
+            obstacle = place(config.design, config.object_diameter, config.object_mass,
+                             config.object_center)
+        except (TypeError, ValueError) as err:
+            raise RigError('object', err) from None
         kind = PlantProcess if config.plant_process else GripperPlant
-        return kind(config.design, obstacle=obstacle, pitch=config.pitch,
-                    supply_voltage=config.supply_voltage, **dict(config.plant_options))
+        try:
+            return kind(config.design, obstacle=obstacle, pitch=config.pitch,
+                        supply_voltage=config.supply_voltage, **dict(config.plant_options))
+        except ValueError as err:
+            raise RigError('plant', err) from None
 
     def start(self) -> None:
         self.emulator.start()
@@ -103,4 +117,4 @@ class SimRig:
             setattr(self.faults, key, bool(value))
 
 
-__all__ = ['FaultInjector', 'RigConfig', 'SimRig', 'place']
+__all__ = ['FaultInjector', 'RigConfig', 'RigError', 'SimRig', 'place']
