@@ -71,7 +71,7 @@ def _inject(fault: str, suite: list[subprocess.Popen]) -> None:
         target.send_signal(signal.SIGCONT)
         return
     demo._stop(target)
-    suite[1] = demo._spawn('controller', '--ros-args', '-r', f'__ns:=/{demo.NAMESPACE}')
+    suite[1] = demo._spawn('controller', *demo.ros_args('controller'))
 
 
 def one_run(fault: str, executor, probe: Probe) -> tuple[bool, bool, int]:

@@ -57,7 +57,7 @@ from logspiral_ros.control.supervisor import (
 from logspiral_ros.control.trajectory import Limits
 from logspiral_ros.hardware.driver_core import JointSample
 from logspiral_ros.ros.local import local_driver
-from logspiral_ros.ros.msgs import point, stamp_from_seconds
+from logspiral_ros.ros.msgs import point, stamp_from_seconds, stamp_seconds
 from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
 
@@ -136,10 +136,6 @@ PARAMS = (
     Param('homing.timeout_s', HomingConfig.timeout, 'homing gives up after',
           range=(1.0, 120.0)),
 )
-
-
-def stamp_seconds(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 class LoopStats:

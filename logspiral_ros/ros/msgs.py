@@ -14,6 +14,11 @@ def stamp_from_seconds(seconds: float) -> Time:
     return Time(sec=int(sec), nanosec=min(int(round((seconds - sec) * 1e9)), 999_999_999))
 
 
+def stamp_seconds(stamp: Time) -> float:
+    """float seconds of a builtin_interfaces/Time (the inverse of stamp_from_seconds)."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
 def point(xy: np.ndarray) -> Point:
     return Point(x=float(xy[0]), y=float(xy[1]), z=0.0)
 

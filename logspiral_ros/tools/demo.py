@@ -58,18 +58,21 @@ def _spawn(*args: str) -> subprocess.Popen:
                             env=os.environ.copy(), text=True)
 
 
-def spawn_suite(driver_args: list[str], wiring: str) -> list[subprocess.Popen]:
-    """The bringup nodes with their parameter files and the sim driver's, as
-    launch/bringup.launch.py starts them: driver and controller in one process (local
-    wiring) or apart, kinematics in a process of its own. The driver first."""
+def ros_args(*exes: str) -> list[str]:
+    """--ros-args for a process running the nodes of ``exes``: the demo namespace and their
+    parameter files (the driver's with the sim driver's)."""
     config = default_params_path().parent
     files = {exe: files for exe, _, _, files in BRINGUP}
     files['driver'] = files['driver'] + ['driver_sim.yaml']
+    names = dict.fromkeys(f for exe in exes for f in files[exe])
+    return ['--ros-args', '-r', f'__ns:=/{NAMESPACE}',
+            *[a for f in names for a in ('--params-file', str(config / f))]]
 
-    def ros_args(*exes: str) -> list[str]:
-        names = dict.fromkeys(f for exe in exes for f in files[exe])
-        return ['--ros-args', '-r', f'__ns:=/{NAMESPACE}',
-                *[a for f in names for a in ('--params-file', str(config / f))]]
+
+def spawn_suite(driver_args: list[str], wiring: str) -> list[subprocess.Popen]:
+    """The bringup nodes as launch/bringup.launch.py starts them: driver and controller in
+    one process (local wiring) or apart, kinematics in a process of its own. The driver
+    first."""
     if wiring == 'local':
         procs = [_spawn('bringup', '--nodes', 'driver', 'controller',
                         *ros_args('driver', 'controller'), *driver_args)]
