@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from logspiral_ros.control.grasp_loop import CONTACT, PathObserver
+from logspiral_ros.control.grasp_loop import CONTACT, GraspLoop, PathObserver
+from logspiral_ros.control.trajectory import Limits, Reference
 from logspiral_ros.model.kinematics import batch_tip, geometric_fk
 from logspiral_ros.sim.closed_loop import grasp
 from logspiral_ros.sim.grasp import level_pitch, place_on_top
@@ -16,19 +17,20 @@ from logspiral_ros.sim.grasp import level_pitch, place_on_top
 H = 1e-3
 CLOSE_AT, OPEN_AT, END = 0.5, 4.5, 8.5
 V_MAX = 0.3   # m/s: GraspLoop's default trajectory limit
+V_OPEN = 0.2  # m/s: and towards straight
 
 
 def _cycle(path, obstacle):
     """Hold straight, close (closure 1.0) at CLOSE_AT, open at OPEN_AT, until END: per
-    period (t, p_ref, v estimate, tip_ref x y, in-contact flag, tip estimate x y) and the
-    true joints."""
+    period (t, p_ref, v estimate, tip_ref x y, in-contact flag, tip estimate x y, v_ref)
+    and the true joints."""
     loop, run = grasp(path, obstacle, END, wait=CLOSE_AT, pitch=level_pitch(path.design))
     rows, q = [], []
     for t, sample, state in run:
         if abs(t - OPEN_AT) < 0.5 * H:
             loop.command_closure(t, 0.0)
         rows.append((t, sample.p_ref, sample.v, *sample.tip_ref, sample.estimate == CONTACT,
-                     *sample.tip))
+                     *sample.tip, sample.v_ref))
         q.append(state.q)
     a = np.array(rows)
     return a, np.array(q)
@@ -100,6 +102,13 @@ def test_an_unmodelled_force_biases_the_old_observer_not_the_new_one():
     assert new.x == pytest.approx(0.05, abs=1e-12)
 
 
+def _moving(t, v_ref, start, stop, settle=0.3):
+    """From a command at ``start`` until ``settle`` s after its reference came to rest
+    (before ``stop``)."""
+    moving = np.flatnonzero((t >= start) & (t < stop) & (v_ref != 0.0))
+    return (t >= start) & (t < t[moving[-1]] + settle)
+
+
 @pytest.mark.slow
 def test_free_space_velocity_estimate_against_the_simulators_truth(path, free_cycle):
     a, q = free_cycle
@@ -108,11 +117,10 @@ def test_free_space_velocity_estimate_against_the_simulators_truth(path, free_cy
     # the truth differenced over 10 ms: the distal joints land on their stops with
     # ~1 ms impacts that the motor side cannot see (README, Honest estimates)
     smooth = np.convolve(truth, np.ones(11) / 11, mode='same')
-    closing = (t >= CLOSE_AT) & (t < 2.5)
-    assert np.sqrt(np.mean((v - smooth)[closing] ** 2)) < 0.020
-    opening = (t >= OPEN_AT) & (t < 6.5)
-    assert np.sqrt(np.mean((v - smooth)[opening] ** 2)) < 0.030
-    # at rest curled (straight again, the gripper itself still sways at ~15 mm/s)
+    for start, stop in ((CLOSE_AT, OPEN_AT), (OPEN_AT, END)):       # closing, opening
+        window = _moving(t, a[:, 8], start, stop)
+        assert np.sqrt(np.mean((v - smooth)[window] ** 2)) < 0.020
+    # at rest curled (straight again, the gripper itself still sways at ~20 mm/s)
     rest = (t >= 3.5) & (t < OPEN_AT)
     assert np.abs(truth[rest]).max() < 5e-3
     assert np.abs(v[rest]).max() < 5e-3
@@ -147,16 +155,39 @@ def test_reference_never_exceeds_the_velocity_limit_over_a_cycle(case, request):
     speed = np.linalg.norm(np.diff(a[:, 3:5], axis=0), axis=1) / H
     assert speed.max() <= V_MAX * 1.01
     assert speed.max() > 0.9 * V_MAX                       # it did move at the limit
+    assert speed[a[1:, 0] > OPEN_AT].max() <= V_OPEN * 1.01  # and opened at its own
     p_ref = a[:, 1]
     assert p_ref[-1] == pytest.approx(0.0, abs=1e-9)       # and opened fully
 
 
 @pytest.mark.unit
 def test_follow_moves_the_reference_at_most_at_the_limit():
-    from logspiral_ros.control.trajectory import Limits, Reference
     ref = Reference(Limits(max_velocity=0.3, max_acceleration=2.0), p=0.1)
     ref.follow(0.0, 1e-3, 0.2)
     assert ref.sample(0.0)[0] == pytest.approx(0.1003)
     ref.follow(1e-3, 1e-3, 0.10031)
     assert ref.sample(1e-3) == (pytest.approx(0.10031), 0.0, 0.0)
     assert ref.done(1e-3)
+
+
+@pytest.mark.unit
+def test_opening_moves_at_the_opening_limit_and_closing_at_the_full_one(path):
+    loop = GraspLoop(path)
+    loop.reference.hold(0.0, path.p_max)
+    loop.command_p(0.0, 0.0)                                 # open from rest
+    assert loop.reference.segment.peaks()[0] == pytest.approx(V_OPEN, rel=0.01)
+    end = loop.reference.segment.end_time
+    loop.command_p(end, 0.5 * path.p_max)                     # close again
+    assert loop.reference.segment.peaks()[0] == pytest.approx(V_MAX, rel=0.01)
+    # opened while closing at full speed: a feasible segment, never beyond the full limit
+    t = end + 0.5 * loop.reference.segment.duration
+    assert loop.reference.sample(t)[1] > V_OPEN
+    loop.command_p(t, 0.0)
+    segment = loop.reference.segment
+    assert segment.duration < 5.0 and segment.peaks()[0] <= V_MAX * 1.0001
+    assert segment.goal == pytest.approx(0.0, abs=1e-12)
+    # a full limit below the opening one caps both
+    slow = GraspLoop(path, trajectory=Limits(0.1, 2.0))
+    slow.reference.hold(0.0, path.p_max)
+    slow.command_p(0.0, 0.0)
+    assert slow.reference.segment.peaks()[0] == pytest.approx(0.1, rel=0.01)

@@ -104,6 +104,12 @@ class PathObserver:
 
 # The loop's defaults (the controller node's parameter table refers to these).
 DEFAULT_TRAJECTORY = Limits(max_velocity=0.3, max_acceleration=2.0, min_duration=0.5)
+# Tip speed limit towards straight (opening, any goal nearer straight than the reference).
+# Letting out, the cable can only hold the body back: it springs open on its joints, which
+# land one by one on their straight stops; at the closing's speed those landings shake the
+# body off the shape its cable length gives, which no motor-side estimate can see (README,
+# "What the motor-only estimates mean").
+DEFAULT_OPENING_VELOCITY = 0.2      # m/s
 DEFAULT_OBSERVER_BANDWIDTH = 50.0   # rad/s
 DEFAULT_GRIP_TENSION = 2.0          # N above the tension at contact
 
@@ -117,12 +123,14 @@ class GraspLoop:
                  observer_bandwidth: float = DEFAULT_OBSERVER_BANDWIDTH,
                  implicit: bool = True, delay_steps: float = 1.0,
                  contact: ContactThresholds | None = ContactThresholds(),
-                 grip_tension: float = DEFAULT_GRIP_TENSION) -> None:
+                 grip_tension: float = DEFAULT_GRIP_TENSION,
+                 opening_velocity: float = DEFAULT_OPENING_VELOCITY) -> None:
         self.path = path
         self.radius = path.cable.pulley_radius
         self.cable_stiffness = path.design.params.cable_stiffness
         self.smc = IntegralSmc(path.model_terms, gains, tension_limits, implicit, delay_steps)
         self.reference = Reference(trajectory)
+        self.opening_velocity = opening_velocity
         # Two observers of the same measurements. ``observer`` feeds the control law and
         # the contact detector: without the disturbance state, as the gains and the grasp
         # behaviour were tuned (the model-error bias it carries while pressing on an object
@@ -161,7 +169,18 @@ class GraspLoop:
             self.contact.reset()
             self.smc.reset()
             self.smc.frozen = not self.running
-        self.reference.command(t, self.path.clip_p(p_goal))
+        goal = self.path.clip_p(p_goal)
+        self.reference.command(t, goal, self._limits_towards(t, goal))
+
+    def _limits_towards(self, t: float, goal: float) -> Limits:
+        """The trajectory limits, with the speed capped at ``opening_velocity`` towards
+        straight; never below the reference's own speed (no quintic from there would fit)."""
+        p, v, _ = self.reference.sample(t)
+        limits = self.reference.limits
+        if goal >= p:
+            return limits
+        speed = min(limits.max_velocity, max(self.opening_velocity, abs(v)))
+        return dataclasses.replace(limits, max_velocity=speed)
 
     def command_closure(self, t: float, closure: float) -> None:
         self.command_p(t, self.path.closure_to_p(closure))

@@ -114,10 +114,11 @@ class Reference:
         self.limits = limits
         self.segment = quintic(t, 0.0, p, 0.0, 0.0, p)
 
-    def command(self, t: float, goal: float) -> Quintic:
-        """Start moving towards goal from wherever the reference is at time t."""
+    def command(self, t: float, goal: float, limits: Limits | None = None) -> Quintic:
+        """Start moving towards goal from wherever the reference is at time t, within
+        ``limits`` (default: the reference's own; ``follow`` keeps using those)."""
         p, v, a = self.segment.sample(t)
-        self.segment = plan(t, p, v, a, goal, self.limits)
+        self.segment = plan(t, p, v, a, goal, limits or self.limits)
         return self.segment
 
     def hold(self, t: float, p: float) -> None:

@@ -48,8 +48,8 @@ from std_srvs.srv import Trigger
 from logspiral_ros.control.contact import ContactThresholds
 from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import (
-    CONTACT, DEFAULT_GRIP_TENSION, DEFAULT_OBSERVER_BANDWIDTH, DEFAULT_TRAJECTORY, FREE_SPACE,
-    GraspLoop, LoopSample)
+    CONTACT, DEFAULT_GRIP_TENSION, DEFAULT_OBSERVER_BANDWIDTH, DEFAULT_OPENING_VELOCITY,
+    DEFAULT_TRAJECTORY, FREE_SPACE, GraspLoop, LoopSample)
 from logspiral_ros.control.homing import HomingConfig
 from logspiral_ros.control.smc import Gains, TensionLimits
 from logspiral_ros.control.supervisor import (
@@ -111,6 +111,9 @@ PARAMS = (
           'highest tension (48 N = 1.2 N*m continuous on the 25 mm drum)', range=(0.1, 48.0)),
     Param('trajectory.max_velocity_m_s', DEFAULT_TRAJECTORY.max_velocity,
           'tip speed limit along the path', range=(0.005, 3.0)),
+    Param('trajectory.opening_max_velocity_m_s', DEFAULT_OPENING_VELOCITY,
+          'tip speed limit towards straight (opening; at most the one above)',
+          range=(0.005, 3.0)),
     Param('trajectory.max_acceleration_m_s2', DEFAULT_TRAJECTORY.max_acceleration,
           'tip acceleration limit', range=(0.01, 50.0)),
     Param('trajectory.min_duration_s', DEFAULT_TRAJECTORY.min_duration, 'shortest reference',
@@ -184,7 +187,8 @@ class SmcController(Node):
             contact=ContactThresholds(self.p['contact.tension_margin_n'],
                                       self.p['contact.lag_m'], self.p['contact.dwell_s'])
             if self.p['contact.enabled'] else None,
-            grip_tension=self.p['contact.grip_tension_n'])
+            grip_tension=self.p['contact.grip_tension_n'],
+            opening_velocity=self.p['trajectory.opening_max_velocity_m_s'])
         self.sup = Supervisor(self.loop, self._supervisor_config(), self._homing_config())
         self._throttle = EventThrottle(1.0)     # one line per event kind per second
         self._homing_done = None                # Future while grasp/home waits
