@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from logspiral_ros.control.grasp_loop import CONTACT, GraspLoop, PathObserver
+from logspiral_ros.control.grasp_loop import CONTACT, GraspLoop, PathObserver, taut_straight
+from logspiral_ros.control.smc import TensionLimits
 from logspiral_ros.control.trajectory import Limits, Reference
 from logspiral_ros.model.kinematics import batch_tip, geometric_fk
 from logspiral_ros.sim.closed_loop import grasp
@@ -120,10 +121,12 @@ def test_free_space_velocity_estimate_against_the_simulators_truth(path, free_cy
     for start, stop in ((CLOSE_AT, OPEN_AT), (OPEN_AT, END)):       # closing, opening
         window = _moving(t, a[:, 8], start, stop)
         assert np.sqrt(np.mean((v - smooth)[window] ** 2)) < 0.020
-    # at rest curled (straight again, the gripper itself still sways at ~20 mm/s)
-    rest = (t >= 3.5) & (t < OPEN_AT)
-    assert np.abs(truth[rest]).max() < 5e-3
-    assert np.abs(v[rest]).max() < 5e-3
+    # at rest curled, and straight again after the opening (it used to rock there at
+    # ~20 mm/s, the law on T_min with the unreachable goal p = 0: README)
+    for rest in ((t >= 3.5) & (t < OPEN_AT), (t >= OPEN_AT) & ~window):
+        assert rest.sum() > 900
+        assert np.abs(truth[rest]).max() < 5e-3
+        assert np.abs(v[rest]).max() < 5e-3
     assert not a[:, 5].any()                                # never flagged as contact
     k = np.flatnonzero((t >= 3.5) & (t < OPEN_AT))[-1]     # and the pose is the gripper's
     assert np.linalg.norm(geometric_fk(path.design, q[k])[-1] - a[k, 6:8]) < 1e-3
@@ -147,7 +150,7 @@ def test_held_grasp_velocity_reads_zero_and_the_estimate_is_flagged(path, held_c
 
 @pytest.mark.slow
 @pytest.mark.parametrize('case', ['free_cycle', 'held_cycle'])
-def test_reference_never_exceeds_the_velocity_limit_over_a_cycle(case, request):
+def test_reference_never_exceeds_the_velocity_limit_over_a_cycle(path, case, request):
     """The reference tip over close-hold-open, the contact hold included (the reference
     goes back to where the object stopped the tip and follows it there): no re-plan jumps
     (start() at t = 0 is the only re-plan, before the scan)."""
@@ -156,8 +159,8 @@ def test_reference_never_exceeds_the_velocity_limit_over_a_cycle(case, request):
     assert speed.max() <= V_MAX * 1.01
     assert speed.max() > 0.9 * V_MAX                       # it did move at the limit
     assert speed[a[1:, 0] > OPEN_AT].max() <= V_OPEN * 1.01  # and opened at its own
-    p_ref = a[:, 1]
-    assert p_ref[-1] == pytest.approx(0.0, abs=1e-9)       # and opened fully
+    p_ref = a[:, 1]                                        # and opened fully
+    assert p_ref[-1] == pytest.approx(taut_straight(path, TensionLimits().t_min), abs=1e-9)
 
 
 @pytest.mark.unit
@@ -185,9 +188,23 @@ def test_opening_moves_at_the_opening_limit_and_closing_at_the_full_one(path):
     loop.command_p(t, 0.0)
     segment = loop.reference.segment
     assert segment.duration < 5.0 and segment.peaks()[0] <= V_MAX * 1.0001
-    assert segment.goal == pytest.approx(0.0, abs=1e-12)
+    assert segment.goal == pytest.approx(loop.p_taut, abs=1e-12)
     # a full limit below the opening one caps both
     slow = GraspLoop(path, trajectory=Limits(0.1, 2.0))
     slow.reference.hold(0.0, path.p_max)
     slow.command_p(0.0, 0.0)
     assert slow.reference.segment.peaks()[0] == pytest.approx(0.1, rel=0.01)
+
+
+@pytest.mark.unit
+def test_goals_start_at_the_straightest_pose_the_cable_holds_taut(path):
+    """Opening to p = 0 is out of reach with T >= T_min: the goal is where the
+    quasi-static tension is T_min (the law then regulates instead of sitting on T_min)."""
+    loop = GraspLoop(path, tension_limits=TensionLimits(t_min=0.05))
+    assert path.tension_of_p(loop.p_taut) == pytest.approx(0.05, rel=1e-6)
+    assert 0.0 < loop.p_taut < 0.01 and path.tension_of_p(0.5 * loop.p_taut) < 0.05
+    loop.reference.hold(0.0, 0.1)
+    loop.command_closure(0.0, 0.0)
+    assert loop.reference.goal == pytest.approx(loop.p_taut, abs=1e-12)
+    assert taut_straight(path, 0.0) == 0.0
+    assert taut_straight(path, 1e3) == path.p_max               # more than full curl needs

@@ -202,7 +202,8 @@ def test_on_fault_release_opens_after_the_gap(path, design):
     assert not rig.sup.loop.in_contact and rig.sup.goal == 0.0 and rig.sup.held is None
     # opening: tracking closure 0, or (the frictionless drum of the plant spun off the
     # range while the output was zero) the least tension, which needs no position
-    assert rig.sup.loop.reference.goal == pytest.approx(0.0, abs=1e-9) if rig.sup.mode == 'track' \
+    assert rig.sup.loop.reference.goal == pytest.approx(rig.sup.loop.p_taut, abs=1e-9) \
+        if rig.sup.mode == 'track' \
         else d.torque == pytest.approx(rig.sup.loop.limits.t_min * rig.sup.loop.radius)
 
 
@@ -237,7 +238,7 @@ def test_position_uncertain_stops_position_commanding_but_keeps_the_tension(path
     rig.sup.driver_state(DriverStatus())                      # re-established
     d = rig.run(0.01)[-1]
     assert rig.sup.mode == 'track' and d.sample is not None
-    assert rig.sup.loop.reference.goal == pytest.approx(0.0, abs=1e-9)
+    assert rig.sup.loop.reference.goal == pytest.approx(rig.sup.loop.p_taut, abs=1e-9)
 
 
 def test_an_angle_outside_the_physical_range_is_not_a_position(path):
@@ -273,8 +274,8 @@ def test_only_a_new_command_ends_the_hold(path, design, command):
     rig.sup.open() if command == 'open' else rig.sup.command_closure(0.2)
     rig.run(0.01)
     assert not rig.sup.loop.in_contact and rig.sup.held is None
-    assert rig.sup.loop.reference.goal == pytest.approx(0.0 if command == 'open'
-                                                        else 0.2 * path.p_max)
+    goal = rig.sup.loop.p_taut if command == 'open' else 0.2 * path.p_max
+    assert rig.sup.loop.reference.goal == pytest.approx(goal)
 
 
 # --- homing ----------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ import dataclasses
 import math
 
 import numpy as np
+from scipy.optimize import brentq
 
 from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.contact import ContactDetector, ContactThresholds
@@ -114,6 +115,21 @@ DEFAULT_OBSERVER_BANDWIDTH = 50.0   # rad/s
 DEFAULT_GRIP_TENSION = 2.0          # N above the tension at contact
 
 
+def taut_straight(path: CurlPath, t_min: float) -> float:
+    """The straightest path position the cable holds at ``t_min`` (N): the first p whose
+    quasi-static tension reaches it (0 for t_min <= 0, p_max if even full curl needs less)."""
+    if t_min <= 0.0:
+        return 0.0
+    ps = np.linspace(0.0, path.p_max, 2001)
+    above = np.flatnonzero(np.array([path.tension_of_p(p) for p in ps]) >= t_min)
+    if not above.size:
+        return path.p_max
+    k = above[0]
+    if k == 0:
+        return 0.0
+    return float(brentq(lambda p: path.tension_of_p(p) - t_min, ps[k - 1], ps[k]))
+
+
 class GraspLoop:
     """Reference, estimate and control law for the tip on the curl path."""
 
@@ -148,6 +164,9 @@ class GraspLoop:
         self.grip_tension = grip_tension
         self.limits = tension_limits
         self.hold_tension = math.nan
+        # Goals start here: below it the cable cannot stay taut (T_min) and hold the pose,
+        # so the law would sit on T_min, open loop, and the drum rock on the soft straight body.
+        self.p_taut = taut_straight(path, tension_limits.t_min)
 
     # --- inputs ---------------------------------------------------------------------------
     def feedback(self, motor_angle: float, motor_velocity: float,
@@ -169,7 +188,7 @@ class GraspLoop:
             self.contact.reset()
             self.smc.reset()
             self.smc.frozen = not self.running
-        goal = self.path.clip_p(p_goal)
+        goal = max(self.path.clip_p(p_goal), self.p_taut)
         self.reference.command(t, goal, self._limits_towards(t, goal))
 
     def _limits_towards(self, t: float, goal: float) -> Limits:
