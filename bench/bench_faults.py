@@ -1,7 +1,8 @@
 """A held grasp under faults, through the ROS processes (the README's fault table).
 
 Per run: the simulated suite (as the demo starts it) with the movable 40 mm object, closure
-1.0, wait until ``sim/grasp`` reports it held, hold 1 s, inject the fault, then 3 s later
+1.0, wait until ``sim/grasp`` reports it held and the controller holds it (contact detected),
+hold 1 s, inject the fault, then 3 s later
 ask the simulator whether the object is still held. Faults:
 
 - pause-gripper: the driver + controller process (fast path) stopped 0.2 s (SIGSTOP/SIGCONT);
@@ -91,7 +92,9 @@ def one_run(fault: str, executor, probe: Probe) -> tuple[bool, bool, int]:
         if not _spin(executor, 60.0, started):
             raise RuntimeError('the suite did not start commanding')
         probe.closure.publish(probe.Float64(data=1.0))
-        before = _spin(executor, 10.0, lambda: probe.grasp.get('held', False))
+        # a hold: the simulator says held and the controller has detected the contact
+        before = _spin(executor, 10.0, lambda: probe.grasp.get('held', False)
+                       and probe.status.get('holding_n') is not None)
         _spin(executor, 1.0)
         _inject(fault, suite)
         probe.grasp = {}                     # only what the simulator says after the fault

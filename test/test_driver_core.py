@@ -248,3 +248,52 @@ def test_set_zero_at_the_present_rotor_angle_clears_position_uncertain():
     assert core.status(0.001)[1].position == pytest.approx(-math.pi / 2)
     with pytest.raises(ValueError, match="unknown motor name 'xx"):
         core.set_zero('x' * 1000)
+
+
+def _run(core, t0, t1, period=0.002, stall_after=0.05, feedback=True):
+    """The driver's thread awake every ``period`` from t0 to t1 (feedback with each tick)."""
+    t = t0
+    while t <= t1 + 1e-12:
+        core.awake(t, stall_after)
+        if feedback:
+            feed(core, 1, t), feed(core, 6, t)
+        t += period
+
+
+def test_a_stall_of_the_driver_itself_does_not_expire_the_command():
+    core = make(command_timeout=0.1, feedback_timeout=0.1)
+    _run(core, 0.0, 0.01)
+    core.command(['a'], [0.5], 0.01)
+    assert core.awake(0.21, 0.05) == pytest.approx(0.2)     # paused 0.2 s
+    assert slots(core, 0.21)[1] != 0                         # the hold is not zeroed on resume
+    # ... but a controller that stays silent after the resume still times out
+    _run(core, 0.212, 0.30, feedback=True)
+    assert slots(core, 0.30)[1] != 0
+    _run(core, 0.302, 0.32, feedback=True)
+    assert slots(core, 0.32)[1] == 0
+    assert 'command_timeout' in core.status(0.32)[0].reasons
+
+
+def test_a_silent_motor_times_out_while_the_driver_runs_and_after_a_stall():
+    core = make(command_timeout=10.0, feedback_timeout=0.1)
+    _run(core, 0.0, 0.01)
+    core.command(['a'], [0.5], 0.01)
+    _run(core, 0.012, 0.12, feedback=False)       # awake, no feedback: the motor is silent
+    assert slots(core, 0.12)[1] == 0
+    assert 'feedback_timeout' in core.status(0.12)[0].reasons
+    core = make(command_timeout=10.0, feedback_timeout=0.1)
+    _run(core, 0.0, 0.01)
+    core.command(['a'], [0.5], 0.01)
+    core.awake(0.5, 0.05)                          # a stall, then still no feedback
+    assert slots(core, 0.5)[1] != 0
+    _run(core, 0.502, 0.62, feedback=False)
+    assert slots(core, 0.62)[1] == 0
+
+
+def test_gaps_shorter_than_the_stall_bound_are_not_forgiven():
+    core = make(command_timeout=0.1, feedback_timeout=0.1)
+    _run(core, 0.0, 0.01)
+    core.command(['a'], [0.5], 0.01)
+    for t in (0.05, 0.09, 0.12):                   # 40 ms and 30 ms gaps: the driver ran
+        assert core.awake(t, 0.05) == 0.0
+    assert slots(core, 0.12)[1] == 0

@@ -251,6 +251,30 @@ def test_an_angle_outside_the_physical_range_is_not_a_position(path):
     assert d[-1].torque == pytest.approx(tension * sup.loop.radius, rel=0.2)
 
 
+def test_position_lost_while_pressing_keeps_the_measured_tension(path):
+    """Contact not yet detected (a grasp still closing) when the position is lost: the
+    tension the motor pulls is kept, not the lower free-space one of the last position."""
+    sup = make(path)
+    feed(sup, 0, 5)
+    sup.command_closure(0.5)
+    pressing = 9.0 * sup.loop.radius                         # N*m the motor gives now
+    feed(sup, 5, 100, effort=pressing)
+    model = sup.path.tension_of_p(sup._valid_p)
+    assert model < 8.0 and sup.held is None
+    sup.driver_state(DriverStatus(True, False, 'position uncertain'))
+    d = feed(sup, 105, 5, effort=pressing)
+    assert sup.mode == 'tension' and d[-1].torque == pytest.approx(pressing)
+    # in free space the measured tension is the model's: the model's is kept, not less
+    sup = make(path)
+    feed(sup, 0, 5)
+    sup.command_closure(0.5)
+    feed(sup, 5, 100)
+    tension = sup.path.tension_of_p(sup._valid_p)
+    sup.driver_state(DriverStatus(True, False, 'position uncertain'))
+    d = feed(sup, 105, 5, effort=0.0)
+    assert d[-1].torque == pytest.approx(sup.loop.limits.clamp(tension) * sup.loop.radius)
+
+
 @pytest.mark.slow        # ~3 s of plant with an object
 def test_a_new_controller_reacquires_the_hold(path, design):
     rig = holding_rig(path, design)

@@ -23,8 +23,9 @@ re-acquired) is remembered while the loop is stopped and re-applied with the sam
 when commanding resumes; only a new grasp command, ``open`` or homing end it
 (``on_fault='release'``: a fault ends it and the gripper opens when it can). While the
 position is not valid (driver ``position_uncertain``, or a reading outside the physical
-range) the supervisor commands a tension only: the held one, else the quasi-static
-tension of the last valid position; an ``open`` then commands the minimum tension.
+range) the supervisor commands a tension only: the held one, else the larger of the measured
+tension and the quasi-static one of the last valid position; an ``open`` then commands the
+minimum tension.
 """
 from __future__ import annotations
 
@@ -331,10 +332,14 @@ class Supervisor:
                 self._open_by_tension()
             elif self.held is not None:
                 self.tension_hold = self.held
-            elif self._valid_p is not None:
-                self.tension_hold = self.loop.limits.clamp(self.path.tension_of_p(self._valid_p))
             else:
-                self.tension_hold = self.loop.limits.clamp(_finite(self._meas[2]) / self.loop.radius)
+                # the last safe tension: what the motor pulls now (pressing on an object not
+                # yet detected it is above the free model, which alone would let it slip),
+                # at least the free model's at the last valid position
+                measured = _finite(self._meas[2]) / self.loop.radius
+                model = -math.inf if self._valid_p is None else \
+                    self.path.tension_of_p(self._valid_p)
+                self.tension_hold = self.loop.limits.clamp(max(measured, model))
             self._event('mode', f'position not valid: holding {self.tension_hold:.2f} N '
                         'without position commanding', warning=True)
         else:

@@ -6,6 +6,9 @@ safety rules are tested deterministically. A motor's output is zero unless ALL h
 enabled, a command younger than ``command_timeout`` (WARN otherwise), feedback younger
 than ``feedback_timeout`` (ERROR), temperature not latched high (ERROR, until it drops
 below ``max_temperature - temperature_hysteresis``), no bus fault (ERROR), not shut down.
+The ages count only the time the driver itself ran (:meth:`DriverCore.awake`): a driver
+process that was paused or starved has seen neither the motor nor the controller, so its
+own stall is not taken as their silence.
 A bus fault, (re-)enabling and shutdown discard stored commands, so output restarts
 from zero and a command from before the fault can never be sent after it.
 """
@@ -171,6 +174,23 @@ class DriverCore:
         self.invalid_frames = 0       # frames on our IDs that did not decode
         self.rejections: collections.Counter[str] = collections.Counter()   # kind -> count
         self.command_ids = gm6020.command_ids(config.mode, [m.motor_id for m in config.motors])
+        self._awake = -math.inf
+
+    def awake(self, now: float, stall_after: float) -> float:
+        """The driver's thread runs at ``now``. After a gap longer than ``stall_after`` (it
+        was paused or starved; the motor kept its last frame meanwhile) the command and
+        feedback ages resume where they stopped instead of expiring at once: on resume the
+        controller gets its fresh feedback and answers before a timeout zeroes a hold. A
+        silent motor or controller still times out, one timeout after the resume.
+        Returns the stall that was forgiven (0 if none)."""
+        gap = now - self._awake
+        self._awake = max(self._awake, now)
+        if not math.isfinite(gap) or gap <= stall_after:
+            return 0.0
+        for motor in self.motors.values():
+            motor.feedback_time += gap
+            motor.command_time += gap
+        return gap
 
     # --- inputs --------------------------------------------------------------------
     def feedback(self, can_id: int, data: bytes, is_extended: bool, now: float) -> str | None:
@@ -439,6 +459,11 @@ class Driver:
         self._last_error_time = -math.inf
         self._stamp = 0.0
         self.zero_frames_sent: list[int] = []
+        # A gap in our own thread longer than half the shortest timeout (and than a few
+        # ticks) is a stall of the driver, not silence of the motor or of the controller.
+        self._stall_after = max(0.5 * min(config.command_timeout, config.feedback_timeout),
+                                5.0 / output_rate)
+        self.stalls = 0
         self.canbus = CanBus(bus, on_frame=self._on_frame, on_error=self._on_error,
                              on_tick=self._tick, tick_period=1.0 / output_rate)
 
@@ -456,6 +481,7 @@ class Driver:
 
     def _on_frame(self, msg: can.Message, now: float) -> None:
         with self.lock:
+            self._awake_locked(now)
             name = self.core.feedback(msg.arbitration_id, msg.data, msg.is_extended_id, now)
             if name is None:
                 return
@@ -483,7 +509,12 @@ class Driver:
 
     def _tick(self, now: float) -> None:
         with self.lock:
+            self._awake_locked(now)
             self._send_locked(self.core.frames(now))
+
+    def _awake_locked(self, now: float) -> None:
+        if self.core.awake(now, self._stall_after) > 0:
+            self.stalls += 1
 
     def _send_locked(self, frames: list[tuple[int, bytes]]) -> None:
         for can_id, data in frames:

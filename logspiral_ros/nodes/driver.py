@@ -296,7 +296,8 @@ class DriverNode(Node):
         level = 2 if faults else (1 if st.tx_full or st.tx_errors or st.error_frames else 0)
         values = dict(vars(st), rejected_commands=self.rejected_commands,
                       **{f'rejected_{k}': n for k, n in self.driver.core.rejections.items()},
-                      invalid_frames=self.driver.core.invalid_frames, bus_faults=','.join(faults))
+                      invalid_frames=self.driver.core.invalid_frames, bus_faults=','.join(faults),
+                      driver_stalls=self.driver.stalls)
         return DiagnosticStatus(
             level=bytes([level]), name='gm6020_driver: bus',
             message=', '.join(faults) if faults else 'ok', hardware_id=self.p['channel'],
