@@ -125,15 +125,16 @@ class DemoCommander:
     def now(self) -> float:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
-    def run_sequence(self, hold: float, progress, alive) -> dict[str, float]:
+    def run_sequence(self, hold: float, progress, alive,
+                     recorded: bool = True) -> dict[str, float]:
         """Close (closure 1.0: scoop the object), hold, open; returns the phase start times
-        (ROS clock, s)."""
+        (ROS clock, s). ``recorded``: first wait until a recorder subscribes."""
         # what the summary is computed from must be recorded from the command on
         topics = [self.node.resolve_topic_name(t) for t in
                   ('grasp/tip', 'grasp/error', 'grasp/tension', 'sim/grasp')]
         self._wait(lambda: self.status.get('running') and self.tip is not None, 60.0,
                    'waiting for the controller', alive, lambda: progress('waiting for the suite'))
-        self._wait(lambda: all(self._recorded(t) for t in topics), 30.0,
+        self._wait(lambda: not recorded or all(self._recorded(t) for t in topics), 30.0,
                    'waiting for the recorder', alive, lambda: progress('waiting for the recorder'))
         self.initial_tip = self.tip.copy()
         phases = {'close': self.now()}

@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -158,34 +159,46 @@ def summarize(bag: Path, phases: dict[str, float], grasp: dict | None, contact: 
     }
 
 
-def run(args: argparse.Namespace) -> dict:
+def grasp_sequence(diameter: float, hold: float, wiring: str, bag: Path | None,
+                   progress: Callable[..., None]) -> tuple[dict, dict | None, bool, float]:
+    """The simulated suite with the movable object of ``diameter`` (m) on the level mount,
+    the close-hold-open sequence, recorded to ``bag`` if given: (phase times, the sim's
+    grasp report at the end of the hold, contact felt, the closing step length (m))."""
     from logspiral_ros.nodes.demo_commander import DemoCommander
     design = load_design()
-    cylinder = place_on_top(design, args.diameter)
-    out = Path(args.out)
-    shutil.rmtree(out, ignore_errors=True)
-    out.mkdir(parents=True)
-    bag = out / 'bag'
-    progress = Progress()
-    progress('starting the simulated suite', f'object {args.diameter * 1e3:.0f} mm, '
+    cylinder = place_on_top(design, diameter)
+    progress('starting the simulated suite', f'object {diameter * 1e3:.0f} mm, '
              f'{cylinder.mass * 1e3:.0f} g, lying at ({cylinder.center[0] * 1e3:.1f}, '
              f'{cylinder.center[1] * 1e3:.1f}) mm', True)
     # motor/joint_states at 500 Hz: the recorder and the topic wiring share two cores (on
     # the fast path the controller sees every 1 kHz frame whatever this rate)
     suite = spawn_suite(['-p', 'publish_rate_hz:=500.0',
-                          '-p', f'sim.object_diameter_m:={args.diameter!r}',
+                          '-p', f'sim.object_diameter_m:={diameter!r}',
                           '-p', f'sim.object_mass_kg:={cylinder.mass!r}',
-                          '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}'], args.wiring)
-    recorder = _spawn('record', '-o', str(bag), '--namespace', NAMESPACE)
+                          '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}'], wiring)
+    recorder = [] if bag is None else [_spawn('record', '-o', str(bag), '--namespace',
+                                              NAMESPACE)]
     try:
         with DemoCommander(NAMESPACE) as commander:
             phases = commander.run_sequence(
-                args.hold, progress, lambda: all(p.poll() is None for p in suite))
-            grasp, contact = commander.hold_grasp, commander.contact
+                hold, progress, lambda: all(p.poll() is None for p in suite),
+                recorded=bag is not None)
             step = float(np.linalg.norm(commander.final_reference - commander.initial_tip))
+            return phases, commander.hold_grasp, commander.contact, step
     finally:
-        for proc in [recorder, *reversed(suite)]:   # the driver last: it zeroes the motor
+        for proc in [*recorder, *reversed(suite)]:   # the driver last: it zeroes the motor
             _stop(proc)
+
+
+def run(args: argparse.Namespace) -> dict:
+    design = load_design()
+    out = Path(args.out)
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    bag = out / 'bag'
+    progress = Progress()
+    phases, grasp, contact, step = grasp_sequence(args.diameter, args.hold, args.wiring, bag,
+                                                  progress)
     progress('writing plots and summary', str(out), True)
     plots = plot_bag(design, bag, out)
     summary = summarize(bag, {**phases, 'diameter': args.diameter}, grasp, contact, step)

@@ -1,0 +1,59 @@
+"""Grasps over ROS per object size: the demo's sequence (the simulated suite as the demo
+starts it, fast path; no recorder), N runs per size, optionally with a CPU-bound process
+on the other core. Held = the simulator's ``sim/grasp`` at the end of the hold.
+
+    python bench/bench_sizes.py [--runs 10] [--sizes-mm 20 30 40 50 60] [--load]
+"""
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from logspiral_ros.tools import demo  # noqa: E402
+
+
+def _burn() -> None:
+    while True:
+        pass
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--runs', type=int, default=10)
+    ap.add_argument('--sizes-mm', type=float, nargs='+', default=[20, 30, 40, 50, 60])
+    ap.add_argument('--hold', type=float, default=1.0, help='s held before the verdict')
+    ap.add_argument('--load', action='store_true', help='a CPU-bound process beside it')
+    args = ap.parse_args()
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+    burner = multiprocessing.Process(target=_burn, daemon=True) if args.load else None
+    if burner:
+        burner.start()
+    rows = {}
+    try:
+        for size in args.sizes_mm:
+            held = []
+            for _ in range(args.runs):
+                _, grasp, contact, _ = demo.grasp_sequence(size * 1e-3, args.hold, 'local',
+                                                           None, lambda *a, **k: None)
+                held.append(bool(grasp and grasp['held']))
+                print(f'{size:g} mm: held {held[-1]}, contact felt {contact}', file=sys.stderr,
+                      flush=True)
+            rows[size] = held
+    finally:
+        if burner:
+            burner.terminate()
+    load = 'with a CPU-bound process' if args.load else 'quiet'
+    print(f'\n| object ({load}) | held |\n|---|---|')
+    for size, held in rows.items():
+        print(f'| {size:g} mm | {sum(held)}/{len(held)} |')
+
+
+if __name__ == '__main__':
+    main()
