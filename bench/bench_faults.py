@@ -1,17 +1,22 @@
 """A held grasp under faults, through the ROS processes (the README's fault table).
 
-Per run: the simulated suite (as the demo starts it) with the movable 40 mm object, closure
-1.0, wait until ``sim/grasp`` reports it held, hold 1 s, inject the fault, then 3 s later
-ask the simulator whether the object is still held. Faults:
+Per run: the simulated suite (as the demo starts it: the rig in a process of its own) with
+the movable 40 mm object, closure 1.0, wait until ``sim/grasp`` reports it held, hold 1 s,
+inject the fault, then 3 s after it (after the restarted process is running again, for a
+restart) ask the simulator whether the object is still held. Faults:
 
-- pause-gripper: the driver + controller process (fast path) stopped 0.2 s (SIGSTOP/SIGCONT);
-  the simulated rig lives in that process, so the simulated world pauses with it;
+- pause-gripper: the driver + controller process (fast path) stopped 0.2 s (SIGSTOP/SIGCONT)
+  while the simulated world goes on (no frames: the motor keeps its last command);
 - pause-controller: topics wiring, the controller process alone stopped 0.2 s (the driver's
   command timeout zeroes the motor after 0.1 s);
 - restart-controller: topics wiring, the controller ended (SIGINT) and started again: the
   new one finds the motor holding a tension above the free model and re-acquires the hold,
   if the driver still applies it (its command_timeout_s, 0.1 s by default, zeroes first);
-- restart-controller-5s: the same with the driver's command_timeout_s at 5 s.
+- restart-controller-5s: the same with the driver's command_timeout_s at 5 s;
+- restart-driver: the driver + controller process (fast path) ended (SIGINT: it zeroes the
+  motor on the way out) and started again;
+- kill-driver: the same process killed (SIGKILL: no zeros, the motor keeps the last command
+  until the new driver's first frames) and started again.
 
     python bench/bench_faults.py [--runs 5] [--faults pause-gripper ...]
 """
@@ -30,11 +35,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from logspiral_ros.model.design import load_design  # noqa: E402
-from logspiral_ros.sim.grasp import level_pitch, place_on_top  # noqa: E402
 from logspiral_ros.tools import demo  # noqa: E402
 
 FAULTS = {'pause-gripper': 'local', 'pause-controller': 'topics',
-          'restart-controller': 'topics', 'restart-controller-5s': 'topics'}
+          'restart-controller': 'topics', 'restart-controller-5s': 'topics',
+          'restart-driver': 'local', 'kill-driver': 'local'}
 # the driver's command timeout (s): how long the motor keeps the last command without one
 COMMAND_TIMEOUT = {'restart-controller-5s': 5.0}
 
@@ -63,27 +68,29 @@ def _spin(executor, seconds: float, until=lambda: False) -> bool:
     return until()
 
 
-def _inject(fault: str, suite: list[subprocess.Popen]) -> None:
-    target = suite[0] if fault == 'pause-gripper' else suite[1]
+def _inject(fault: str, suite: list[subprocess.Popen], driver_args: list[str]) -> None:
+    # suite: rig, then the driver + controller process (local) or driver, controller
+    index = 1 if FAULTS[fault] == 'local' else 2
+    target = suite[index]
     if fault.startswith('pause'):
         target.send_signal(signal.SIGSTOP)
         time.sleep(0.2)                      # the fault's length
         target.send_signal(signal.SIGCONT)
         return
-    demo._stop(target)
-    suite[1] = demo._spawn('controller', *demo.ros_args('controller'))
+    if fault == 'kill-driver':
+        target.kill()
+        target.wait()
+    else:
+        demo._stop(target)
+    suite[index] = demo.spawn_gripper(driver_args, 'local')[0] if index == 1 else \
+        demo._spawn('controller', *demo.ros_args('controller'))
 
 
 def one_run(fault: str, executor, probe: Probe) -> tuple[bool, bool, int]:
     """(held before the fault, held 3 s after it, contacts then)."""
-    design = load_design()
-    cylinder = place_on_top(design, 0.04)
     timeout = COMMAND_TIMEOUT.get(fault, 0.1)
-    suite = demo.spawn_suite(['-p', f'command_timeout_s:={timeout!r}',
-                              '-p', 'sim.object_diameter_m:=0.04',
-                              '-p', f'sim.object_mass_kg:={cylinder.mass!r}',
-                              '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}'],
-                             FAULTS[fault])
+    driver_args = ['-p', f'command_timeout_s:={timeout!r}']
+    suite = demo.spawn_suite(demo.object_args(load_design(), 0.04), driver_args, FAULTS[fault])
     try:
         probe.grasp, probe.status = {}, {}
         started = lambda: probe.grasp and probe.status.get('running') \
@@ -93,8 +100,10 @@ def one_run(fault: str, executor, probe: Probe) -> tuple[bool, bool, int]:
         probe.closure.publish(probe.Float64(data=1.0))
         before = _spin(executor, 10.0, lambda: probe.grasp.get('held', False))
         _spin(executor, 1.0)
-        _inject(fault, suite)
-        probe.grasp = {}                     # only what the simulator says after the fault
+        _inject(fault, suite, driver_args)
+        probe.grasp, probe.status = {}, {}   # only what is said after the fault
+        if 'restart' in fault or 'kill' in fault:   # from when the new process commands
+            _spin(executor, 60.0, lambda: probe.status.get('running'))
         _spin(executor, 3.0)
         return before, bool(probe.grasp.get('held')), int(probe.grasp.get('contacts', 0))
     finally:

@@ -6,8 +6,10 @@ wiring:=local (default): the driver and the controller run in one process (``bri
 --nodes driver controller``) so the controller's update runs in the driver's CAN thread on
 every feedback frame (the fast path); kinematics runs in its own process. wiring:=topics:
 three processes joined by motor/joint_states and motor/command (as with a controller on
-another machine). The `bringup` executable starts all three in one process, for machines
-without launch.
+another machine). sim:=true adds the simulated rig (``sim_rig``: emulated GM6020, gripper
+plant, ``sim/*``) as a process of its own, which the driver reaches over a local socket
+(``interface: rig``): the simulated world keeps running when the driver restarts. The
+`bringup` executable starts all three in one process, for machines without launch.
 """
 import os
 
@@ -21,7 +23,7 @@ from launch_ros.actions import Node
 from logspiral_ros.executables import BRINGUP
 
 CONFIG = os.path.join(get_package_share_directory('logspiral_ros'), 'config')
-_FILES = {exe: files for exe, _, _, files in BRINGUP}
+_FILES = {exe: files for exe, _, _, files in BRINGUP} | {'sim_rig': ['gripper.yaml']}
 
 
 def _on_exit(what: str) -> Shutdown:
@@ -45,8 +47,9 @@ def generate_launch_description():
     wiring = LaunchConfiguration('wiring')
     local = IfCondition(PythonExpression(["'", wiring, "' == 'local'"]))
     topics = IfCondition(PythonExpression(["'", wiring, "' == 'topics'"]))
-    mode = PythonExpression(["'--sim' if '", sim, "' == 'true' else '--hardware'"])
-    driver = {'interface': PythonExpression(["'sim' if '", sim, "' == 'true' else 'socketcan'"]),
+    simulated = IfCondition(PythonExpression(["'", sim, "' == 'true'"]))
+    mode = PythonExpression(["'--rig' if '", sim, "' == 'true' else '--hardware'"])
+    driver = {'interface': PythonExpression(["'rig' if '", sim, "' == 'true' else 'socketcan'"]),
               'channel': channel}
     return LaunchDescription([
         # exactly true or false: anything else (True, 1) would silently mean hardware
@@ -66,4 +69,6 @@ def generate_launch_description():
         _node('driver', 'gm6020_driver', namespace, driver, topics),
         _node('controller', 'smc_controller', namespace, None, topics),
         _node('kinematics', 'kinematics', namespace),
+        # the simulated world, on the channel the driver connects to
+        _node('sim_rig', 'sim_rig', namespace, {'channel': channel}, simulated),
     ])

@@ -6,6 +6,7 @@ Kept free of imports so setup.py can read it without the runtime dependencies.
 EXECUTABLES = {
     'model': 'logspiral_ros.tools.model_cli:main',
     'driver': 'logspiral_ros.nodes.driver:main',
+    'sim_rig': 'logspiral_ros.nodes.sim_rig:main',
     'record': 'logspiral_ros.nodes.recorder:main',
     'replay': 'logspiral_ros.nodes.player:main',
     'kinematics': 'logspiral_ros.nodes.kinematics:main',

@@ -74,17 +74,32 @@ def test_launch_starts_the_suite_with_installed_config(launch_description):
         by_wiring.setdefault(_wiring(node), []).append(node.kwargs['executable'])
     # local (the default): driver + controller in one bringup process, kinematics apart
     assert by_wiring == {"' == 'local'": ['bringup'], "' == 'topics'": ['driver', 'controller'],
-                         None: ['kinematics']}
+                         None: ['kinematics'], "' == 'true'": ['sim_rig']}
+
+
+def test_sim_starts_the_rig_process_and_the_driver_connects_to_it(launch_description):
+    nodes = {n.kwargs['executable']: n for n in _nodes(launch_description)}
+    rig, driver, gripper = nodes['sim_rig'], nodes['driver'], nodes['bringup']
+    assert rig.kwargs['condition'].args[0].args[0][1].args[0] == 'sim'   # only with sim:=true
+    # the rig serves the channel the driver is given (same LaunchConfiguration)
+    assert rig.kwargs['parameters'][-1]['channel'].args[0] == 'can_channel'
+    assert driver.kwargs['parameters'][-1]['channel'].args[0] == 'can_channel'
+    interface = driver.kwargs['parameters'][-1]['interface'].args[0]
+    assert interface[0] == "'rig' if '" and interface[2] == "' == 'true' else 'socketcan'"
+    arguments = gripper.kwargs['arguments']
+    mode = arguments[arguments.index('--can-channel') - 1].args[0]
+    assert mode[0] == "'--rig' if '"
+    assert parse(['--rig', '--can-channel', 'x'])[0].bus == 'rig'
 
 
 def test_the_local_process_runs_driver_and_controller(launch_description):
     (gripper,) = [n for n in _nodes(launch_description) if n.kwargs['executable'] == 'bringup']
     assert 'name' not in gripper.kwargs       # one remap would rename both nodes
-    stand_in = {'PythonExpression': '--sim', 'LaunchConfiguration': 'can0'}
+    stand_in = {'PythonExpression': '--rig', 'LaunchConfiguration': 'can0'}
     arguments = [a if isinstance(a, str) else stand_in[type(a).__name__]
                  for a in gripper.kwargs['arguments']]
     args, _ = parse(arguments)
-    assert args.nodes == ['driver', 'controller']
+    assert args.nodes == ['driver', 'controller'] and args.bus == 'rig'
 
 
 def test_a_node_that_exits_ends_the_launch(launch_description):

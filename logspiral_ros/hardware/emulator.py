@@ -113,6 +113,19 @@ class FaultInjector:
                 bus.flush_tx_queue()
 
 
+def kernel_match(filters, msg: can.Message) -> bool:
+    """Whether a data frame passes SocketCAN-style receive filters (None: all pass)."""
+    return filters is None or any(
+        (msg.arbitration_id & f['can_mask']) == (f['can_id'] & f['can_mask'])
+        and f.get('extended', msg.is_extended_id) == msg.is_extended_id for f in filters)
+
+
+def command_filters() -> list[dict]:
+    """What an emulated GM6020 listens to: the four command IDs."""
+    return [{'can_id': i, 'can_mask': 0x7FF, 'extended': False}
+            for i in (0x1FE, 0x1FF, 0x2FE, 0x2FF)]
+
+
 class FaultyBus(can.BusABC):
     """A virtual-bus endpoint that behaves like a SocketCAN socket (see module doc)."""
 
@@ -156,16 +169,10 @@ class FaultyBus(can.BusABC):
             msg = self.inner.recv(timeout=remaining)
             if msg is None:
                 return None, True
-            if msg.is_error_frame or self._kernel_match(msg):
+            if msg.is_error_frame or kernel_match(self._filters, msg):
                 return msg, True
             if deadline is not None and time.monotonic() >= deadline:
                 return None, True
-
-    def _kernel_match(self, msg: can.Message) -> bool:
-        filters = self._filters
-        return filters is None or any(
-            (msg.arbitration_id & f['can_mask']) == (f['can_id'] & f['can_mask'])
-            and f.get('extended', msg.is_extended_id) == msg.is_extended_id for f in filters)
 
     def shutdown(self) -> None:
         if self in self.faults._buses:
@@ -357,7 +364,6 @@ def sim_bus_pair(channel: str, motor_ids, faults: FaultInjector | None = None,
     from logspiral_ros.hardware.bus import feedback_filters
     faults = faults or FaultInjector()
     emulator_end = can.Bus(interface='virtual', channel=channel, receive_own_messages=False,
-                           can_filters=[{'can_id': i, 'can_mask': 0x7FF, 'extended': False}
-                                        for i in (0x1FE, 0x1FF, 0x2FE, 0x2FF)])
+                           can_filters=command_filters())
     driver_end = FaultyBus(channel, faults, can_filters=feedback_filters(motor_ids))
     return driver_end, emulator_end, faults

@@ -1,6 +1,6 @@
 """``bringup``: the driver, kinematics and controller nodes in one process.
 
-    bringup [--sim | --hardware] [--namespace NS] [--can-channel CH] [--ros-args ...]
+    bringup [--sim | --rig | --hardware] [--namespace NS] [--can-channel CH] [--ros-args ...]
 
 Same nodes, parameter files and arguments as ``launch/bringup.launch.py`` (which runs them
 as separate processes), for machines without ``ros2 launch``. Everything after
@@ -35,12 +35,16 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     own = argv[:len(argv) - len(ros_args)]
     parser = OneLineParser(prog='bringup', description=__doc__.split('\n\n')[0])
     mode = parser.add_mutually_exclusive_group()
-    mode.add_argument('--sim', dest='sim', action='store_true', default=True,
-                      help='emulated GM6020 + simulated gripper (default)')
-    mode.add_argument('--hardware', dest='sim', action='store_false',
+    mode.add_argument('--sim', dest='bus', action='store_const', const='sim', default='sim',
+                      help='emulated GM6020 + simulated gripper in this process (default)')
+    mode.add_argument('--rig', dest='bus', action='store_const', const='rig',
+                      help='the simulated rig of a sim_rig process (namespace and '
+                      '--can-channel as its own)')
+    mode.add_argument('--hardware', dest='bus', action='store_const', const='socketcan',
                       help='the real motor on SocketCAN')
     parser.add_argument('--namespace', default='', help='namespace for every topic')
-    parser.add_argument('--can-channel', default='can0', help='SocketCAN channel (hardware)')
+    parser.add_argument('--can-channel', default='can0',
+                        help="SocketCAN channel (hardware), or the sim_rig's channel (rig)")
     parser.add_argument('--nodes', nargs='+', choices=[exe for exe, *_ in BRINGUP],
                         default=[exe for exe, *_ in BRINGUP],
                         help='which nodes this process runs (default all three); the '
@@ -113,9 +117,9 @@ def rclpy_args(args: argparse.Namespace, ros_args: list[str]) -> list[str]:
 
 
 def driver_overrides(args: argparse.Namespace) -> list[Parameter]:
-    if args.sim:
+    if args.bus == 'sim':
         return [Parameter('interface', value='sim')]
-    return [Parameter('interface', value='socketcan'),
+    return [Parameter('interface', value=args.bus),
             Parameter('channel', value=args.can_channel)]
 
 
@@ -128,7 +132,7 @@ def node_class(target: str) -> type[Node]:
 def create_nodes(args: argparse.Namespace, routed: dict[str, list[Parameter]]
                  ) -> Iterator[Node]:
     """Instantiate the nodes of BRINGUP in order, each with the user's overrides it has;
-    the driver's interface follows --sim/--hardware unless the user set it."""
+    the driver's interface follows --sim/--rig/--hardware unless the user set it."""
     for executable, _, target, _ in BRINGUP:
         if executable not in args.nodes:
             continue

@@ -4,10 +4,12 @@ Publishes ``motor/joint_states`` (JointState), ``motor/state`` (std_msgs/String,
 latched: enabled, active, level, per-motor reasons) and ``/diagnostics`` (1 Hz);
 subscribes ``motor/command`` (JointState: name + effort in N*m); serves ``motor/enable``
 (std_srvs/SetBool) and ``motor/set_zero`` (std_srvs/Trigger: joint zero at the present
-rotor angle, clears position_uncertain). The bus comes from a factory: SocketCAN, or with
-``interface: sim`` the simulated rig's end of a virtual bus (``nodes/sim_rig.py``: emulated
-GM6020, gripper plant, object, ``sim/*`` ground truth); the driver code path is the one used
-on hardware. A controller built in the same process attaches to :meth:`attach_loop` and
+rotor angle, clears position_uncertain). The bus comes from a factory: SocketCAN; with
+``interface: rig`` a local socket to the simulated rig running in its own process (the
+``sim_rig`` executable, ``nodes/sim_rig.py``: emulated GM6020, gripper plant, object,
+``sim/*`` ground truth); with ``interface: sim`` the same rig built in this process, on a
+virtual bus (one process, and the kernel-queue faults for tests). The driver code path is
+the one used on hardware. A controller built in the same process attaches to :meth:`attach_loop` and
 runs on every feedback frame in the CAN thread (the fast path).
 """
 from __future__ import annotations
@@ -34,16 +36,18 @@ from logspiral_ros.ros.local import register_driver, unregister_driver
 from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.params import Param, declare, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
-from logspiral_ros.nodes.sim_rig import SIM_FAULT_PARAMS, SIM_PARAMS, open_rig, rig_config
+from logspiral_ros.nodes.sim_rig import (
+    SIM_FAULT_PARAMS, SIM_PARAMS, SIM_START_ENABLED, open_rig, rig_channel, rig_config)
 
 _STATE_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 _BACK_EMF = round(24.0 / (320 * math.pi / 30), 6)   # V s/rad: 24 V at 320 rpm no-load
 
 PARAMS = (
-    Param('interface', 'socketcan', 'python-can interface: socketcan (hardware) or sim '
-          '(emulator on an in-process virtual bus)', choices=('socketcan', 'sim')),
-    Param('channel', 'can0', 'CAN channel (sim: name of the virtual channel)'),
+    Param('interface', 'socketcan', 'socketcan (hardware), rig (the sim_rig process of '
+          'this namespace and channel, over a local socket) or sim (the simulated rig in '
+          'this process, on a virtual bus)', choices=('socketcan', 'rig', 'sim')),
+    Param('channel', 'can0', 'CAN channel (rig, sim: the simulated bus\'s name)'),
     Param('bitrate', 1000000, 'bit/s; must match `ip link` on socketcan',
           range=(10000, 1000000)),
     Param('motor.ids', [1], 'GM6020 IDs, one per motor', range=(1, 7)),
@@ -85,7 +89,10 @@ class DriverNode(Node):
 
     @staticmethod
     def parameter_table(interface: str = 'sim') -> tuple[Param, ...]:
-        """Every parameter; the TEST-ONLY fault injection exists only in sim."""
+        """Every parameter; the TEST-ONLY fault injection exists only in sim; with rig
+        the simulated world's parameters are the sim_rig node's."""
+        if interface == 'rig':
+            return PARAMS + (SIM_START_ENABLED,) + tuple(gripper_table())
         base = PARAMS + SIM_PARAMS + tuple(gripper_table())
         return base + SIM_FAULT_PARAMS if interface == 'sim' else base
 
@@ -142,7 +149,12 @@ class DriverNode(Node):
             self.rig = open_rig(self, self.p, rig_config(
                 self.p, self.p['channel'], tuple(ids), self.config.voltage_full_scale_raw))
             return self.rig.driver_bus
-        from logspiral_ros.hardware.bus import open_bus
+        from logspiral_ros.hardware.bus import feedback_filters, open_bus
+        if self.p['interface'] == 'rig':
+            from logspiral_ros.sim.socket_bus import SocketBus
+            # never fails: without a rig it waits for one (one line), as a bus failure
+            return SocketBus(rig_channel(self.get_namespace(), self.p['channel']),
+                             can_filters=feedback_filters(ids))
         try:
             return open_bus(self.p['interface'], self.p['channel'], self.p['bitrate'], ids)
         except (OSError, Exception) as err:  # python-can raises several types here
@@ -337,7 +349,7 @@ def _driver_config(p: dict) -> DriverConfig:
                                                        p['torque_constant_nm_per_a']))
         for name, motor_id, direction, offset in zip(
             p['motor.names'], ids, p['motor.directions'], p['motor.zero_offsets_rad']))
-    sim = p['interface'] == 'sim'
+    sim = p['interface'] in ('sim', 'rig')
     return DriverConfig(
         motors=motors, mode=gm6020.Mode(p['control_mode']), effort_limit=p['effort_limit_nm'],
         clamp_commands=p['clamp_commands'], voltage_limit_raw=p['voltage_limit_raw'],

@@ -1,27 +1,37 @@
-"""The simulated rig behind the driver's bus (``interface: sim``): its parameters, and the
-ROS side of :class:`~logspiral_ros.sim.rig.SimRig` (the plant's ground truth on
-``sim/joint_states`` and, with an object, ``sim/grasp``; the TEST-ONLY faults).
+"""``sim_rig``: node ``sim_rig``, the simulated rig (emulated GM6020s, gripper plant, object,
+``sim/*`` ground truth) in a process of its own; the driver connects with ``interface: rig``.
 
-The driver node asks :func:`open_rig` for its bus and otherwise runs exactly as on
-hardware; everything simulated lives here and in ``sim/``.
+The rig serves its CAN bus on a local socket (``sim/socket_bus.py``). This file is also the
+ROS side of :class:`~logspiral_ros.sim.rig.SimRig` that the driver uses when it builds the
+rig in its own process (``interface: sim``): the rig's parameters, the plant's ground truth
+on ``sim/joint_states`` and, with an object, ``sim/grasp``, the TEST-ONLY faults.
+
+Apart, the simulated world outlives a driver (a restart, a crash) and its 1 kHz emulator
+thread and the plant hold no GIL the driver's fast path needs. The driver runs exactly as
+on hardware either way; everything simulated lives here and in ``sim/``.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import sys
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from logspiral_ros.hardware.driver_core import ConfigError
-from logspiral_ros.ros.params import Param, ParamError, design_from
+from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
+from logspiral_ros.ros.runtime import node_args, run_nodes
 from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions, plant_options_from_dict
 from logspiral_ros.sim.rig import RigConfig, RigError, SimRig
 
-# The simulator (interface sim). Declared on hardware too, so one parameter file serves both.
-SIM_PARAMS = (
-    Param('sim.start_enabled', True, 'sim: start with output enabled'),
+# The driver's, with a simulated rig (interface sim or rig).
+SIM_START_ENABLED = Param('sim.start_enabled', True, 'sim: start with output enabled')
+# The simulated world: the rig node's, and the driver's with interface sim (declared on
+# hardware too, so one parameter file serves both).
+RIG_PARAMS = (
     Param('sim.load', 'gripper', 'sim: first motor drives the gripper plant, or a bare rotor',
           choices=('gripper', 'inertia')),
     Param('sim.gripper_params_file', '', "sim: a parameter file whose gripper.* overlay the "
@@ -44,6 +54,7 @@ SIM_PARAMS = (
 ) + tuple(
     Param(f'plant.{key}', getattr(PlantOptions, field), f'sim: plant option {field}',
           range=(0.0, 1e12)) for key, field in PLANT_OPTION_KEYS.items())
+SIM_PARAMS = (SIM_START_ENABLED, *RIG_PARAMS)
 # TEST-ONLY fault injection, declared only with interface sim (settable at run time).
 SIM_FAULT_PARAMS = (
     Param('sim_fault.drop_feedback', False, 'TEST ONLY: the emulated motors stop answering',
@@ -56,6 +67,18 @@ SIM_FAULT_PARAMS = (
     Param('sim_fault.temperature_c', -1.0, 'TEST ONLY: reported temperature, -1 = model',
           range=(-1.0, 200.0), dynamic=True),
 )
+# A rig in its own process has the motors' faults only: bus-off, a stalled queue and
+# ENOBUFS are the driver's kernel queue, modelled by the in-process driver end (FaultyBus).
+RIG_FAULT_PARAMS = tuple(p for p in SIM_FAULT_PARAMS if p.name in (
+    'sim_fault.drop_feedback', 'sim_fault.corrupt_feedback', 'sim_fault.temperature_c'))
+# The driver's parameters the rig shares (one definition: the driver's table).
+SHARED_DRIVER_PARAMS = ('channel', 'motor.ids', 'supply_voltage_v', 'voltage_full_scale_raw')
+
+
+def rig_channel(namespace: str, channel: str) -> str:
+    """The rig's socket name: one rig per ROS domain, namespace and channel on a machine
+    (two grippers side by side, other users' graphs beside ours)."""
+    return f"{os.environ.get('ROS_DOMAIN_ID', '0')}:{namespace.rstrip('/')}/{channel}"
 
 
 def plant_design(p: dict):
@@ -73,7 +96,7 @@ def plant_design(p: dict):
 
 
 def rig_config(p: dict, channel: str, motor_ids: tuple[int, ...],
-               voltage_full_scale_raw: int) -> RigConfig:
+               voltage_full_scale_raw: int, serve: bool = False) -> RigConfig:
     """The rig of the driver's declared parameters ``p``."""
     options = plant_options_from_dict(
         {k[len('plant.'):]: v for k, v in p.items() if k.startswith('plant.')})
@@ -83,7 +106,8 @@ def rig_config(p: dict, channel: str, motor_ids: tuple[int, ...],
         object_diameter=p['sim.object_diameter_m'], object_mass=p['sim.object_mass_kg'],
         object_center=tuple(p['sim.object_center_m']), pitch=p['sim.mount_pitch_rad'],
         plant_options=tuple(options.items()), supply_voltage=p['supply_voltage_v'],
-        voltage_full_scale_raw=voltage_full_scale_raw, plant_process=p['sim.plant_process'])
+        voltage_full_scale_raw=voltage_full_scale_raw, plant_process=p['sim.plant_process'],
+        serve=serve)
 
 
 def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
@@ -94,6 +118,8 @@ def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
     except RigError as err:
         name = 'plant' if err.part == 'plant' else \
             'sim.object_center_m' if config.object_center else 'sim.object_diameter_m'
+        if err.part == 'channel':
+            name = 'channel'
         raise ConfigError(f'{name}: {err}') from None
     if rig.plant is not None and p['sim.joint_states_rate_hz'] > 0.0:
         names = rig.plant.design.joint_names()
@@ -121,3 +147,44 @@ def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
                 rig.set_fault(param.name.split('.', 1)[1], param.value)
     node.add_post_set_parameters_callback(on_set)   # after the table's checks
     return rig
+
+
+class SimRigNode(Node):
+    """The rig served on ``rig_channel(namespace, channel)`` until the process ends."""
+
+    @staticmethod
+    def parameter_table() -> tuple[Param, ...]:
+        from logspiral_ros.nodes.driver import PARAMS as DRIVER   # noqa: PLC0415 (cycle)
+        shared = tuple(p for p in DRIVER if p.name in SHARED_DRIVER_PARAMS)
+        return shared + RIG_PARAMS + RIG_FAULT_PARAMS + tuple(gripper_table())
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('sim_rig', automatically_declare_parameters_from_overrides=True,
+                         **kwargs)
+        self.p = declare(self, self.parameter_table())
+        channel = rig_channel(self.get_namespace(), self.p['channel'])
+        self.rig = open_rig(self, self.p, rig_config(
+            self.p, channel, tuple(self.p['motor.ids']), self.p['voltage_full_scale_raw'],
+            serve=True))
+        self.rig.start()
+        obj = self.rig.config.object_diameter
+        self.get_logger().info(
+            f"serving {self.p['channel']!r}: motors {list(self.p['motor.ids'])}, load "
+            f"{self.p['sim.load']}" + (f', object {obj * 1e3:.0f} mm' if obj else ''))
+
+    def stop(self) -> None:
+        """The emulator stops, the plant's process ends, the socket closes."""
+        if self.rig is not None:
+            self.rig.stop()
+            self.rig = None
+
+
+def main(args: list[str] | None = None) -> int:
+    args = node_args('sim_rig', __doc__.split('\n\n')[0], (SimRigNode.parameter_table(),),
+                     args)
+    return run_nodes(lambda: [SimRigNode()], 'sim_rig', args, on_exit=SimRigNode.stop,
+                     config_errors=(ConfigError,))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

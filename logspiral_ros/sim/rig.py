@@ -1,8 +1,11 @@
 """The simulated rig: emulated GM6020 motors on a python-can virtual bus, the gripper plant
 on the first one (or bare rotors), the object, and the test-only faults.
 
-The driver sees only the bus end :attr:`SimRig.driver_bus` (a SocketCAN-like endpoint):
-the driver's code path is the one it runs on hardware, the rig swaps in behind the bus as
+The driver sees only a bus end: in the same process :attr:`SimRig.driver_bus` (a
+SocketCAN-like endpoint with the kernel transmit-queue faults, ``FaultyBus``); with
+``serve`` the rig runs in a process of its own and drivers connect to it with
+:class:`~logspiral_ros.sim.socket_bus.SocketBus` (``driver_bus`` is None). Either way the
+driver's code path is the one it runs on hardware, the rig swaps in behind the bus as
 ros2_control's mock components swap in behind the hardware interface.
 """
 from __future__ import annotations
@@ -10,14 +13,14 @@ from __future__ import annotations
 import dataclasses
 
 from logspiral_ros.hardware.emulator import (
-    FaultInjector, GM6020Emulator, RotorLoad, sim_bus_pair)
+    FaultInjector, GM6020Emulator, RotorLoad, command_filters, sim_bus_pair)
 from logspiral_ros.model.design import Design
 from logspiral_ros.sim.grasp import GraspReport, evaluate_grasp, place_object, place_on_top
 from logspiral_ros.sim.plant import Cylinder, GripperPlant, PlantState
 
 
 class RigError(ValueError):
-    """A rig that cannot be built; ``part`` says which: 'object' or 'plant'."""
+    """A rig that cannot be built; ``part`` says which: 'object', 'plant' or 'channel'."""
 
     def __init__(self, part: str, err: Exception) -> None:
         super().__init__(str(err))
@@ -38,6 +41,7 @@ class RigConfig:
     supply_voltage: float = 24.0              # V
     voltage_full_scale_raw: int = 25000
     plant_process: bool = True                # step the plant in a process of its own
+    serve: bool = False                       # the bus is a socket drivers connect to
 
 
 def place(design: Design, diameter: float, mass: float,
@@ -60,8 +64,20 @@ class SimRig:
         if config.load == 'gripper':
             self.plant = self._plant(config)
             loads[config.motor_ids[0]] = self.plant
-        self.driver_bus, emulator_end, self.faults = sim_bus_pair(config.channel,
-                                                                  config.motor_ids)
+        if config.serve:
+            from logspiral_ros.sim.socket_bus import RigSocket
+            try:
+                emulator_end = RigSocket(config.channel, can_filters=command_filters())
+            except OSError as err:
+                if hasattr(self.plant, 'close'):
+                    self.plant.close()
+                raise RigError('channel', ValueError(
+                    f'cannot serve {config.channel!r}: {err.strerror} (another rig has '
+                    'it?)')) from None
+            self.driver_bus, self.faults = None, FaultInjector()
+        else:
+            self.driver_bus, emulator_end, self.faults = sim_bus_pair(config.channel,
+                                                                      config.motor_ids)
         self.emulator = GM6020Emulator(emulator_end, loads, faults=self.faults,
                                        voltage_full_scale_raw=config.voltage_full_scale_raw)
 

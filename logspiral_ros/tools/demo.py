@@ -2,9 +2,10 @@
 
     demo [--diameter 0.04] [--out out/demo] [--hold 2.0]
 
-Starts the bringup nodes (driver with the emulated GM6020 and the gripper plant, mounted
-with its curl-side face level and a movable cylinder lying on it where the curl scoops it;
-kinematics; controller) and ``record`` as the launch file does (``--wiring local``: driver
+Starts the simulated rig (``sim_rig``: the emulated GM6020 and the gripper plant, mounted
+with its curl-side face level and a movable cylinder lying on it where the curl scoops it),
+the bringup nodes (driver on the rig's bus, kinematics, controller) and ``record`` as the
+launch file does (``--wiring local``: driver
 and controller in one process, the controller on the driver's fast path; ``topics``: each
 node a process), sends close (closure 1.0), hold, open, then writes the bag, the Figs.
 13-16 plots and ``summary.json`` into --out.
@@ -58,28 +59,37 @@ def _spawn(*args: str) -> subprocess.Popen:
                             env=os.environ.copy(), text=True)
 
 
+CHANNEL = 'gm6020_sim'       # the rig's bus (one per ROS domain and namespace)
+
+
 def ros_args(*exes: str) -> list[str]:
     """--ros-args for a process running the nodes of ``exes``: the demo namespace and their
-    parameter files (the driver's with the sim driver's)."""
+    parameter files; the driver on the rig's bus."""
     config = default_params_path().parent
-    files = {exe: files for exe, _, _, files in BRINGUP}
-    files['driver'] = files['driver'] + ['driver_sim.yaml']
+    files = {exe: files for exe, _, _, files in BRINGUP} | {'sim_rig': ['gripper.yaml']}
     names = dict.fromkeys(f for exe in exes for f in files[exe])
+    driver = ['-p', 'interface:=rig'] if 'driver' in exes else []
+    channel = ['-p', f'channel:={CHANNEL}'] if {'driver', 'sim_rig'} & set(exes) else []
     return ['--ros-args', '-r', f'__ns:=/{NAMESPACE}',
-            *[a for f in names for a in ('--params-file', str(config / f))]]
+            *[a for f in names for a in ('--params-file', str(config / f))], *driver,
+            *channel]
 
 
-def spawn_suite(driver_args: list[str], wiring: str) -> list[subprocess.Popen]:
-    """The bringup nodes as launch/bringup.launch.py starts them: driver and controller in
-    one process (local wiring) or apart, kinematics in a process of its own. The driver
-    first."""
+def spawn_gripper(driver_args: list[str], wiring: str) -> list[subprocess.Popen]:
+    """Driver and controller: one process (local wiring, the fast path) or two."""
     if wiring == 'local':
-        procs = [_spawn('bringup', '--nodes', 'driver', 'controller',
-                        *ros_args('driver', 'controller'), *driver_args)]
-    else:
-        procs = [_spawn('driver', *ros_args('driver'), *driver_args),
-                 _spawn('controller', *ros_args('controller'))]
-    return procs + [_spawn('kinematics', *ros_args('kinematics'))]
+        return [_spawn('bringup', '--nodes', 'driver', 'controller',
+                       *ros_args('driver', 'controller'), *driver_args)]
+    return [_spawn('driver', *ros_args('driver'), *driver_args),
+            _spawn('controller', *ros_args('controller'))]
+
+
+def spawn_suite(rig_args: list[str], driver_args: list[str], wiring: str
+                ) -> list[subprocess.Popen]:
+    """As launch/bringup.launch.py starts it: the simulated rig (first, stopped last: the
+    driver's zeros reach it), driver and controller (:func:`spawn_gripper`), kinematics."""
+    return [_spawn('sim_rig', *ros_args('sim_rig'), *rig_args),
+            *spawn_gripper(driver_args, wiring), _spawn('kinematics', *ros_args('kinematics'))]
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
@@ -158,6 +168,14 @@ def summarize(bag: Path, phases: dict[str, float], grasp: dict | None, contact: 
     }
 
 
+def object_args(design, diameter: float) -> list[str]:
+    """The rig's -p for the movable cylinder of ``diameter`` on the level-mounted gripper."""
+    cylinder = place_on_top(design, diameter)
+    return ['-p', f'sim.object_diameter_m:={diameter!r}',
+            '-p', f'sim.object_mass_kg:={cylinder.mass!r}',
+            '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}']
+
+
 def run(args: argparse.Namespace) -> dict:
     from logspiral_ros.nodes.demo_commander import DemoCommander
     design = load_design()
@@ -172,10 +190,8 @@ def run(args: argparse.Namespace) -> dict:
              f'{cylinder.center[1] * 1e3:.1f}) mm', True)
     # motor/joint_states at 500 Hz: the recorder and the topic wiring share two cores (on
     # the fast path the controller sees every 1 kHz frame whatever this rate)
-    suite = spawn_suite(['-p', 'publish_rate_hz:=500.0',
-                          '-p', f'sim.object_diameter_m:={args.diameter!r}',
-                          '-p', f'sim.object_mass_kg:={cylinder.mass!r}',
-                          '-p', f'sim.mount_pitch_rad:={level_pitch(design)!r}'], args.wiring)
+    suite = spawn_suite(object_args(design, args.diameter), ['-p', 'publish_rate_hz:=500.0'],
+                        args.wiring)
     recorder = _spawn('record', '-o', str(bag), '--namespace', NAMESPACE)
     try:
         with DemoCommander(NAMESPACE) as commander:
@@ -184,7 +200,7 @@ def run(args: argparse.Namespace) -> dict:
             grasp, contact = commander.hold_grasp, commander.contact
             step = float(np.linalg.norm(commander.final_reference - commander.initial_tip))
     finally:
-        for proc in [recorder, *reversed(suite)]:   # the driver last: it zeroes the motor
+        for proc in [recorder, *reversed(suite)]:   # the rig last: the driver zeroes the motor
             _stop(proc)
     progress('writing plots and summary', str(out), True)
     plots = plot_bag(design, bag, out)
