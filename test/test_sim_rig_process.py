@@ -1,0 +1,101 @@
+"""The simulated rig in a process of its own (``sim_rig``) and the driver on its bus
+(``interface: rig``): the world outlives a killed driver, a new driver takes over, the
+plant's child process ends with the rig."""
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+from sensor_msgs.msg import JointState
+
+from ros_helpers import ROOT, Recorder, start_node
+
+pytestmark = pytest.mark.ros
+
+NS = f'/rig_test_{os.getpid()}'
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in os.listdir(f'/proc/{pid}/task'):
+        with open(f'/proc/{pid}/task/{task}/children') as f:
+            kids += [int(k) for k in f.read().split()]
+    return kids
+
+
+def _gone(pid: int, timeout: float) -> bool:
+    """The process ``pid`` no longer exists (polled until ``timeout``)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            with open(f'/proc/{pid}/stat') as f:
+                if f.read().split(') ')[-1][0] == 'Z':
+                    return True             # ended, its parent not yet reaped it
+        except FileNotFoundError:
+            return True
+        time.sleep(0.05)                    # polls the condition; nothing waits on it
+    return False
+
+
+def _driver() -> subprocess.Popen:
+    return start_node('driver', ROOT / 'config/gripper.yaml',
+                      args=('-r', f'__ns:={NS}', '-p', 'interface:=rig',
+                            '-p', 'channel:=rig-test'))
+
+
+def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
+    probe = Recorder('rig_probe')
+    probe.record(JointState, f'{NS}/sim/joint_states', key='truth')
+    probe.record(JointState, f'{NS}/motor/joint_states', lambda m: m.position[0], key='motor')
+    driver = _driver()                     # first: it waits for the rig (one line)
+    rig = start_node('sim_rig', ROOT / 'config/gripper.yaml',
+                     args=('-r', f'__ns:={NS}', '-p', 'channel:=rig-test'))
+    procs = [rig, driver]
+    try:
+        assert probe.wait(lambda: len(probe.rows['motor']) > 50, 60), 'no feedback via the rig'
+        (plant,) = _children(rig.pid)      # the plant's process
+        driver.kill()                      # a crash: no zeros, no goodbye
+        driver.wait()
+        first = driver.stderr.read()
+        assert 'no simulated rig on channel' in first and 'waiting for it' in first
+        killed = len(probe.snapshot('truth'))
+        assert probe.wait(lambda: len(probe.rows['truth']) > killed + 50, 30), \
+            'the rig stopped with the driver'
+        assert rig.poll() is None
+        seen = len(probe.snapshot('motor'))
+        driver = _driver()
+        procs[1] = driver
+        assert probe.wait(lambda: len(probe.rows['motor']) > seen + 50, 60), \
+            'the new driver got no feedback'
+    finally:
+        probe.close()
+        for proc in procs[1:] + procs[:1]:   # the driver first: its zeros reach the rig
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                proc.wait(30)
+    errs = [p.stderr.read() for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], errs
+    assert 'zero frames sent on 0x1FE' in errs[1] and 'NOT sent' not in errs[1], errs[1]
+    assert 'Traceback' not in errs[0] + errs[1]
+    assert _gone(plant, 10.0), 'the plant process outlived the rig'
+
+
+def test_a_second_rig_on_the_same_channel_is_one_line():
+    first = start_node('sim_rig', args=('-r', f'__ns:={NS}', '-p', 'channel:=rig-twice',
+                                        '-p', 'sim.load:=inertia'))
+    try:
+        line = ''
+        while 'serving' not in line:
+            line = first.stderr.readline()
+            assert line, 'the first rig did not start'
+        second = subprocess.run(first.args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                                capture_output=True, text=True, timeout=60)
+        assert second.returncode == 1
+        assert second.stderr.strip().splitlines() == [
+            "sim_rig: channel: cannot serve '" + os.environ.get('ROS_DOMAIN_ID', '0')
+            + f":{NS}/rig-twice': Address already in use (another rig has it?)"]
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.wait(30)
+    assert first.returncode == 0

@@ -1,0 +1,150 @@
+"""The simulated rig's bus between processes (sim/socket_bus.py): frames both ways, the
+kernel-like filters, error frames, a second driver heard, the rig gone and back."""
+import errno
+import logging
+import os
+import socket
+
+import can
+import pytest
+
+from logspiral_ros.hardware import gm6020
+from logspiral_ros.hardware.bus import CAN_ERR_BUSOFF, classify_error_frame, feedback_filters
+from logspiral_ros.hardware.emulator import command_filters
+from logspiral_ros.sim.socket_bus import RigSocket, SocketBus, decode, encode
+
+pytestmark = pytest.mark.unit
+
+
+@pytest.fixture
+def channel(request):
+    return f'socket-bus-test-{os.getpid()}-{request.node.name}'
+
+
+def _frame(can_id: int, data: bytes = bytes(8), **kw) -> can.Message:
+    return can.Message(arbitration_id=can_id, data=data, is_extended_id=False, **kw)
+
+
+def _until_connected(rig: RigSocket, n: int = 1) -> None:
+    for _ in range(100):                   # the rig accepts inside recv
+        rig.recv(timeout=0.01)
+        if rig.clients == n:
+            return
+    raise AssertionError('no driver connected')
+
+
+def test_layout_is_linux_can_frame_and_round_trips():
+    msg = _frame(0x205, bytes(range(8)))
+    datagram = encode(msg)
+    assert len(datagram) == 16 and datagram[:4] == (0x205).to_bytes(4, 'little')
+    assert datagram[4] == 8 and datagram[8:] == bytes(range(8))
+    back = decode(datagram, 'x')
+    assert (back.arbitration_id, bytes(back.data), back.is_extended_id) == (0x205, bytes(range(8)),
+                                                                            False)
+    ext = decode(encode(can.Message(arbitration_id=0x1ABCDE, data=b'\1', is_extended_id=True)),
+                 'x')
+    assert ext.is_extended_id and ext.arbitration_id == 0x1ABCDE and bytes(ext.data) == b'\1'
+
+
+def test_frames_both_ways_with_the_kernel_filters(channel):
+    rig = RigSocket(channel, can_filters=command_filters())
+    driver = SocketBus(channel, can_filters=feedback_filters([1]))
+    try:
+        _until_connected(rig)
+        driver.send(_frame(0x123))                         # no motor listens to 0x123
+        (can_id, data), = gm6020.encode_commands(gm6020.Mode.CURRENT, {1: 1000})
+        driver.send(_frame(can_id, data))
+        got = rig.recv(timeout=1.0)
+        assert got.arbitration_id == 0x1FE and bytes(got.data)[:2] == (1000).to_bytes(2, 'big')
+        rig.send(_frame(0x206))                            # motor 2: not ours
+        rig.send(_frame(0x205, bytes(range(8))))
+        got = driver.recv(timeout=1.0)
+        assert got.arbitration_id == 0x205 and bytes(got.data) == bytes(range(8))
+        assert driver.recv(timeout=0.05) is None
+    finally:
+        driver.shutdown()
+        rig.shutdown()
+
+
+def test_error_frames_pass_the_filters(channel):
+    rig = RigSocket(channel, can_filters=command_filters())
+    driver = SocketBus(channel, can_filters=feedback_filters([1]))
+    try:
+        _until_connected(rig)
+        rig.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
+                             is_extended_id=False, data=bytes(8)))
+        got = driver.recv(timeout=1.0)
+        assert got.is_error_frame and classify_error_frame(got).bus_off
+    finally:
+        driver.shutdown()
+        rig.shutdown()
+
+
+def test_a_second_driver_hears_the_first_ones_commands(channel):
+    """As on a real bus: the driver's bus check sees another controller."""
+    rig = RigSocket(channel, can_filters=command_filters())
+    first = SocketBus(channel, can_filters=feedback_filters([1]))
+    second = SocketBus(channel)
+    try:
+        _until_connected(rig, 2)
+        first.send(_frame(0x1FE))
+        assert rig.recv(timeout=1.0).arbitration_id == 0x1FE
+        assert second.recv(timeout=1.0).arbitration_id == 0x1FE
+    finally:
+        first.shutdown()
+        second.shutdown()
+        rig.shutdown()
+
+
+def test_one_rig_per_channel(channel):
+    rig = RigSocket(channel)
+    try:
+        with pytest.raises(OSError) as err:
+            RigSocket(channel)
+        assert err.value.errno == errno.EADDRINUSE
+    finally:
+        rig.shutdown()
+
+
+def test_rig_gone_is_a_bus_failure_with_one_line_then_back(channel, caplog):
+    caplog.set_level(logging.WARNING, logger='logspiral_ros.sim.socket_bus')
+    rig = RigSocket(channel, can_filters=command_filters())
+    driver = SocketBus(channel, can_filters=feedback_filters([1]))
+    try:
+        _until_connected(rig)
+        rig.shutdown()
+        assert driver.recv(timeout=0.2) is None            # nothing, no exception
+        with pytest.raises(can.CanOperationError) as err:
+            driver.send(_frame(0x1FE))
+        assert err.value.error_code == errno.ENOTCONN
+        with pytest.raises(can.CanOperationError):
+            driver.send(_frame(0x1FE))
+        gone = [r.getMessage() for r in caplog.records if 'is gone' in r.getMessage()]
+        assert gone == [f"the simulated rig on channel {channel!r} is gone (connection "
+                        "closed): no feedback, no commands until it is back"]
+        rig = RigSocket(channel, can_filters=command_filters())    # a new rig
+        for _ in range(100):
+            driver.recv(timeout=0.01)                      # reconnects while receiving
+            rig.recv(timeout=0.01)
+            if rig.clients:
+                break
+        driver.send(_frame(0x1FE))
+        assert rig.recv(timeout=1.0).arbitration_id == 0x1FE
+    finally:
+        driver.shutdown()
+        rig.shutdown()
+
+
+def test_a_full_receive_buffer_is_enobufs_not_a_block(channel):
+    rig = RigSocket(channel)
+    driver = SocketBus(channel)
+    try:
+        _until_connected(rig)
+        driver._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1)   # tiny
+        with pytest.raises(can.CanOperationError) as err:
+            for _ in range(100000):                        # the rig does not read
+                driver.send(_frame(0x1FE))
+        assert err.value.error_code == errno.ENOBUFS
+    finally:
+        driver.shutdown()
+        rig.shutdown()
