@@ -8,13 +8,15 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 - fast path: ``bringup --nodes driver controller`` (simulated gripper, no object): the
   controller's update runs in the driver's CAN thread on every feedback frame;
 - fast path with the movable 40 mm object laid on the level-mounted gripper;
+- rig apart: the fast path with the simulated rig in a process of its own (``sim_rig``,
+  the driver on its socket bus: ``bringup --rig``), no object;
 - topics: driver and controller as two processes (motor/joint_states -> motor/command).
 
 Figures: the controller's own /diagnostics (updates per second, update period p50 / p99 /
 max from the feedback stamps, latency from the sample's arrival to the command written),
 the driver's feedback frames per second, and the share of frames that got an update.
 
-    python bench/bench_loop.py [--seconds 60] [--rows floor fast object topics]
+    python bench/bench_loop.py [--seconds 60] [--rows floor fast object rig topics]
 """
 from __future__ import annotations
 
@@ -104,6 +106,10 @@ def _suite(row: str, channel: str) -> list[subprocess.Popen]:
     if row == 'object':
         sim += ['-p', 'sim.object_diameter_m:=0.04', '-p', 'sim.object_mass_kg:=0.04',
                 '-p', 'sim.mount_pitch_rad:=0.0859']
+    if row == 'rig':
+        return [_spawn('-m', 'logspiral_ros', 'sim_rig', '--ros-args', '-p', f'channel:={channel}'),
+                _spawn('-m', 'logspiral_ros', 'bringup', '--nodes', 'driver', 'controller',
+                       '--rig', '--can-channel', channel)]
     if row == 'topics':
         return [_spawn('-m', 'logspiral_ros', 'driver', '--ros-args', '-p', 'interface:=sim',
                        *sim),
@@ -166,6 +172,7 @@ def _spin_until(executor, done, timeout: float) -> None:
 NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
          'fast': 'fast path: driver + controller in one process',
          'object': 'fast path, movable 40 mm object held',
+         'rig': 'fast path, the simulated rig in its own process',
          'topics': 'topics: driver and controller as 2 processes'}
 
 
