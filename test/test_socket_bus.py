@@ -25,6 +25,17 @@ def _frame(can_id: int, data: bytes = bytes(8), **kw) -> can.Message:
     return can.Message(arbitration_id=can_id, data=data, is_extended_id=False, **kw)
 
 
+@pytest.fixture
+def pair(channel):
+    """(the rig's end with the motors' filters, a driver's end with motor 1's), connected."""
+    rig = RigSocket(channel, can_filters=command_filters())
+    driver = SocketBus(channel, can_filters=feedback_filters([1]))
+    _until_connected(rig)
+    yield rig, driver
+    driver.shutdown()
+    rig.shutdown()
+
+
 def _until_connected(rig: RigSocket, n: int = 1) -> None:
     for _ in range(100):                   # the rig accepts inside recv
         rig.recv(timeout=0.01)
@@ -46,38 +57,26 @@ def test_layout_is_linux_can_frame_and_round_trips():
     assert ext.is_extended_id and ext.arbitration_id == 0x1ABCDE and bytes(ext.data) == b'\1'
 
 
-def test_frames_both_ways_with_the_kernel_filters(channel):
-    rig = RigSocket(channel, can_filters=command_filters())
-    driver = SocketBus(channel, can_filters=feedback_filters([1]))
-    try:
-        _until_connected(rig)
-        driver.send(_frame(0x123))                         # no motor listens to 0x123
-        (can_id, data), = gm6020.encode_commands(gm6020.Mode.CURRENT, {1: 1000})
-        driver.send(_frame(can_id, data))
-        got = rig.recv(timeout=1.0)
-        assert got.arbitration_id == 0x1FE and bytes(got.data)[:2] == (1000).to_bytes(2, 'big')
-        rig.send(_frame(0x206))                            # motor 2: not ours
-        rig.send(_frame(0x205, bytes(range(8))))
-        got = driver.recv(timeout=1.0)
-        assert got.arbitration_id == 0x205 and bytes(got.data) == bytes(range(8))
-        assert driver.recv(timeout=0.05) is None
-    finally:
-        driver.shutdown()
-        rig.shutdown()
+def test_frames_both_ways_with_the_kernel_filters(pair):
+    rig, driver = pair
+    driver.send(_frame(0x123))                         # no motor listens to 0x123
+    (can_id, data), = gm6020.encode_commands(gm6020.Mode.CURRENT, {1: 1000})
+    driver.send(_frame(can_id, data))
+    got = rig.recv(timeout=1.0)
+    assert got.arbitration_id == 0x1FE and bytes(got.data)[:2] == (1000).to_bytes(2, 'big')
+    rig.send(_frame(0x206))                            # motor 2: not ours
+    rig.send(_frame(0x205, bytes(range(8))))
+    got = driver.recv(timeout=1.0)
+    assert got.arbitration_id == 0x205 and bytes(got.data) == bytes(range(8))
+    assert driver.recv(timeout=0.05) is None
 
 
-def test_error_frames_pass_the_filters(channel):
-    rig = RigSocket(channel, can_filters=command_filters())
-    driver = SocketBus(channel, can_filters=feedback_filters([1]))
-    try:
-        _until_connected(rig)
-        rig.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
-                             is_extended_id=False, data=bytes(8)))
-        got = driver.recv(timeout=1.0)
-        assert got.is_error_frame and classify_error_frame(got).bus_off
-    finally:
-        driver.shutdown()
-        rig.shutdown()
+def test_error_frames_pass_the_filters(pair):
+    rig, driver = pair
+    rig.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
+                         is_extended_id=False, data=bytes(8)))
+    got = driver.recv(timeout=1.0)
+    assert got.is_error_frame and classify_error_frame(got).bus_off
 
 
 def test_a_second_driver_hears_the_first_ones_commands(channel):
