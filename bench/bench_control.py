@@ -1,4 +1,4 @@
-"""Grasp control benchmark: step responses, and the real controller node's loop rate.
+"""Grasp control benchmark: step responses in-process, and the same steps through the nodes.
 
 Part 1 (in-process, deterministic): GraspLoop + GripperPlant at 1 kHz, GM6020 encoder and
 speed quantisation on the feedback, one period of command delay, the paper's gains.
@@ -7,22 +7,20 @@ settling time (true tip within 1 mm of the goal for good, from the command), ove
 along the path, RMS tracking error during the reference, steady-state error (mean over
 1.0-1.5 s after the reference ends). "True" = FK of the plant's joints.
 
-Part 2 (cross-process, this machine): driver (sim gripper) + kinematics + controller as
-processes, driver publish rate = control rate = 500 Hz and 1 kHz; a probe records the
-controller's motor/command header stamps (set when each command is published) for
-``--seconds`` while a closure step runs: achieved rate and period p50/p99; plus the
-controller's own /diagnostics (feedback age at the callback, compute time).
+Part 2 (cross-process, this machine): the closure steps through the real nodes on the fast
+path (sim_rig, driver + controller in one process, kinematics; a fresh suite per step):
+true tip = FK of sim/joint_states at 1 kHz (stamped when the plant state was computed),
+reference = grasp/reference_tip at 200 Hz (stamped with its motor sample), interpolated at
+the truth's stamps; the same metrics beside the in-process ones. (The loop's rate beside the
+bare-rclpy floor is bench_loop.py.)
 
-    python bench/bench_control.py [--seconds 5] [--skip-steps] [--skip-rate]
+    python bench/bench_control.py [--skip-steps] [--skip-nodes]
 """
 from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
-import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -42,12 +40,17 @@ H = 1e-3
 def step_response(path: CurlPath, closure: float) -> dict[str, float]:
     design = path.design
     end, run = closed_loop.step_response(path, closure, h=H)   # paper gains (defaults)
-    goal_p = closure * path.p_max
-    goal = path.tip_of_p(goal_p)
     rows = [(t, *batch_tip(design, state.q[None])[0], *sample.tip_ref)
             for t, sample, state in run]
     r = np.array(rows)
-    t, tips, refs = r[:, 0], r[:, 1:3], r[:, 3:5]
+    return metrics(path, closure, end, r[:, 0], r[:, 1:3], r[:, 3:5])
+
+
+def metrics(path: CurlPath, closure: float, end: float, t: np.ndarray, tips: np.ndarray,
+            refs: np.ndarray) -> dict[str, float]:
+    """From the true tips and the reference at times t (s from the step's first period)."""
+    goal_p = closure * path.p_max
+    goal = path.tip_of_p(goal_p)
     to_goal = np.linalg.norm(tips - goal, axis=1)
     outside = np.nonzero(to_goal >= 1e-3)[0]
     settle = t[outside[-1] + 1] if outside.size and outside[-1] + 1 < t.size else 0.0
@@ -64,11 +67,15 @@ def step_response(path: CurlPath, closure: float) -> dict[str, float]:
             'steady_mm': float(to_goal[steady].mean()) * 1e3}
 
 
+def _cases(path: CurlPath) -> list[tuple[str, float]]:
+    cases = [(f'closure {c:.2f}', c) for c in (0.25, 0.5, 0.75, 1.0)]
+    return cases + [(f'wrap {d * 1e3:.0f} mm (c={path.wrap_closure(d):.3f})',
+                     path.wrap_closure(d)) for d in (0.02, 0.03, 0.04, 0.05, 0.06)]
+
+
 def step_table() -> None:
     path = CurlPath(load_design())
-    cases = [(f'closure {c:.2f}', c) for c in (0.25, 0.5, 0.75, 1.0)]
-    cases += [(f'wrap {d * 1e3:.0f} mm (c={path.wrap_closure(d):.3f})', path.wrap_closure(d))
-              for d in (0.02, 0.03, 0.04, 0.05, 0.06)]
+    cases = _cases(path)
     print('## Step responses (in-process GraspLoop + GripperPlant, 1 kHz, paper gains)\n')
     print('| step | reference (s) | settling <1 mm (s) | overshoot (%) | RMS tracking (mm) '
           '| steady-state (mm) |')
@@ -79,104 +86,103 @@ def step_table() -> None:
               f"{m['overshoot_pct']:.2f} | {m['rms_mm']:.2f} | {m['steady_mm']:.3f} |")
 
 
-# --- part 2: the node's loop rate ------------------------------------------------------------
-def _start(exe: str, *files: Path, params: tuple[str, ...] = ()) -> subprocess.Popen:
-    cmd = [sys.executable, '-m', 'logspiral_ros', exe, '--ros-args']
-    for f in files:
-        cmd += ['--params-file', str(f)]
-    for p in params:
-        cmd += ['-p', p]
-    return subprocess.Popen(cmd, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-
-
-def measure_rate(rate: float, seconds: float, workdir: Path) -> dict[str, float]:
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
+# --- part 2: the same steps through the real nodes on the fast path ------------------------
+def _truth_and_reference(node, executor, design, closure: float, settle: float,
+                         seconds: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Command ``closure`` from rest at straight; (truth rows t, x, y from sim/joint_states
+    FK, reference rows t, x, y from grasp/reference_tip, the command's time)."""
+    from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
-    override = workdir / f'driver_{rate:.0f}.yaml'
-    override.write_text('/**/gm6020_driver:\n  ros__parameters:\n'
-                        f'    channel: bench-{os.getpid()}-{rate:.0f}\n'
-                        f'    publish_rate_hz: {rate}\n    sim:\n      load: gripper\n')
-    procs = [_start('driver', ROOT / 'config/driver_sim.yaml', override),
-             _start('kinematics', ROOT / 'config/kinematics.yaml'),
-             _start('controller', ROOT / 'config/controller.yaml',
-                    params=(f'control_rate_hz:={rate}',))]
-    stamps, diags, lock = [], [], threading.Lock()
-    node = rclpy.create_node(f'bench_control_{rate:.0f}')
-
-    def on_cmd(msg):
-        with lock:
-            stamps.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
-
-    def on_diag(msg):
-        for s in msg.status:
-            if s.name.startswith('smc_controller'):
-                diags.append({kv.key: kv.value for kv in s.values})
-    node.create_subscription(JointState, 'motor/command', on_cmd, 1000)
-    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
-    pub = node.create_publisher(Float64, 'grasp/closure', 10)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    from std_msgs.msg import Float64, String
+    from logspiral_ros.ros.msgs import stamp_seconds
+    truth, refs, status = [], [], {}
+    subs = [node.create_subscription(JointState, '/demo/sim/joint_states', lambda m: truth.append(
+                (stamp_seconds(m.header.stamp), *batch_tip(design, np.array([m.position]))[0])),
+                2000),
+            node.create_subscription(PointStamped, '/demo/grasp/reference_tip', lambda m: refs.append(
+                (stamp_seconds(m.header.stamp), m.point.x, m.point.y)), 2000),
+            node.create_subscription(String, '/demo/grasp/status',
+                                     lambda m: status.update(running='"running": true' in m.data),
+                                     10)]
+    pub = node.create_publisher(Float64, '/demo/grasp/closure', 10)
     try:
-        deadline = time.monotonic() + 60.0
-        while len(stamps) < 200 and time.monotonic() < deadline:   # started commanding
-            executor.spin_once(timeout_sec=0.05)
-        with lock:
-            stamps.clear()
-        pub.publish(Float64(data=0.6))
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+        _spin(executor, 60.0, lambda: status.get('running') and pub.get_subscription_count())
+        _spin(executor, settle)                  # at rest at straight
+        truth.clear(), refs.clear()
+        t_cmd = time.time()
+        pub.publish(Float64(data=closure))
+        _spin(executor, seconds)
     finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            p.wait(timeout=10)
-    s = np.sort(np.array(stamps))
-    periods = np.diff(s) * 1e3
-    last = diags[-1] if diags else {}
-    return {'rate': rate, 'achieved_hz': (s.size - 1) / (s[-1] - s[0]),
-            'p50': np.percentile(periods, 50), 'p99': np.percentile(periods, 99),
-            'age50': float(last.get('feedback_age_p50_ms', 'nan')),
-            'age99': float(last.get('feedback_age_p99_ms', 'nan')),
-            'cpu50': float(last.get('latency_p50_ms', 'nan')),
-            'cpu99': float(last.get('latency_p99_ms', 'nan'))}
+        for sub in subs:
+            node.destroy_subscription(sub)
+        node.destroy_publisher(pub)
+    return np.array(truth), np.array(refs), t_cmd
 
 
-def rate_table(seconds: float) -> None:
+def _spin(executor, seconds: float, until=lambda: False) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not until():
+        executor.spin_once(timeout_sec=0.02)
+
+
+def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float]:
+    """The step through rig + driver/controller (fast path) + kinematics processes, from
+    a fresh suite (the in-process step starts from the plant's initial rest too)."""
+    from logspiral_ros.tools import demo
+    end, _ = closed_loop.step_response(path, closure, h=H)
+    suite = demo.spawn_suite(['-p', 'sim.joint_states_rate_hz:=1000.0'],
+                             ['-p', 'telemetry_rate_hz:=200.0'], 'local')
+    try:
+        truth, refs, t_cmd = _truth_and_reference(node, executor, path.design, closure,
+                                                  1.0, end + 1.6)
+    finally:
+        for proc in reversed(suite):
+            demo._stop(proc)
+    t0 = refs[0, 0]                                  # the loop's first step on the command
+    t = truth[:, 0] - t0
+    inside = (t >= 0) & (t <= end + 1.5)
+    t, tips = t[inside], truth[inside, 1:]
+    ref = np.column_stack([np.interp(t, refs[:, 0] - t0, refs[:, k]) for k in (1, 2)])
+    m = metrics(path, closure, end, t, tips, ref)
+    m['command_to_step_ms'] = (t0 - t_cmd) * 1e3
+    return m
+
+
+def node_table() -> None:
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(50 + os.getpid() % 50))
+    path = CurlPath(load_design())
     rclpy.init()
+    node = rclpy.create_node('bench_control')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    print('\n## The same steps through the nodes (sim_rig + driver/controller fast path + '
+          'kinematics; truth = FK of sim/joint_states)\n')
+    print('| step | RMS tracking, nodes (mm) | in-process (mm) | difference (mm) | settling '
+          'nodes / in-process (s) | steady-state nodes (mm) |')
+    print('|---|---|---|---|---|---|')
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            rows = [measure_rate(r, seconds, Path(tmp)) for r in (500.0, 1000.0)]
+        for name, closure in _cases(path)[:4]:
+            n = node_step(node, executor, path, closure)
+            m = step_response(path, closure)
+            print(f"| {name} | {n['rms_mm']:.2f} | {m['rms_mm']:.2f} | "
+                  f"{n['rms_mm'] - m['rms_mm']:+.2f} | {n['settle_s']:.2f} / {m['settle_s']:.2f} "
+                  f"| {n['steady_mm']:.3f} |", flush=True)
     finally:
         rclpy.try_shutdown()
-    print(f'\n## Controller node loop (3 processes, {seconds:g} s during a closure step)\n')
-    print('| target (Hz) | achieved (Hz) | period p50 (ms) | period p99 (ms) | feedback age '
-          'p50/p99 (ms) | callback p50/p99 (ms) |')
-    print('|---|---|---|---|---|---|')
-    for m in rows:
-        print(f"| {m['rate']:.0f} | {m['achieved_hz']:.0f} | {m['p50']:.2f} | {m['p99']:.2f} | "
-              f"{m['age50']:.2f} / {m['age99']:.2f} | {m['cpu50']:.2f} / {m['cpu99']:.2f} |")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--seconds', type=float, default=5.0)
     ap.add_argument('--skip-steps', action='store_true')
-    ap.add_argument('--skip-rate', action='store_true')
+    ap.add_argument('--skip-nodes', action='store_true')
     args = ap.parse_args()
     if not args.skip_steps:
         step_table()
-    if not args.skip_rate:
-        rate_table(args.seconds)
+    if not args.skip_nodes:
+        node_table()
 
 
 if __name__ == '__main__':

@@ -45,7 +45,7 @@ def test_grasp_home_finds_the_zero_from_a_wrong_offset(offset):
         # the joint position the driver now reports is the plant's true one (the offset
         # itself may differ by whole turns: the encoder's turn count is the driver's own)
         reported = driver.driver.status()[0].position
-        true = driver.rig.truth().motor_angle      # 0 = straight, just taut
+        true = driver.rig.truth()[0].motor_angle      # 0 = straight, just taut
         assert abs(reported - true) < 0.02, reply.message        # 0.5 mm of cable
         assert 'position_uncertain' not in driver.driver.status()[0].reasons
     finally:

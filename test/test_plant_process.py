@@ -1,5 +1,6 @@
 """The plant in a child process steps exactly as in this one, and hands its errors back."""
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -34,3 +35,22 @@ def test_errors_of_the_child_are_raised_here(design):
                 plant.step(1e-3, 1.2)
     finally:
         plant.close()
+
+
+def test_the_truth_is_stamped_when_its_state_was_computed_before_its_frame(design):
+    """sim/joint_states carries the plant state's time: the feedback frame of that state
+    is stamped (virtual bus: at send) no earlier, and less than a period later."""
+    from logspiral_ros.sim.rig import RigConfig, SimRig
+    rig = SimRig(RigConfig(channel=f'truth-{id(design)}', motor_ids=(1,), design=design,
+                           plant_process=False))
+    try:
+        for _ in range(3):
+            before = time.time()
+            rig.emulator.advance(1)
+            state, stamp = rig.truth()
+            frame = rig.driver_bus.recv(timeout=1.0)
+            assert before <= stamp <= frame.timestamp < stamp + 1e-3
+            assert state is rig.emulator.snapshot(1).last_load_state
+    finally:
+        rig.stop()
+        rig.driver_bus.shutdown()

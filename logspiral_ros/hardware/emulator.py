@@ -197,6 +197,7 @@ class MotorState:
     commands: int = 0              # command frames applied
     command_time: float = 0.0      # emulator time of the last one: held since then
     last_load_state: object = None
+    state_stamp: float = 0.0       # wall clock (time.time()) when last_load_state was computed
 
 
 class GM6020Emulator:
@@ -276,7 +277,7 @@ class GM6020Emulator:
             target = max(low, min(high, reference))
         m.current += (target - m.current) * self.alpha
         state = m.load.step(dt, s.torque_constant * m.current)
-        m.last_load_state = state
+        m.last_load_state, m.state_stamp = state, time.time()
         m.angle, m.velocity = float(state.motor_angle), float(state.motor_velocity)
         heating = m.current ** 2 * s.winding_resistance
         cooling = (m.temperature - s.ambient_temperature) / s.thermal_resistance

@@ -23,6 +23,7 @@ from std_msgs.msg import String
 
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
+from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.runtime import node_args, run_nodes
 from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions, plant_options_from_dict
 from logspiral_ros.sim.rig import RigConfig, RigError, SimRig
@@ -126,9 +127,9 @@ def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
         truth = node.create_publisher(JointState, 'sim/joint_states', 10)
 
         def publish_truth() -> None:
-            state = rig.truth()
+            state, stamp = rig.truth()
             msg = JointState(name=names, position=state.q.tolist(), velocity=state.qd.tolist())
-            msg.header.stamp = node.get_clock().now().to_msg()
+            msg.header.stamp = stamp_from_seconds(stamp)   # when the state was, not now
             if node.context.ok():   # a signal may end the context mid-callback
                 truth.publish(msg)
         node.create_timer(1.0 / p['sim.joint_states_rate_hz'], publish_truth)

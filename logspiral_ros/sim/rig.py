@@ -11,6 +11,7 @@ ros2_control's mock components swap in behind the hardware interface.
 from __future__ import annotations
 
 import dataclasses
+import time
 
 from logspiral_ros.hardware.emulator import (
     FaultInjector, GM6020Emulator, RotorLoad, command_filters, sim_bus_pair)
@@ -107,20 +108,24 @@ class SimRig:
         if hasattr(self.plant, 'close'):
             self.plant.close()
 
-    def truth(self) -> PlantState | None:
-        """The plant's latest complete step (None without a plant)."""
+    def truth(self) -> tuple[PlantState, float] | None:
+        """The plant's latest complete step and the wall-clock time (s) it was computed at,
+        the clock the driver stamps the following feedback frame with (None without a
+        plant)."""
         if self.plant is None:
             return None
         # The emulator thread replaces (never mutates) the plant's state, and snapshot()
         # copies under its lock: a consistent, complete step.
-        state = self.emulator.snapshot(self.config.motor_ids[0]).last_load_state
-        return state if state is not None else self.plant.state
+        motor = self.emulator.snapshot(self.config.motor_ids[0])
+        if motor.last_load_state is None:
+            return self.plant.state, time.time()
+        return motor.last_load_state, motor.state_stamp
 
     def grasp_report(self) -> GraspReport | None:
         """The simulator's ground truth on the grasp (None without an object)."""
         if self.plant is None or self.plant.obstacle is None:
             return None
-        return evaluate_grasp(self.plant.design, self.plant.obstacle, self.truth())
+        return evaluate_grasp(self.plant.design, self.plant.obstacle, self.truth()[0])
 
     def set_fault(self, key: str, value) -> None:
         """One TEST-ONLY fault: drop_feedback, corrupt_feedback, bus_off, enobufs,
