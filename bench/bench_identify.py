@@ -1,5 +1,7 @@
 """Identification on a simulated printed gripper with a known truth, and what it buys the
-motor-only tip estimate on a held-out run (README, "Calibrating to a printed gripper").
+motor-only tip estimate on a held-out run (README, "Calibrating to a printed gripper"):
+the quasi-static JointEstimator and the dynamic one (sim.estimator), each with the nominal
+and the identified parameters; and the CPU each costs per simulated second of samples.
 
     .venv/bin/python bench/bench_identify.py [--json]
 """
@@ -10,6 +12,7 @@ import time
 from logspiral_ros.control.curl_path import JointEstimator
 from logspiral_ros.control.excitation import Excitation, ExcitationConfig
 from logspiral_ros.model.design import derive, load_params
+from logspiral_ros.sim.estimator import DynamicEstimator
 from logspiral_ros.sim.excite import HeldOutCurl, run_excitation, tip_errors
 from logspiral_ros.sim.identify import identify
 from logspiral_ros.sim.plant import PlantOptions
@@ -50,10 +53,22 @@ def main() -> None:
         before = tip_errors(run, held, design, JointEstimator(derive(nominal)))
         after = tip_errors(run, held, design, JointEstimator(identified))
         damped = tip_errors(run, held, design, JointEstimator(identified), damped=True)
+        seconds_of_samples = float(run.time[-1] - run.time[0])
+        start = time.process_time()
+        dyn_before = tip_errors(run, held, design, DynamicEstimator(derive(nominal)))
+        dyn_cpu = (time.process_time() - start) / seconds_of_samples
+        dyn_after = tip_errors(run, held, design, DynamicEstimator(
+            identified, {'motor_coulomb': v['motor_coulomb']}))
+        start = time.process_time()
+        tip_errors(run, held, design, JointEstimator(derive(nominal)))
+        qs_cpu = (time.process_time() - start) / seconds_of_samples
         rows[name] = {'truth': TRUTHS[name], 'identified': est.yaml_values(),
                       'uncertainty': est.yaml_uncertainty(), 'cpu_s': seconds,
                       'tip_error_nominal': before, 'tip_error_identified': after,
-                      'tip_error_identified_damped': damped}
+                      'tip_error_identified_damped': damped,
+                      'tip_error_dynamic_nominal': dyn_before,
+                      'tip_error_dynamic_identified': dyn_after,
+                      'cpu_per_s_dynamic': dyn_cpu, 'cpu_per_s_quasi_static': qs_cpu}
         if not args.json:
             print(f'truth {name}: E x{youngs}, zeta {zeta}, k_c x{stiffness}, mu {mu}, '
                   f'tau_c {coulomb} N m; identify {seconds:.1f} s CPU')
@@ -65,6 +80,12 @@ def main() -> None:
                       f'{b["rms_m"] * 1e3:6.2f} mm | identified max {a["max_m"] * 1e3:6.2f} '
                       f'rms {a["rms_m"] * 1e3:6.2f} | damped max {d["max_m"] * 1e3:6.2f} '
                       f'rms {d["rms_m"] * 1e3:6.2f}')
+                b, a = dyn_before[phase], dyn_after[phase]
+                print(f'  {"":30s} dynamic: nominal max {b["max_m"] * 1e3:6.2f} rms '
+                      f'{b["rms_m"] * 1e3:6.2f} mm | identified max {a["max_m"] * 1e3:6.2f} '
+                      f'rms {a["rms_m"] * 1e3:6.2f} ({b["rms_m"] / a["rms_m"]:.1f}x rms)')
+            print(f'  CPU per second of 1 kHz samples: dynamic {dyn_cpu:.3f} s, quasi-static '
+                  f'{qs_cpu:.3f} s (the estimate at every sample; ratio {dyn_cpu / qs_cpu:.2f})')
     if args.json:
         print(json.dumps(rows, indent=2))
 

@@ -16,6 +16,7 @@ from logspiral_ros.control.excitation import (Excitation, ExcitationConfig, Exci
 from logspiral_ros.model.cable import max_displacement
 from logspiral_ros.model.design import Design
 from logspiral_ros.sim.closed_loop import COUNTS, CURRENT, RPM
+from logspiral_ros.sim.estimator import DynamicEstimator
 from logspiral_ros.sim.plant import GripperPlant
 
 
@@ -98,15 +99,21 @@ class HeldOutCurl:
 def tip_errors(record: Record, profile: HeldOutCurl, truth: Design, estimator,
                damped: bool = False) -> dict:
     """Tip-estimate error (m) of a motor-only estimator against the plant's true tip,
-    max and RMS per phase of the held-out run (at the record's joint samples)."""
+    max and RMS per phase of the held-out run (at the record's joint samples). estimator:
+    a quasi-static JointEstimator (damped: with the step dt) or a DynamicEstimator (fed
+    every sample's angle, velocity and torque)."""
     from logspiral_ros.model.kinematics import batch_tip
     h = float(np.median(np.diff(record.time)))
     every = round(np.median(np.diff(record.joint_time)) / h)
     true_tips = batch_tip(truth, record.joints)
     errors, phases = [], []
     for k in range(record.time.size):
-        q = estimator.estimate(float(record.angle[k]), float(record.velocity[k]),
-                               h if damped else None)
+        if isinstance(estimator, DynamicEstimator):
+            q = estimator.update(float(record.time[k]), float(record.angle[k]),
+                                 float(record.velocity[k]), float(record.effort[k]))
+        else:
+            q = estimator.estimate(float(record.angle[k]), float(record.velocity[k]),
+                                   h if damped else None)
         if k % every == 0 and k // every < true_tips.shape[0]:
             tip = batch_tip(estimator.design, q[None, :])[0]
             errors.append(float(np.linalg.norm(tip - true_tips[k // every])))
