@@ -205,7 +205,8 @@ def test_the_motor_velocity_picks_the_cable_friction_branch():
     context = Context()
     rclpy.init(context=context)
     node = KinematicsNode(context=context, parameter_overrides=[
-        Parameter('gripper.cable_friction_coefficient', value=0.2)])
+        Parameter('gripper.cable_friction_coefficient', value=0.2),
+        Parameter('estimator', value='quasi_static')])
     try:
         estimates = {}
         for velocity in (2.0, -2.0):              # rad/s: reeling in, then letting out
@@ -216,6 +217,39 @@ def test_the_motor_velocity_picks_the_cable_friction_branch():
         curl, uncurl = reference.estimate(1.2, 2.0), reference.estimate(1.2, -2.0)
         assert np.allclose(estimates[2.0], curl) and np.allclose(estimates[-2.0], uncurl)
         assert not np.allclose(curl, uncurl, atol=1e-4)     # the branches differ
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_the_dynamic_estimator_runs_on_the_motor_samples_and_needs_their_effort():
+    """Default estimator dynamic: the node's joints are DynamicEstimator's of the same
+    stamped samples (angle, velocity, effort; plant.* shaft friction passed on); a sample
+    without effort is estimated quasi-statically instead."""
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import serialize_message
+
+    from logspiral_ros.control.curl_path import JointEstimator
+    from logspiral_ros.sim.estimator import DynamicEstimator
+    design = load_design()
+    context = Context()
+    rclpy.init(context=context)
+    node = KinematicsNode(context=context, parameter_overrides=[
+        Parameter('plant.motor_coulomb_nm', value=0.01)])
+    reference = DynamicEstimator(design, {'motor_coulomb': 0.01})
+    try:
+        assert node.dynamic.plant.options.motor_coulomb == 0.01
+        for k in range(30):
+            t, angle, torque = 100.0 + 0.005 * k, 0.2 + 0.02 * k, 0.1
+            msg = JointState(name=['gm6020'], position=[angle], velocity=[4.0], effort=[torque])
+            msg.header.stamp = Time(sec=100, nanosec=round((t - 100.0) * 1e9))
+            node._on_motor(serialize_message(msg))
+            got, want = node._current_q(), reference.update(t, angle, 4.0, torque)
+            assert np.allclose(got, want, atol=1e-9), k
+        assert not np.allclose(got, JointEstimator(design).estimate(angle, 4.0), atol=1e-3)
+        node._on_motor(serialize_message(JointState(name=['gm6020'], position=[1.2],
+                                                    velocity=[0.0])))
+        assert np.allclose(node._current_q(), JointEstimator(design).estimate(1.2, 0.0))
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -1,8 +1,11 @@
 """``kinematics``: node ``kinematics``, the gripper's joint estimate and its visualisation.
 
-Source ``motor`` (default): ``motor/joint_states`` -> motor angle -> cable displacement
--> quasi-static joint angles (:class:`JointEstimator`). Source ``joint_states``: the
-gripper's joints from ``source_topic`` (the simulator's ground truth, a tracker).
+Source ``motor`` (default): ``motor/joint_states`` -> the 18 joint angles. Estimator
+``dynamic`` (default): the plant's equations run on the motor's angle, velocity and torque
+(:class:`DynamicEstimator`: follows the chain's lag and ringing while it moves; needs the
+effort field, else that sample falls back to quasi-static); ``quasi_static``: motor angle ->
+cable displacement -> the equilibrium (:class:`JointEstimator`). Source ``joint_states``:
+the gripper's joints from ``source_topic`` (the simulator's ground truth, a tracker).
 Publishes at ``publish_rate_hz``: ``joint_states`` (URDF joint names), ``segment_poses``
 (PoseArray, segment frames in ``frame_id``), ``tip_pose`` (PoseStamped), ``markers``
 (MarkerArray, segment outlines) and, latched, ``robot_description`` (the URDF).
@@ -37,20 +40,28 @@ from logspiral_ros.model.design import Design
 from logspiral_ros.model.kinematics import geometric_fk, segment_frames, segment_outlines
 from logspiral_ros.model.statics import StaticsError
 from logspiral_ros.model.urdf import generate_urdf
-from logspiral_ros.ros.msgs import planar_pose, point
+from logspiral_ros.ros.msgs import planar_pose, point, stamp_seconds
 from logspiral_ros.ros.params import Param, declare, design_from, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
+from logspiral_ros.sim.estimator import DynamicEstimator
+from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions
 
 PARAMS = (
     Param('source', 'motor', 'motor: quasi-static estimate from motor/joint_states; '
           'joint_states: the joints of source_topic', choices=('motor', 'joint_states')),
     Param('source_topic', 'sim/joint_states', 'joint-state topic for source joint_states '
           '(the simulator\'s ground truth, a tracker)', kind='topic'),
+    Param('estimator', 'dynamic', 'source motor: dynamic (the plant run on the motor angle, '
+          'velocity and torque) or quasi_static (the equilibrium of the motor angle)',
+          choices=('dynamic', 'quasi_static')),
     Param('motor_name', 'gm6020', "the driver's motor.names entry"),
     Param('frame_id', 'base_link', 'base frame of every published pose'),
     Param('publish_rate_hz', 50.0, 'joint_states, segment_poses, tip_pose, markers',
           range=(1.0, 1000.0)),
-)
+) + tuple(   # the dynamic estimator's shaft friction (``model identify`` writes these)
+    Param(f'plant.{key}', getattr(PlantOptions, PLANT_OPTION_KEYS[key]),
+          f'estimator dynamic: the motor shaft\'s {PLANT_OPTION_KEYS[key]} friction',
+          range=(0.0, 10.0)) for key in ('motor_coulomb_nm', 'motor_viscous_nm_s_per_rad'))
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 FREE_SPACE_COLOR = ColorRGBA(r=0.15, g=0.55, b=0.85, a=1.0)
 # the motor-only estimate while the controller holds an object: not the gripper's shape
@@ -97,6 +108,11 @@ class KinematicsNode(Node):
         self.design = design_from(p)
         self.joint_names = self.design.joint_names()
         self.estimator = JointEstimator(self.design)
+        self.dynamic = DynamicEstimator(self.design, {
+            PLANT_OPTION_KEYS[k[len('plant.'):]]: v for k, v in p.items()
+            if k.startswith('plant.')}) if p['estimator'] == 'dynamic' else None
+        self._motor_effort: float | None = None     # N m, the dynamic estimator's input
+        self._fresh = False                         # a motor sample not yet estimated
         self.lock = threading.Lock()
         self.q: np.ndarray | None = None
         self._motor_angle: float | None = None
@@ -143,9 +159,11 @@ class KinematicsNode(Node):
         except (ValueError, IndexError):
             return self._motor_angle
         if math.isfinite(angle):
-            self._motor_angle, self._stamp = angle, msg.header.stamp
+            self._motor_angle, self._stamp, self._fresh = angle, msg.header.stamp, True
             velocity = float(msg.velocity[i]) if len(msg.velocity) > i else math.nan
             self._motor_velocity = velocity if math.isfinite(velocity) else None
+            effort = float(msg.effort[i]) if len(msg.effort) > i else math.nan
+            self._motor_effort = effort if math.isfinite(effort) else None
         return self._motor_angle
 
     def _on_joints(self, msg: JointState) -> None:
@@ -165,15 +183,29 @@ class KinematicsNode(Node):
         angle = self._decode_motor() if self.p['source'] == 'motor' else None
         with self.lock:
             q = self.q
-        if angle is not None:
+        if angle is not None and (self._fresh or q is None):
+            self._fresh = False
             try:
-                q = self.estimator.estimate(angle, self._motor_velocity)
+                q = self._estimate(angle)
             except StaticsError as err:
                 self.get_logger().warning(f'estimate failed: {err}', throttle_duration_sec=5.0)
                 return None
             with self.lock:
                 self.q = q
         return q
+
+    def _estimate(self, angle: float) -> np.ndarray:
+        velocity, effort = self._motor_velocity, self._motor_effort
+        if self.dynamic is None:
+            return self.estimator.estimate(angle, velocity)
+        if effort is None:
+            self.get_logger().warning('motor/joint_states: no effort (N m) for the dynamic '
+                                      'estimator; this sample is quasi-static',
+                                      throttle_duration_sec=5.0)
+            return self.estimator.estimate(angle, velocity)
+        stamp = self._stamp if self._stamp is not None and self._stamp.sec \
+            else self.get_clock().now().to_msg()
+        return self.dynamic.update(stamp_seconds(stamp), angle, velocity or 0.0, effort)
 
     def _publish(self) -> None:
         q = self._current_q()
