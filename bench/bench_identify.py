@@ -24,6 +24,20 @@ TRUTHS = {   # (E ratio, damping ratio, k_c ratio, mu, tau_c N m)
 }
 
 
+def cpu_per_second(run, estimator, rate: float) -> float:
+    """CPU seconds per second of the record, estimating at ``rate`` (Hz, a divisor of the
+    record's 1 kHz): the dynamic estimator still integrates every 1 ms in between."""
+    every = round(1.0 / (rate * float(run.time[1] - run.time[0])))
+    start = time.process_time()
+    for k in range(0, run.time.size, every):
+        if isinstance(estimator, DynamicEstimator):
+            estimator.update(float(run.time[k]), float(run.angle[k]), float(run.velocity[k]),
+                             float(run.effort[k]))
+        else:
+            estimator.estimate(float(run.angle[k]), float(run.velocity[k]))
+    return (time.process_time() - start) / float(run.time[-1] - run.time[0])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument('--json', action='store_true')
@@ -53,22 +67,20 @@ def main() -> None:
         before = tip_errors(run, held, design, JointEstimator(derive(nominal)))
         after = tip_errors(run, held, design, JointEstimator(identified))
         damped = tip_errors(run, held, design, JointEstimator(identified), damped=True)
-        seconds_of_samples = float(run.time[-1] - run.time[0])
-        start = time.process_time()
         dyn_before = tip_errors(run, held, design, DynamicEstimator(derive(nominal)))
-        dyn_cpu = (time.process_time() - start) / seconds_of_samples
-        dyn_after = tip_errors(run, held, design, DynamicEstimator(
-            identified, {'motor_coulomb': v['motor_coulomb']}))
-        start = time.process_time()
-        tip_errors(run, held, design, JointEstimator(derive(nominal)))
-        qs_cpu = (time.process_time() - start) / seconds_of_samples
+        shaft = {'motor_coulomb': v['motor_coulomb']}
+        dyn_after = tip_errors(run, held, design, DynamicEstimator(identified, shaft))
+        cpu = {rate: (cpu_per_second(run, DynamicEstimator(identified, shaft), rate),
+                      cpu_per_second(run, JointEstimator(identified), rate))
+               for rate in (1000, 50)}
         rows[name] = {'truth': TRUTHS[name], 'identified': est.yaml_values(),
                       'uncertainty': est.yaml_uncertainty(), 'cpu_s': seconds,
                       'tip_error_nominal': before, 'tip_error_identified': after,
                       'tip_error_identified_damped': damped,
                       'tip_error_dynamic_nominal': dyn_before,
                       'tip_error_dynamic_identified': dyn_after,
-                      'cpu_per_s_dynamic': dyn_cpu, 'cpu_per_s_quasi_static': qs_cpu}
+                      'cpu_s_per_s': {f'{r}_hz': {'dynamic': c[0], 'quasi_static': c[1]}
+                                      for r, c in cpu.items()}}
         if not args.json:
             print(f'truth {name}: E x{youngs}, zeta {zeta}, k_c x{stiffness}, mu {mu}, '
                   f'tau_c {coulomb} N m; identify {seconds:.1f} s CPU')
@@ -84,8 +96,9 @@ def main() -> None:
                 print(f'  {"":30s} dynamic: nominal max {b["max_m"] * 1e3:6.2f} rms '
                       f'{b["rms_m"] * 1e3:6.2f} mm | identified max {a["max_m"] * 1e3:6.2f} '
                       f'rms {a["rms_m"] * 1e3:6.2f} ({b["rms_m"] / a["rms_m"]:.1f}x rms)')
-            print(f'  CPU per second of 1 kHz samples: dynamic {dyn_cpu:.3f} s, quasi-static '
-                  f'{qs_cpu:.3f} s (the estimate at every sample; ratio {dyn_cpu / qs_cpu:.2f})')
+            for rate, (d, q) in cpu.items():
+                print(f'  CPU s per s of samples, estimated at {rate} Hz: dynamic {d:.3f} '
+                      f'(1 ms steps), quasi-static {q:.3f} (ratio {d / q:.2f})')
     if args.json:
         print(json.dumps(rows, indent=2))
 

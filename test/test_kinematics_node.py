@@ -20,9 +20,11 @@ from ros_helpers import ROOT, Recorder, sim_driver_file, start_node, stop_nodes
 
 pytestmark = pytest.mark.ros
 
-# Bounds measured on this machine (see the report): tip error of the motor-only estimate.
-QUASI_STATIC_TIP_M = 0.5e-3
-CURL_TIP_MAX_M, CURL_TIP_RMS_M = 12e-3, 4e-3      # 265 mm of tip travel in 1 s
+# Bounds of the motor-only (dynamic, the default) estimate's tip error, about 5x what this
+# machine measured (README, kinematics): the quasi-static estimate was 6.5 / 2.1 mm in the
+# curl, 265 mm of tip travel in 1 s.
+REST_TIP_M = 0.3e-3
+CURL_TIP_MAX_M, CURL_TIP_RMS_M = 2e-3, 0.7e-3
 
 
 def stamp(msg) -> float:
@@ -189,7 +191,7 @@ def test_motor_estimate_against_ground_truth(tmp_path):
           f'1 s curl max {curl.max() * 1e3:.3f} mm rms {np.sqrt(np.mean(curl ** 2)) * 1e3:.3f}'
           f' mm (n={curl.size}); tip travel {travel * 1e3:.0f} mm')
     assert travel > 0.05                                  # the curl did move the tip
-    assert quiet.size >= 20 and quiet.max() < QUASI_STATIC_TIP_M
+    assert quiet.size >= 20 and quiet.max() < REST_TIP_M
     assert curl.size >= 20 and curl.max() < CURL_TIP_MAX_M
     assert np.sqrt(np.mean(curl ** 2)) < CURL_TIP_RMS_M
 
