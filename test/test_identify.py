@@ -130,6 +130,11 @@ def test_bag_round_trip_and_identify_cli_recovers_the_truth(perturbed_bag, tmp_p
     document = yaml.safe_load(out.read_text())      # the sim driver's plant options
     assert document['/**/gm6020_driver']['ros__parameters']['plant']['motor_coulomb_nm'] \
         == pytest.approx(result['parameters']['plant.motor_coulomb_nm'])
+    # the same shaft friction for the kinematics node's dynamic estimator, names it declares
+    from logspiral_ros.nodes.kinematics import KinematicsNode
+    shaft = document['/**/kinematics']['ros__parameters']['plant']
+    assert shaft == document['/**/gm6020_driver']['ros__parameters']['plant']
+    assert {f'plant.{k}' for k in shaft} <= {p.name for p in KinematicsNode.parameter_table()}
     assert sorted(p.name for p in (tmp_path / 'plots').iterdir()) == [
         'identify_hysteresis.png', 'identify_time.png']
 

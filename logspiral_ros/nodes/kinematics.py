@@ -47,7 +47,7 @@ from logspiral_ros.sim.estimator import DynamicEstimator
 from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions
 
 PARAMS = (
-    Param('source', 'motor', 'motor: quasi-static estimate from motor/joint_states; '
+    Param('source', 'motor', 'motor: the estimate (see estimator) from motor/joint_states; '
           'joint_states: the joints of source_topic', choices=('motor', 'joint_states')),
     Param('source_topic', 'sim/joint_states', 'joint-state topic for source joint_states '
           '(the simulator\'s ground truth, a tracker)', kind='topic'),
@@ -110,7 +110,8 @@ class KinematicsNode(Node):
         self.estimator = JointEstimator(self.design)
         self.dynamic = DynamicEstimator(self.design, {
             PLANT_OPTION_KEYS[k[len('plant.'):]]: v for k, v in p.items()
-            if k.startswith('plant.')}) if p['estimator'] == 'dynamic' else None
+            if k.startswith('plant.')}) \
+            if p['source'] == 'motor' and p['estimator'] == 'dynamic' else None
         self._motor_effort: float | None = None     # N m, the dynamic estimator's input
         self._fresh = False                         # a motor sample not yet estimated
         self.lock = threading.Lock()
@@ -135,7 +136,9 @@ class KinematicsNode(Node):
         self._in_contact = False   # the controller's grasp/status says estimate: contact
         self.create_subscription(String, 'grasp/status', self._on_status, _LATCHED)
         self.create_timer(1.0 / p['publish_rate_hz'], self._publish)
-        self.get_logger().info(f"source {p['source']}, publishing at {p['publish_rate_hz']:g} Hz")
+        estimator = f", estimator {p['estimator']}" if p['source'] == 'motor' else ''
+        self.get_logger().info(f"source {p['source']}{estimator}, publishing at "
+                               f"{p['publish_rate_hz']:g} Hz")
 
     def _on_status(self, msg: String) -> None:
         try:
@@ -205,7 +208,13 @@ class KinematicsNode(Node):
             return self.estimator.estimate(angle, velocity)
         stamp = self._stamp if self._stamp is not None and self._stamp.sec \
             else self.get_clock().now().to_msg()
-        return self.dynamic.update(stamp_seconds(stamp), angle, velocity or 0.0, effort)
+        restarts = self.dynamic.restarts
+        q = self.dynamic.update(stamp_seconds(stamp), angle, velocity or 0.0, effort)
+        if self.dynamic.restarts > restarts > 0:
+            self.get_logger().warning('dynamic estimate restarted from the quasi-static pose: '
+                                      f'{self.dynamic.restart_reason}',
+                                      throttle_duration_sec=5.0)
+        return q
 
     def _publish(self) -> None:
         q = self._current_q()

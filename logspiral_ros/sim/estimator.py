@@ -55,9 +55,12 @@ class DynamicEstimator:
         self.quasi_static = JointEstimator(design)
         self._last: tuple[float, float, float] | None = None   # time, angle, velocity
         self.restarts = 0
+        self.restart_reason = ''
 
-    def restart(self, time: float, motor_angle: float, motor_velocity: float) -> np.ndarray:
+    def restart(self, time: float, motor_angle: float, motor_velocity: float,
+                reason: str = 'first sample') -> np.ndarray:
         """At rest in the quasi-static pose of the measured angle."""
+        self.restart_reason = reason
         q = self.quasi_static.estimate(motor_angle, motor_velocity)
         self.plant.reset(q=q, motor_angle=motor_angle, time=time)
         self._last = (time, motor_angle, motor_velocity)
@@ -74,8 +77,11 @@ class DynamicEstimator:
             raise ValueError(f'sample: time, angle, velocity and torque must be finite, '
                              f'got {values!r}')
         last = self._last
-        if last is None or not 0.0 <= time - last[0] <= MAX_GAP:
+        if last is None:
             return self.restart(time, motor_angle, motor_velocity)
+        if not 0.0 <= time - last[0] <= MAX_GAP:
+            return self.restart(time, motor_angle, motor_velocity,
+                                f'{time - last[0]:+.3f} s since the last sample')
         if time == last[0]:
             return self.plant.q.copy()
         steps = max(1, math.ceil((time - last[0]) / self.substep - 1e-9))
@@ -90,8 +96,9 @@ class DynamicEstimator:
                 plant.step(h, motor_torque + self.gain * (angle - plant.theta)
                            + self.damping * (velocity - plant.omega))
         except PlantError:
-            return self.restart(time, motor_angle, motor_velocity)
+            return self.restart(time, motor_angle, motor_velocity, 'the model diverged')
         if abs(plant.theta - motor_angle) > MAX_MISMATCH:
-            return self.restart(time, motor_angle, motor_velocity)
+            return self.restart(time, motor_angle, motor_velocity,
+                                f'model drum {plant.theta - motor_angle:+.3f} rad off')
         self._last = (time, motor_angle, motor_velocity)
         return plant.q.copy()
