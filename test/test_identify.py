@@ -173,3 +173,26 @@ def test_identify_rejects_a_bag_that_is_not_an_excitation_in_one_line(tmp_path, 
     assert 'ramps' in err and err.count('\n') == 1 and not (tmp_path / 'x.yaml').exists()
     assert model_cli.main(['excite', '-o', str(bag)]) == 2       # never overwrites a bag
     assert 'exists' in capsys.readouterr().err
+
+
+@pytest.mark.unit
+def test_a_bag_of_the_record_node_with_absolute_topic_names_reads(tmp_path):
+    """`record` stores /motor/joint_states, /excitation/profile (the graph's names); the
+    reader takes those as `model excite`'s relative ones (it found nothing before)."""
+    from logspiral_ros.tools.bag import BagWriter, jazzy_typestore
+    from logspiral_ros.tools.excite import JOINT_STATE, STRING, _joint_state
+    store, ex = jazzy_typestore(), Excitation(CONFIG, R)
+    angles = np.linspace(0.0, 0.3, 150)
+    with BagWriter(tmp_path / 'bag') as bag:
+        profile = bag.add_topic('/excitation/profile', STRING)
+        motor = bag.add_topic('/motor/joint_states', JOINT_STATE)
+        bag.write(profile, 2_000_000_000, store.serialize_cdr(
+            store.types[STRING](data=ex.to_json()), STRING))
+        for k, angle in enumerate(angles):
+            t = 2.0 + 1e-3 * k
+            bag.write(motor, round(t * 1e9), _joint_state(store, t, ['gm6020'], [angle],
+                                                          [0.5], [0.01 * k]))
+    record, read = read_record(tmp_path / 'bag')
+    assert read.duration == ex.duration
+    assert np.allclose(record.angle, angles) and np.allclose(record.effort, 0.01 * np.arange(150))
+    assert np.allclose(record.time, 1e-3 * np.arange(150))      # from the profile's start

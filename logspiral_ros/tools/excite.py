@@ -90,19 +90,22 @@ def read_record(path: str | Path, motor_name: str = 'gm6020') -> tuple[Record, E
 
     Raises ValueError naming what is missing."""
     profile, start, motor, joints, joint_times = None, 0.0, [], {}, {}
-    for m in read_messages(path, [MOTOR_TOPIC, PROFILE_TOPIC, *JOINT_TOPICS]):
+    # `record` stores absolute names (/motor/joint_states), `model excite` relative ones
+    names = [MOTOR_TOPIC, PROFILE_TOPIC, *JOINT_TOPICS]
+    for m in read_messages(path, names + ['/' + name for name in names]):
         t = 1e-9 * m.t_ns        # the recorder's clock: one clock for every topic
-        if m.topic == PROFILE_TOPIC:
+        topic = m.topic.lstrip('/')
+        if topic == PROFILE_TOPIC:
             profile, start = m.msg.data, t
-        elif m.topic == MOTOR_TOPIC:
+        elif topic == MOTOR_TOPIC:
             names = list(m.msg.name)
             if motor_name in names:
                 i = names.index(motor_name)
                 motor.append((t, m.msg.position[i], m.msg.velocity[i],
                               m.msg.effort[i]))
         else:
-            joints.setdefault(m.topic, []).append(np.asarray(m.msg.position, dtype=float))
-            joint_times.setdefault(m.topic, []).append(t)
+            joints.setdefault(topic, []).append(np.asarray(m.msg.position, dtype=float))
+            joint_times.setdefault(topic, []).append(t)
     if profile is None:
         raise ValueError(f'{path}: no {PROFILE_TOPIC} message (not an excitation bag)')
     if len(motor) < 100:
