@@ -3,10 +3,10 @@
 On every ``motor/joint_states`` sample it publishes ``motor/command`` = the profile's torque
 (control/excitation.py) at the time since the first sample, and ``excitation/profile`` once at
 that start (the time ``model identify`` takes as t = 0). Record the run with
-``record -t motor/joint_states motor/command excitation/profile joint_states``. The guard stops
-it with a zero command on a driver fault (``motor/state`` not active or level ERROR), stale
-feedback, a runaway angle or speed; the node then exits 1. At the end it commands zero and
-exits 0.
+``record --topics motor/joint_states motor/command excitation/profile joint_states``. The
+guard stops it with a zero command on a driver fault (``motor/state`` not active or level
+ERROR), stale feedback, a runaway angle or speed; the node then exits 1. At the end it
+commands zero and exits 0.
 """
 from __future__ import annotations
 
