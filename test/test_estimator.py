@@ -9,6 +9,7 @@ import pytest
 from logspiral_ros.control.curl_path import JointEstimator
 from logspiral_ros.control.excitation import Excitation, ExcitationConfig
 from logspiral_ros.model.design import derive, load_params
+from logspiral_ros.model.kinematics import batch_tip
 from logspiral_ros.sim.estimator import MAX_GAP, DynamicEstimator
 from logspiral_ros.sim.excite import HeldOutCurl, run_excitation, tip_errors
 from logspiral_ros.sim.identify import identify
@@ -30,11 +31,17 @@ def test_follows_the_plant_through_a_curl_where_the_quasi_static_estimate_lags(n
     GM6020's quantisation, during the 1 s curl too; the quasi-static one is mm off there."""
     design, held, run = nominal_run
     dynamic = tip_errors(run, held, design, DynamicEstimator(design))
-    quasi = tip_errors(run, held, design, JointEstimator(design))
     for phase in ('curl', 'rest', 'release', 'rest after release'):
         assert dynamic[phase]['max_m'] < 0.5e-3, (phase, dynamic[phase])
-    assert quasi['curl']['max_m'] > 2e-3              # the lag it does not model
-    assert dynamic['curl']['rms_m'] < 0.1 * quasi['curl']['rms_m']
+    # the quasi-static estimate at the true joints' samples of the curl (100 Hz)
+    quasi, k = JointEstimator(design), np.flatnonzero((run.joint_time >= 0.5)
+                                                      & (run.joint_time < 1.5))
+    rows = np.searchsorted(run.time, run.joint_time[k])
+    lag = np.linalg.norm(batch_tip(design, np.array([
+        quasi.estimate(float(run.angle[i]), float(run.velocity[i])) for i in rows]))
+        - batch_tip(design, run.joints[k]), axis=1)
+    assert lag.max() > 2e-3                                # the lag it does not model
+    assert dynamic['curl']['rms_m'] < 0.1 * float(np.sqrt(np.mean(lag ** 2)))
 
 
 @pytest.mark.unit
