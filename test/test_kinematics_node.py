@@ -228,9 +228,10 @@ def test_the_motor_velocity_picks_the_cable_friction_branch():
 def test_the_dynamic_estimator_runs_on_the_motor_samples_and_needs_their_effort():
     """Default estimator dynamic: the node's joints are DynamicEstimator's of the same
     stamped samples (angle, velocity, effort; plant.* shaft friction passed on); a sample
-    without effort is estimated quasi-statically instead."""
+    without effort, or while grasp/status says contact, is estimated quasi-statically."""
     from builtin_interfaces.msg import Time
     from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
 
     from logspiral_ros.control.curl_path import JointEstimator
     from logspiral_ros.sim.estimator import DynamicEstimator
@@ -253,6 +254,12 @@ def test_the_dynamic_estimator_runs_on_the_motor_samples_and_needs_their_effort(
         node._on_motor(serialize_message(JointState(name=['gm6020'], position=[1.2],
                                                     velocity=[0.0])))
         assert np.allclose(node._current_q(), JointEstimator(design).estimate(1.2, 0.0))
+        # holding an object (grasp/status): the free-space pose of the cable, quasi-static
+        node._on_status(String(data='{"estimate": "contact"}'))
+        msg = JointState(name=['gm6020'], position=[0.8], velocity=[0.0], effort=[0.5])
+        msg.header.stamp = Time(sec=100, nanosec=150_000_000)   # 5 ms on: no restart
+        node._on_motor(serialize_message(msg))
+        assert np.allclose(node._current_q(), JointEstimator(design).estimate(0.8, 0.0))
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)

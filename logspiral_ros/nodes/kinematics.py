@@ -3,7 +3,8 @@
 Source ``motor`` (default): ``motor/joint_states`` -> the 18 joint angles. Estimator
 ``dynamic`` (default): the plant's equations run on the motor's angle, velocity and torque
 (:class:`DynamicEstimator`: follows the chain's lag and ringing while it moves; needs the
-effort field, else that sample falls back to quasi-static); ``quasi_static``: motor angle ->
+effort field, else that sample falls back to quasi-static, as while the controller holds an
+object); ``quasi_static``: motor angle ->
 cable displacement -> the equilibrium (:class:`JointEstimator`). Source ``joint_states``:
 the gripper's joints from ``source_topic`` (the simulator's ground truth, a tracker).
 Publishes at ``publish_rate_hz``: ``joint_states`` (URDF joint names), ``segment_poses``
@@ -199,7 +200,9 @@ class KinematicsNode(Node):
 
     def _estimate(self, angle: float) -> np.ndarray:
         velocity, effort = self._motor_velocity, self._motor_effort
-        if self.dynamic is None:
+        if self.dynamic is None or self._in_contact:
+            # holding an object: the free-space pose of the cable (the model has no object;
+            # driven by the holding torque it would curl past the measured angle)
             return self.estimator.estimate(angle, velocity)
         if effort is None:
             self.get_logger().warning('motor/joint_states: no effort (N m) for the dynamic '
