@@ -20,9 +20,12 @@ from ros_helpers import ROOT, Recorder, sim_driver_file, start_node, stop_nodes
 
 pytestmark = pytest.mark.ros
 
-# Bounds measured on this machine (see the report): tip error of the motor-only estimate.
-QUASI_STATIC_TIP_M = 0.5e-3
-CURL_TIP_MAX_M, CURL_TIP_RMS_M = 12e-3, 4e-3      # 265 mm of tip travel in 1 s
+# Bounds of the motor-only (dynamic, the default) estimate's tip error (README, kinematics:
+# 265 mm of tip travel in 1 s). The curl's are loose: on a loaded machine the emulator's
+# simulated time falls behind the wall-clock stamps the estimator integrates (measured up
+# to 7.8 / 2.5 mm then, 0.3-1.6 / 0.14-0.31 mm otherwise).
+REST_TIP_M = 0.3e-3
+CURL_TIP_MAX_M, CURL_TIP_RMS_M = 12e-3, 4e-3
 
 
 def stamp(msg) -> float:
@@ -189,7 +192,7 @@ def test_motor_estimate_against_ground_truth(tmp_path):
           f'1 s curl max {curl.max() * 1e3:.3f} mm rms {np.sqrt(np.mean(curl ** 2)) * 1e3:.3f}'
           f' mm (n={curl.size}); tip travel {travel * 1e3:.0f} mm')
     assert travel > 0.05                                  # the curl did move the tip
-    assert quiet.size >= 20 and quiet.max() < QUASI_STATIC_TIP_M
+    assert quiet.size >= 20 and quiet.max() < REST_TIP_M
     assert curl.size >= 20 and curl.max() < CURL_TIP_MAX_M
     assert np.sqrt(np.mean(curl ** 2)) < CURL_TIP_RMS_M
 
@@ -205,7 +208,8 @@ def test_the_motor_velocity_picks_the_cable_friction_branch():
     context = Context()
     rclpy.init(context=context)
     node = KinematicsNode(context=context, parameter_overrides=[
-        Parameter('gripper.cable_friction_coefficient', value=0.2)])
+        Parameter('gripper.cable_friction_coefficient', value=0.2),
+        Parameter('estimator', value='quasi_static')])
     try:
         estimates = {}
         for velocity in (2.0, -2.0):              # rad/s: reeling in, then letting out
@@ -216,6 +220,46 @@ def test_the_motor_velocity_picks_the_cable_friction_branch():
         curl, uncurl = reference.estimate(1.2, 2.0), reference.estimate(1.2, -2.0)
         assert np.allclose(estimates[2.0], curl) and np.allclose(estimates[-2.0], uncurl)
         assert not np.allclose(curl, uncurl, atol=1e-4)     # the branches differ
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_the_dynamic_estimator_runs_on_the_motor_samples_and_needs_their_effort():
+    """Default estimator dynamic: the node's joints are DynamicEstimator's of the same
+    stamped samples (angle, velocity, effort; plant.* shaft friction passed on); a sample
+    without effort, or while grasp/status says contact, is estimated quasi-statically."""
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from logspiral_ros.control.curl_path import JointEstimator
+    from logspiral_ros.sim.estimator import DynamicEstimator
+    design = load_design()
+    context = Context()
+    rclpy.init(context=context)
+    node = KinematicsNode(context=context, parameter_overrides=[
+        Parameter('plant.motor_coulomb_nm', value=0.01)])
+    reference = DynamicEstimator(design, {'motor_coulomb': 0.01})
+    try:
+        assert node.dynamic.plant.options.motor_coulomb == 0.01
+        for k in range(30):
+            t, angle, torque = 100.0 + 0.005 * k, 0.2 + 0.02 * k, 0.1
+            msg = JointState(name=['gm6020'], position=[angle], velocity=[4.0], effort=[torque])
+            msg.header.stamp = Time(sec=100, nanosec=round((t - 100.0) * 1e9))
+            node._on_motor(serialize_message(msg))
+            got, want = node._current_q(), reference.update(t, angle, 4.0, torque)
+            assert np.allclose(got, want, atol=1e-9), k
+        assert not np.allclose(got, JointEstimator(design).estimate(angle, 4.0), atol=1e-3)
+        node._on_motor(serialize_message(JointState(name=['gm6020'], position=[1.2],
+                                                    velocity=[0.0])))
+        assert np.allclose(node._current_q(), JointEstimator(design).estimate(1.2, 0.0))
+        # holding an object (grasp/status): the free-space pose of the cable, quasi-static
+        node._on_status(String(data='{"estimate": "contact"}'))
+        msg = JointState(name=['gm6020'], position=[0.8], velocity=[0.0], effort=[0.5])
+        msg.header.stamp = Time(sec=100, nanosec=150_000_000)   # 5 ms on: no restart
+        node._on_motor(serialize_message(msg))
+        assert np.allclose(node._current_q(), JointEstimator(design).estimate(0.8, 0.0))
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -90,19 +90,22 @@ def read_record(path: str | Path, motor_name: str = 'gm6020') -> tuple[Record, E
 
     Raises ValueError naming what is missing."""
     profile, start, motor, joints, joint_times = None, 0.0, [], {}, {}
-    for m in read_messages(path, [MOTOR_TOPIC, PROFILE_TOPIC, *JOINT_TOPICS]):
+    # `record` stores absolute names (/motor/joint_states), `model excite` relative ones
+    names = [MOTOR_TOPIC, PROFILE_TOPIC, *JOINT_TOPICS]
+    for m in read_messages(path, names + ['/' + name for name in names]):
         t = 1e-9 * m.t_ns        # the recorder's clock: one clock for every topic
-        if m.topic == PROFILE_TOPIC:
+        topic = m.topic.lstrip('/')
+        if topic == PROFILE_TOPIC:
             profile, start = m.msg.data, t
-        elif m.topic == MOTOR_TOPIC:
+        elif topic == MOTOR_TOPIC:
             names = list(m.msg.name)
             if motor_name in names:
                 i = names.index(motor_name)
                 motor.append((t, m.msg.position[i], m.msg.velocity[i],
                               m.msg.effort[i]))
         else:
-            joints.setdefault(m.topic, []).append(np.asarray(m.msg.position, dtype=float))
-            joint_times.setdefault(m.topic, []).append(t)
+            joints.setdefault(topic, []).append(np.asarray(m.msg.position, dtype=float))
+            joint_times.setdefault(topic, []).append(t)
     if profile is None:
         raise ValueError(f'{path}: no {PROFILE_TOPIC} message (not an excitation bag)')
     if len(motor) < 100:
@@ -120,13 +123,15 @@ def read_record(path: str | Path, motor_name: str = 'gm6020') -> tuple[Record, E
 # --- the identified parameter file ----------------------------------------------------
 
 PLANT_SECTION = '/**/gm6020_driver'   # the sim driver's plant.* (its simulated gripper)
+ESTIMATOR_SECTION = '/**/kinematics'  # the dynamic estimator's shaft friction (plant.*)
 
 
 def identified_document(params, estimate, source: str) -> tuple[str, dict]:
     """(header comment, document) of the parameter file ``model identify`` writes: the whole
     ``gripper:`` table with the identified values (every node takes it as a --params-file
     over config/gripper.yaml: the design, the cable stiffness and friction are ``gripper.*``)
-    and the plant options of the sim driver for simulating this gripper."""
+    and the plant options of the sim driver for simulating this gripper; the same shaft
+    friction for the kinematics node's dynamic estimator."""
     from logspiral_ros.model.design import params_to_yaml_dict
     values = estimate.yaml_values()
     gripper = params_to_yaml_dict(params.replace(
@@ -138,10 +143,12 @@ def identified_document(params, estimate, source: str) -> tuple[str, dict]:
              if key.startswith('plant.')}
     gripper = {k: v if k == 'n_segments' else float(f'{v:.12g}') for k, v in gripper.items()}
     document = {'/**': {'ros__parameters': {'gripper': gripper}},
-                PLANT_SECTION: {'ros__parameters': {'plant': plant}}}
+                PLANT_SECTION: {'ros__parameters': {'plant': plant}},
+                ESTIMATOR_SECTION: {'ros__parameters': {'plant': dict(plant)}}}
     header = (f'# Identified by `model identify {source}`: the printed gripper\'s physical\n'
               '# parameters (gripper.*, for every node) and the simulated plant\'s options\n'
-              '# (plant.*, for the sim driver). Expanded uncertainties (k = 2):\n'
+              '# (plant.*, for the sim driver and the kinematics node\'s dynamic estimator).\n'
+              '# Expanded uncertainties (k = 2):\n'
               + ''.join(f'#   {k}: +- {u:.4g}\n' for k, u in estimate.yaml_uncertainty().items()))
     return header, document
 
