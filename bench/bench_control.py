@@ -88,9 +88,9 @@ def step_table() -> None:
 
 # --- part 2: the same steps through the real nodes on the fast path ------------------------
 def _truth_and_reference(node, executor, design, closure: float, settle: float,
-                         seconds: float) -> tuple[np.ndarray, np.ndarray, float]:
+                         seconds: float) -> tuple[np.ndarray, np.ndarray]:
     """Command ``closure`` from rest at straight; (truth rows t, x, y from sim/joint_states
-    FK, reference rows t, x, y from grasp/reference_tip, the command's time)."""
+    FK, reference rows t, x, y from grasp/reference_tip)."""
     from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, String
@@ -109,14 +109,13 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
         _spin(executor, 60.0, lambda: status.get('running') and pub.get_subscription_count())
         _spin(executor, settle)                  # at rest at straight
         truth.clear(), refs.clear()
-        t_cmd = time.time()
         pub.publish(Float64(data=closure))
         _spin(executor, seconds)
     finally:
         for sub in subs:
             node.destroy_subscription(sub)
         node.destroy_publisher(pub)
-    return np.array(truth), np.array(refs), t_cmd
+    return np.array(truth), np.array(refs)
 
 
 def _spin(executor, seconds: float, until=lambda: False) -> None:
@@ -133,19 +132,29 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
     suite = demo.spawn_suite(['-p', 'sim.joint_states_rate_hz:=1000.0'],
                              ['-p', 'telemetry_rate_hz:=200.0'], 'local')
     try:
-        truth, refs, t_cmd = _truth_and_reference(node, executor, path.design, closure,
-                                                  1.0, end + 1.6)
+        truth, refs = _truth_and_reference(node, executor, path.design, closure, 1.0,
+                                           end + 1.6)
     finally:
         for proc in reversed(suite):
             demo._stop(proc)
-    t0 = refs[0, 0]                                  # the loop's first step on the command
+    t0 = _reference_start(path, closure, refs)
     t = truth[:, 0] - t0
     inside = (t >= 0) & (t <= end + 1.5)
     t, tips = t[inside], truth[inside, 1:]
     ref = np.column_stack([np.interp(t, refs[:, 0] - t0, refs[:, k]) for k in (1, 2)])
     m = metrics(path, closure, end, t, tips, ref)
-    m['command_to_step_ms'] = (t0 - t_cmd) * 1e3
+    m['start_mm'] = float(np.linalg.norm(tips[0] - ref[0])) * 1e3   # true tip off at rest
     return m
+
+
+def _reference_start(path: CurlPath, closure: float, refs: np.ndarray) -> float:
+    """When the node's reference started: where it first passes 1 mm of path, less the
+    time the in-process reference (the same quintic) takes to get there."""
+    _, run = closed_loop.step_response(path, closure, h=H)
+    t_in = next(t for t, sample, _ in run if sample.p_ref > 1e-3)
+    p = path.project(refs[:, 1:])
+    k = int(np.argmax(p > p[0] + 1e-3))
+    return float(np.interp(p[0] + 1e-3, p[k - 1:k + 1], refs[k - 1:k + 1, 0])) - t_in
 
 
 def node_table() -> None:
@@ -161,15 +170,16 @@ def node_table() -> None:
     print('\n## The same steps through the nodes (sim_rig + driver/controller fast path + '
           'kinematics; truth = FK of sim/joint_states)\n')
     print('| step | RMS tracking, nodes (mm) | in-process (mm) | difference (mm) | settling '
-          'nodes / in-process (s) | steady-state nodes (mm) |')
-    print('|---|---|---|---|---|---|')
+          'nodes / in-process (s) | steady-state nodes (mm) | true tip off the reference at '
+          'the command (mm) |')
+    print('|---|---|---|---|---|---|---|')
     try:
         for name, closure in _cases(path)[:4]:
             n = node_step(node, executor, path, closure)
             m = step_response(path, closure)
             print(f"| {name} | {n['rms_mm']:.2f} | {m['rms_mm']:.2f} | "
                   f"{n['rms_mm'] - m['rms_mm']:+.2f} | {n['settle_s']:.2f} / {m['settle_s']:.2f} "
-                  f"| {n['steady_mm']:.3f} |", flush=True)
+                  f"| {n['steady_mm']:.3f} | {n['start_mm']:.2f} |", flush=True)
     finally:
         rclpy.try_shutdown()
 

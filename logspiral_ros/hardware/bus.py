@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterable
 import can
 
 from logspiral_ros.hardware import gm6020
+from logspiral_ros.hardware.realtime import fifo
 
 LOG = logging.getLogger(__name__)
 
@@ -146,8 +147,11 @@ class CanBus:
     def __init__(self, bus: can.BusABC, on_frame: Callable[[can.Message, float], None],
                  on_error: Callable[[ErrorFrame, float], None],
                  on_tick: Callable[[float], None] | None = None,
-                 tick_period: float = 0.002) -> None:
+                 tick_period: float = 0.002, priority: int = 0) -> None:
         self.bus = bus
+        self.priority = priority             # SCHED_FIFO of the receive thread; 0 = normal
+        self.priority_error: str | None = None
+        self._started = threading.Event()
         self.on_frame, self.on_error, self.on_tick = on_frame, on_error, on_tick
         self.tick_period = tick_period
         self.stats = BusStats()
@@ -158,9 +162,13 @@ class CanBus:
         self._last_callback_log = -math.inf
 
     def start(self) -> None:
+        """Start the receive thread; returns once it runs (under its priority, or
+        :attr:`priority_error` says why not)."""
         self._stop.clear()
+        self._started.clear()
         self._thread = threading.Thread(target=self._run, name='can-rx', daemon=True)
         self._thread.start()
+        self._started.wait(timeout=2.0)
 
     def stop(self) -> None:
         self._stop.set()
@@ -207,6 +215,8 @@ class CanBus:
 
     def _run(self) -> None:
         self.native_id = threading.get_native_id()
+        self.priority_error = fifo(self.priority)
+        self._started.set()
         next_tick = time.monotonic() + self.tick_period
         while not self._stop.is_set():
             try:

@@ -452,7 +452,7 @@ class Driver:
     ERROR_FAULTS = {'bus_off', 'tx_passive'}   # set by error frames
 
     def __init__(self, config: DriverConfig, bus: can.BusABC, output_rate: float = 500.0,
-                 on_feedback: Callable[[str], None] | None = None) -> None:
+                 on_feedback: Callable[[str], None] | None = None, priority: int = 0) -> None:
         self.core = DriverCore(config)
         self.lock = threading.Lock()
         self.on_feedback = on_feedback
@@ -465,7 +465,8 @@ class Driver:
                                 5.0 / output_rate)
         self.stalls = 0
         self.canbus = CanBus(bus, on_frame=self._on_frame, on_error=self._on_error,
-                             on_tick=self._tick, tick_period=1.0 / output_rate)
+                             on_tick=self._tick, tick_period=1.0 / output_rate,
+                             priority=priority)
 
     def start(self, check_window: float = BUS_CHECK_WINDOW) -> None:
         """Check the bus (:class:`BusCheck`, ``check_window`` s, 0 = skip), then start.

@@ -34,6 +34,7 @@ from typing import Protocol
 import can
 
 from logspiral_ros.hardware import gm6020
+from logspiral_ros.hardware.realtime import fifo
 from logspiral_ros.hardware.bus import (
     CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE, CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_RESTARTED)
 from logspiral_ros.model.motor import GM6020, MotorSpec
@@ -208,7 +209,8 @@ class GM6020Emulator:
                  faults: FaultInjector | None = None, period: float = 1e-3,
                  voltage_full_scale_raw: int = gm6020.VOLTAGE_LIMIT_DEFAULT,
                  current_time_constant: float = 3e-4,
-                 encoder_offsets: Mapping[int, int] | None = None, seed: int = 0) -> None:
+                 encoder_offsets: Mapping[int, int] | None = None, seed: int = 0,
+                 priority: int = 0) -> None:
         gm6020.check_motor_ids(list(loads), gm6020.Mode.CURRENT)
         self.bus, self.spec, self.period = bus, spec, period
         self.faults = faults or FaultInjector()
@@ -230,6 +232,8 @@ class GM6020Emulator:
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self.native_id: int | None = None
+        self.priority = priority    # SCHED_FIFO of the real-time thread: the motor keeps
+        self.priority_error: str | None = None   # its 1 kHz on a busy machine, as hardware
 
     # --- stepping ------------------------------------------------------------------
     def advance(self, n: int = 1) -> None:
@@ -328,12 +332,19 @@ class GM6020Emulator:
 
     # --- real time -----------------------------------------------------------------
     def start(self) -> None:
+        """Run in real time; returns once the thread runs (under its priority, or
+        :attr:`priority_error` says why not)."""
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name='gm6020-emulator', daemon=True)
+        started = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(started,),
+                                        name='gm6020-emulator', daemon=True)
         self._thread.start()
+        started.wait(timeout=2.0)
 
-    def _run(self) -> None:
+    def _run(self, started: threading.Event) -> None:
         self.native_id = threading.get_native_id()
+        self.priority_error = fifo(self.priority)
+        started.set()
         next_time = time.monotonic()
         while not self._stop.is_set():
             self.advance(1)

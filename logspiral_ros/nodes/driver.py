@@ -30,6 +30,7 @@ from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from logspiral_ros.hardware import gm6020
+from logspiral_ros.hardware.realtime import PRIORITY_RANGE
 from logspiral_ros.hardware.driver_core import (
     LEVEL_NAMES, ConfigError, Driver, DriverConfig, JointSample, MotorConfig)
 from logspiral_ros.ros.local import register_driver, unregister_driver
@@ -83,6 +84,10 @@ PARAMS = (
     Param('output_rate_hz', 500.0, 'command frame refresh rate (commands are also sent at '
           'once)', range=(10.0, 1000.0)),
     Param('start_enabled', False, 'hardware: start with output enabled'),
+    Param('thread_priority', 50, 'SCHED_FIFO priority of the CAN receive thread, where the '
+          "fast path's read -> update -> write runs (and of the simulated rig's motor and "
+          "plant); 0 = normal scheduling; refused by the OS: a warning, normal priority",
+          range=PRIORITY_RANGE),
 )
 class DriverNode(Node):
     """Thin adapter: parameters -> :class:`Driver`, ROS messages <-> driver calls."""
@@ -115,7 +120,8 @@ class DriverNode(Node):
 
     def _build(self, bus) -> None:
         self.driver = Driver(self.config, bus, output_rate=self.p['output_rate_hz'],
-                             on_feedback=self._on_feedback)
+                             on_feedback=self._on_feedback,
+                             priority=self.p['thread_priority'])
         self.joint_pub = self.create_publisher(JointState, 'motor/joint_states', 10)
         self.state_pub = self.create_publisher(String, 'motor/state', _STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -134,8 +140,12 @@ class DriverNode(Node):
         self._fast: tuple[str, Callable[[JointSample, float], None]] | None = None
         self._fast_failures = 0
         self.driver.start()
+        if self.driver.canbus.priority_error:
+            self.get_logger().warning(self.driver.canbus.priority_error)
         if self.rig is not None:
             self.rig.start()
+            if self.rig.emulator.priority_error:
+                self.get_logger().warning(self.rig.emulator.priority_error)
         register_driver(self.context, self.get_namespace(), self)
         self.get_logger().info(
             f"{self.p['interface']} {self.p['channel']}: motors "

@@ -73,7 +73,8 @@ SIM_FAULT_PARAMS = (
 RIG_FAULT_PARAMS = tuple(p for p in SIM_FAULT_PARAMS if p.name in (
     'sim_fault.drop_feedback', 'sim_fault.corrupt_feedback', 'sim_fault.temperature_c'))
 # The driver's parameters the rig shares (one definition: the driver's table).
-SHARED_DRIVER_PARAMS = ('channel', 'motor.ids', 'supply_voltage_v', 'voltage_full_scale_raw')
+SHARED_DRIVER_PARAMS = ('channel', 'motor.ids', 'supply_voltage_v', 'voltage_full_scale_raw',
+                        'thread_priority')
 
 
 def rig_channel(namespace: str, channel: str) -> str:
@@ -108,7 +109,7 @@ def rig_config(p: dict, channel: str, motor_ids: tuple[int, ...],
         object_center=tuple(p['sim.object_center_m']), pitch=p['sim.mount_pitch_rad'],
         plant_options=tuple(options.items()), supply_voltage=p['supply_voltage_v'],
         voltage_full_scale_raw=voltage_full_scale_raw, plant_process=p['sim.plant_process'],
-        serve=serve)
+        serve=serve, thread_priority=p['thread_priority'])
 
 
 def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
@@ -168,6 +169,8 @@ class SimRigNode(Node):
             self.p, channel, tuple(self.p['motor.ids']), self.p['voltage_full_scale_raw'],
             serve=True))
         self.rig.start()
+        if self.rig.emulator.priority_error:
+            self.get_logger().warning(self.rig.emulator.priority_error)
         obj = self.rig.config.object_diameter
         self.get_logger().info(
             f"serving {self.p['channel']!r}: motors {list(self.p['motor.ids'])}, load "

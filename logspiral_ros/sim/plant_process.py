@@ -20,6 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from logspiral_ros.hardware.realtime import fifo
 from logspiral_ros.model.design import Design
 from logspiral_ros.sim.plant import Cylinder, GripperPlant, PlantState
 
@@ -29,7 +30,8 @@ _PACKAGE_PARENT = str(Path(__file__).resolve().parents[2])
 def serve(inp, out) -> None:
     """The child: build the plant from the first message, then answer every step."""
     try:
-        design, obstacle, pitch, options = pickle.load(inp)
+        design, obstacle, pitch, options, priority = pickle.load(inp)
+        fifo(priority)             # best effort: the parent's emulator says if it may
         plant = GripperPlant(design, obstacle=obstacle, pitch=pitch, **options)
         reply = plant.state
     except Exception as err:  # noqa: BLE001 - handed to the parent, which raises it
@@ -53,7 +55,8 @@ class PlantProcess:
     """``step(dt, motor_torque) -> PlantState``, computed by a GripperPlant in a child."""
 
     def __init__(self, design: Design, obstacle: Cylinder | None = None, pitch: float = 0.0,
-                 **options: float) -> None:
+                 priority: int = 0, **options: float) -> None:
+        """``priority``: SCHED_FIFO of the child (0: normal), as the emulator's thread."""
         path = os.pathsep.join(p for p in (_PACKAGE_PARENT, os.environ.get('PYTHONPATH'))
                                if p)
         self._proc = subprocess.Popen(
@@ -64,7 +67,7 @@ class PlantProcess:
             # ends when the parent closes the pipe (or dies: end of file)
             start_new_session=True)
         self.design, self.obstacle, self.pitch = design, obstacle, pitch
-        self._send((design, obstacle, pitch, options))
+        self._send((design, obstacle, pitch, options, priority))
         self.state: PlantState = self._reply()
 
     def _send(self, message) -> None:

@@ -43,6 +43,7 @@ class RigConfig:
     voltage_full_scale_raw: int = 25000
     plant_process: bool = True                # step the plant in a process of its own
     serve: bool = False                       # the bus is a socket drivers connect to
+    thread_priority: int = 0                  # SCHED_FIFO of the motors' thread and plant
 
 
 def place(design: Design, diameter: float, mass: float,
@@ -80,7 +81,8 @@ class SimRig:
             self.driver_bus, emulator_end, self.faults = sim_bus_pair(config.channel,
                                                                       config.motor_ids)
         self.emulator = GM6020Emulator(emulator_end, loads, faults=self.faults,
-                                       voltage_full_scale_raw=config.voltage_full_scale_raw)
+                                       voltage_full_scale_raw=config.voltage_full_scale_raw,
+                                       priority=config.thread_priority)
 
     @staticmethod
     def _plant(config: RigConfig):
@@ -90,10 +92,13 @@ class SimRig:
                              config.object_center)
         except (TypeError, ValueError) as err:
             raise RigError('object', err) from None
-        kind = PlantProcess if config.plant_process else GripperPlant
+        kwargs = dict(config.plant_options, supply_voltage=config.supply_voltage)
+        if config.plant_process:
+            kind, kwargs['priority'] = PlantProcess, config.thread_priority
+        else:
+            kind = GripperPlant
         try:
-            return kind(config.design, obstacle=obstacle, pitch=config.pitch,
-                        supply_voltage=config.supply_voltage, **dict(config.plant_options))
+            return kind(config.design, obstacle=obstacle, pitch=config.pitch, **kwargs)
         except ValueError as err:
             raise RigError('plant', err) from None
 

@@ -1,0 +1,30 @@
+"""Real-time scheduling for the threads that close the loop.
+
+ros2_control's controller_manager runs its read -> update -> write thread under SCHED_FIFO
+at ``thread_priority`` 50 when the user may (an ``rtprio`` limit), else at normal priority
+with a warning; the driver's CAN receive thread (the fast path) does the same here. On a
+busy 2-core machine a normal-priority loop waits behind whatever else runs (tens of ms);
+a FIFO thread runs as soon as its frame arrives, and it blocks in ``recv`` between frames,
+so it cannot starve the machine (the kernel also keeps 5 % for others:
+``sched_rt_runtime_us``).
+"""
+from __future__ import annotations
+
+import os
+
+PRIORITY_RANGE = (0, 99)      # 0: normal scheduling (SCHED_OTHER)
+
+
+def fifo(priority: int) -> str | None:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (0: leave it as it is).
+    None when done (or 0), else one line saying why not and how to allow it."""
+    if priority <= 0:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as err:
+        return (f'thread_priority {priority}: SCHED_FIFO not allowed ({err.strerror}), '
+                'running at normal priority; allow it with an rtprio limit (e.g. '
+                '"@realtime - rtprio 99" in /etc/security/limits.conf and the user in group '
+                'realtime) or set thread_priority 0')
+    return None

@@ -1,0 +1,54 @@
+"""SCHED_FIFO for the loop's threads: applied where the OS allows it, one line where not."""
+import os
+import threading
+
+import can
+import pytest
+
+from logspiral_ros.hardware import realtime
+from logspiral_ros.hardware.bus import CanBus
+from logspiral_ros.hardware.emulator import GM6020Emulator, RotorLoad
+
+pytestmark = pytest.mark.unit
+
+
+def _allowed() -> bool:
+    result = []
+
+    def probe():
+        result.append(realtime.fifo(1) is None)
+    t = threading.Thread(target=probe)
+    t.start(), t.join()
+    return result[0]
+
+
+def test_zero_leaves_the_thread_as_it_is():
+    before = os.sched_getscheduler(0)
+    assert realtime.fifo(0) is None and os.sched_getscheduler(0) == before
+
+
+def test_refused_is_one_line_naming_the_parameter_and_the_fix(monkeypatch):
+    def refuse(*_):
+        raise PermissionError(1, 'Operation not permitted')
+    monkeypatch.setattr(realtime.os, 'sched_setscheduler', refuse)
+    reason = realtime.fifo(50)
+    assert reason.count('\n') == 0
+    assert 'thread_priority 50' in reason and 'rtprio' in reason and 'not permitted' in reason
+
+
+def test_the_can_thread_and_the_emulator_run_fifo_at_their_priority():
+    if not _allowed():
+        pytest.skip('SCHED_FIFO not allowed here (the warning path is tested above)')
+    bus = can.Bus(interface='virtual', channel='rt-test', receive_own_messages=False)
+    canbus = CanBus(bus, on_frame=lambda *a: None, on_error=lambda *a: None, priority=7)
+    emu = GM6020Emulator(can.Bus(interface='virtual', channel='rt-test'), {1: RotorLoad()},
+                         priority=9)
+    canbus.start(), emu.start()
+    try:
+        assert canbus.priority_error is None and emu.priority_error is None
+        assert os.sched_getscheduler(canbus.native_id) == os.SCHED_FIFO
+        assert os.sched_getparam(canbus.native_id).sched_priority == 7
+        assert os.sched_getparam(emu.native_id).sched_priority == 9
+        assert os.sched_getscheduler(0) != os.SCHED_FIFO          # only those threads
+    finally:
+        canbus.close(), emu.stop(), emu.bus.shutdown()
