@@ -58,9 +58,9 @@ class DemoCommander:
 
     def __exit__(self, *exc) -> None:
         self.executor.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=2.0)       # out of spin before its node goes
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=2.0)
 
     # --- callbacks ----------------------------------------------------------------------
     def _notify(self) -> None:

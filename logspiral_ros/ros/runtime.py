@@ -5,6 +5,7 @@ SIGINT)."""
 from __future__ import annotations
 
 import argparse
+import gc
 import re
 import signal
 import sys
@@ -68,6 +69,22 @@ def _quiet_repeat_signals() -> None:
     signal.signal(signal.SIGINT, lambda signum, frame: None)
 
 
+def build_frozen(create: Callable[[], Iterable[Node]], add: Callable[[Node], object]) -> None:
+    """``add`` every node ``create`` yields, with the garbage collector paused, then move
+    everything built so far into the collector's permanent generation (gc.freeze). A full
+    collection over the startup heap (pinocchio models, path tables, rclpy) holds the GIL
+    for 0.1-0.3 s: the driver's CAN thread, running from the first node on, missed that many
+    frames, and a gap with the rotor moving leaves the position uncertain. Frozen, later
+    collections scan only what the loops allocate since."""
+    gc.disable()
+    try:
+        for node in create():
+            add(node)
+    finally:
+        gc.freeze()
+        gc.enable()
+
+
 def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
               on_exit: Callable[[Node], object] = lambda node: None,
               config_errors: tuple[type[Exception], ...] = ()) -> int:
@@ -85,9 +102,7 @@ def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
     nodes: list[Node] = []
     code = 0
     try:
-        for node in create():
-            nodes.append(node)
-            executor.add_node(node)
+        build_frozen(create, lambda node: (nodes.append(node), executor.add_node(node)))
         executor.spin()
     except (ParamError, *config_errors) as err:
         print(f'{name}: {err}', file=sys.stderr)

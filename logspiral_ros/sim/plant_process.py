@@ -13,6 +13,7 @@ any user script without a ``__main__`` guard).
 """
 from __future__ import annotations
 
+import gc
 import os
 import pickle
 import signal
@@ -33,6 +34,7 @@ def serve(inp, out) -> None:
         design, obstacle, pitch, options, priority = pickle.load(inp)
         fifo(priority)             # best effort: the parent's emulator says if it may
         plant = GripperPlant(design, obstacle=obstacle, pitch=pitch, **options)
+        gc.freeze()                # no full collection over the model in a 1 ms step
         reply = plant.state
     except Exception as err:  # noqa: BLE001 - handed to the parent, which raises it
         plant, reply = None, err
