@@ -50,15 +50,23 @@ class DemoCommander:
         n.create_subscription(String, 'sim/grasp', self._on_grasp, 10)
         self.closure_pub = n.create_publisher(Float64, 'grasp/closure', 10)
         self.open_client = n.create_client(Trigger, 'grasp/open')
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
 
     def __enter__(self) -> 'DemoCommander':
         self.thread.start()
         return self
 
     def __exit__(self, *exc) -> None:
+        # out of spin before the executor and the node go (a callback still running
+        # would trigger a destroyed guard condition: a traceback at the end of the demo)
+        self._stop.set()
+        self.thread.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
-        self.thread.join(timeout=2.0)       # out of spin before its node goes
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
