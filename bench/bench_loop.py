@@ -5,18 +5,19 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 
 - floor: two bare rclpy processes, a 1 kHz JointState timer and an echo that publishes a
   command per sample (what any loop that crosses processes is bounded by);
-- fast path: ``bringup --nodes driver controller`` (simulated gripper, no object): the
-  controller's update runs in the driver's CAN thread on every feedback frame;
-- fast path with the movable 40 mm object laid on the level-mounted gripper;
-- rig apart: the fast path with the simulated rig in a process of its own (``sim_rig``,
-  the driver on its socket bus: ``bringup --rig``), no object;
+- fast path: ``sim_rig`` + ``bringup --rig --nodes driver controller`` (simulated gripper,
+  no object; as the launch file and the demo start it): the controller's update runs in the
+  driver's CAN thread on every feedback frame;
+- object: the same with the movable 40 mm object laid on the level-mounted gripper;
+- fifo: the fast path with thread_priority 50 (SCHED_FIFO) in the driver and the rig;
+- inproc: the fast path with the rig inside the driver's process (``bringup --sim``);
 - topics: driver and controller as two processes (motor/joint_states -> motor/command).
 
 Figures: the controller's own /diagnostics (updates per second, update period p50 / p99 /
 max from the feedback stamps, latency from the sample's arrival to the command written),
 the driver's feedback frames per second, and the share of frames that got an update.
 
-    python bench/bench_loop.py [--seconds 60] [--rows floor fast object rig topics]
+    python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo inproc topics]
 """
 from __future__ import annotations
 
@@ -101,21 +102,26 @@ def measure_floor(node, executor, seconds: float) -> dict:
 
 
 # --- the suite ------------------------------------------------------------------------------
+OBJECT = ['-p', 'sim.object_diameter_m:=0.04', '-p', 'sim.object_mass_kg:=0.04',
+          '-p', 'sim.mount_pitch_rad:=0.0859']
+
+
 def _suite(row: str, channel: str) -> list[subprocess.Popen]:
-    sim = ['-p', f'channel:={channel}', '-p', 'sim.load:=gripper']
-    if row == 'object':
-        sim += ['-p', 'sim.object_diameter_m:=0.04', '-p', 'sim.object_mass_kg:=0.04',
-                '-p', 'sim.mount_pitch_rad:=0.0859']
-    if row == 'rig':
-        return [_spawn('-m', 'logspiral_ros', 'sim_rig', '--ros-args', '-p', f'channel:={channel}'),
-                _spawn('-m', 'logspiral_ros', 'bringup', '--nodes', 'driver', 'controller',
-                       '--rig', '--can-channel', channel)]
+    """The processes of ``row`` (the rig first: the driver waits for it anyway)."""
+    mod = ['-m', 'logspiral_ros']
+    if row == 'inproc':
+        return [_spawn(*mod, 'bringup', '--nodes', 'driver', 'controller', '--ros-args',
+                       '-p', f'channel:={channel}', '-p', 'sim.load:=gripper')]
+    rig = [_spawn(*mod, 'sim_rig', '--ros-args', '-p', f'channel:={channel}',
+                  *(OBJECT if row == 'object' else []),
+                  *(['-p', 'thread_priority:=50'] if row == 'fifo' else []))]
     if row == 'topics':
-        return [_spawn('-m', 'logspiral_ros', 'driver', '--ros-args', '-p', 'interface:=sim',
-                       *sim),
-                _spawn('-m', 'logspiral_ros', 'controller')]
-    return [_spawn('-m', 'logspiral_ros', 'bringup', '--nodes', 'driver', 'controller',
-                   '--ros-args', *sim)]
+        return rig + [_spawn(*mod, 'driver', '--ros-args', '-p', 'interface:=rig',
+                             '-p', f'channel:={channel}'),
+                      _spawn(*mod, 'controller')]
+    fifo = ['-p', 'thread_priority:=50'] if row == 'fifo' else []
+    return rig + [_spawn(*mod, 'bringup', '--nodes', 'driver', 'controller', '--rig',
+                         '--can-channel', channel, '--ros-args', *fifo)]
 
 
 def measure_suite(node, executor, row: str, seconds: float) -> dict:
@@ -170,9 +176,10 @@ def _spin_until(executor, done, timeout: float) -> None:
 
 
 NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
-         'fast': 'fast path: driver + controller in one process',
+         'fast': 'fast path: driver + controller in one process, the rig in its own',
          'object': 'fast path, movable 40 mm object held',
-         'rig': 'fast path, the simulated rig in its own process',
+         'fifo': 'fast path, thread_priority 50 (SCHED_FIFO, rig too)',
+         'inproc': 'fast path, the rig inside the driver process',
          'topics': 'topics: driver and controller as 2 processes'}
 
 

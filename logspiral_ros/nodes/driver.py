@@ -84,10 +84,10 @@ PARAMS = (
     Param('output_rate_hz', 500.0, 'command frame refresh rate (commands are also sent at '
           'once)', range=(10.0, 1000.0)),
     Param('start_enabled', False, 'hardware: start with output enabled'),
-    Param('thread_priority', 50, 'SCHED_FIFO priority of the CAN receive thread, where the '
+    Param('thread_priority', 0, 'SCHED_FIFO priority of the CAN receive thread, where the '
           "fast path's read -> update -> write runs (and of the simulated rig's motor and "
-          "plant); 0 = normal scheduling; refused by the OS: a warning, normal priority",
-          range=PRIORITY_RANGE),
+          "plant); 0 = normal scheduling (default: see the README); refused by the OS: a "
+          'warning, normal priority', range=PRIORITY_RANGE),
 )
 class DriverNode(Node):
     """Thin adapter: parameters -> :class:`Driver`, ROS messages <-> driver calls."""
