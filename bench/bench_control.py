@@ -151,9 +151,13 @@ def _reference_start(path: CurlPath, closure: float, refs: np.ndarray) -> float:
     """When the node's reference started: where it first passes 1 mm of path, less the
     time the in-process reference (the same quintic) takes to get there."""
     _, run = closed_loop.step_response(path, closure, h=H)
-    t_in = next(t for t, sample, _ in run if sample.p_ref > 1e-3)
+    rows = ((t, sample.p_ref) for t, sample, _ in run)
+    _, p0 = next(rows)
+    t_in = next(t for t, p_ref in rows if p_ref > p0 + 1e-3)
     p = path.project(refs[:, 1:])
     k = int(np.argmax(p > p[0] + 1e-3))
+    if k == 0:
+        raise RuntimeError('the reference did not move: the command was not taken')
     return float(np.interp(p[0] + 1e-3, p[k - 1:k + 1], refs[k - 1:k + 1, 0])) - t_in
 
 

@@ -102,8 +102,10 @@ def measure_floor(node, executor, seconds: float) -> dict:
 
 
 # --- the suite ------------------------------------------------------------------------------
-OBJECT = ['-p', 'sim.object_diameter_m:=0.04', '-p', 'sim.object_mass_kg:=0.04',
-          '-p', 'sim.mount_pitch_rad:=0.0859']
+def _object_args() -> list[str]:
+    from logspiral_ros.model.design import load_design
+    from logspiral_ros.tools.demo import object_args
+    return object_args(load_design(), 0.04)     # the demo's: laid on the level mount
 
 
 def _suite(row: str, channel: str) -> list[subprocess.Popen]:
@@ -113,7 +115,7 @@ def _suite(row: str, channel: str) -> list[subprocess.Popen]:
         return [_spawn(*mod, 'bringup', '--nodes', 'driver', 'controller', '--ros-args',
                        '-p', f'channel:={channel}', '-p', 'sim.load:=gripper')]
     rig = [_spawn(*mod, 'sim_rig', '--ros-args', '-p', f'channel:={channel}',
-                  *(OBJECT if row == 'object' else []),
+                  *(_object_args() if row == 'object' else []),
                   *(['-p', 'thread_priority:=50'] if row == 'fifo' else []))]
     if row == 'topics':
         return rig + [_spawn(*mod, 'driver', '--ros-args', '-p', 'interface:=rig',

@@ -53,6 +53,8 @@ def test_help_is_usage_and_the_parameters_exit_0(exe):
     ('controller', ['-p', 'smc.ks_n:=15'], 'write it with a decimal point'),
     ('bringup', ['-p', 'smc.kss_n:=15.0'], 'unknown parameter of any node'),
     ('driver', ['-p', 'interface:=sim', '-p', 'plant.max_substep_s:=0.0'], 'plant: '),
+    # a minimum tension the straight body cannot hold: 'open' would be a curl
+    ('controller', ['-p', 'tension_min_n:=9.0'], 'tension_min_n: 9.0 N curls this design'),
 ])
 def test_bad_parameters_are_one_line_exit_1(exe, args, says):
     proc = run_exe(exe, '--ros-args', *args)

@@ -297,3 +297,14 @@ def test_gaps_shorter_than_the_stall_bound_are_not_forgiven():
     for t in (0.05, 0.09, 0.12):                   # 40 ms and 30 ms gaps: the driver ran
         assert core.awake(t, 0.05) == 0.0
     assert slots(core, 0.12)[1] == 0
+
+
+def test_a_command_stored_during_the_stall_is_not_pushed_into_the_future():
+    core = make(command_timeout=0.1, feedback_timeout=0.1)
+    _run(core, 0.0, 0.01)
+    core.command(['a'], [0.5], 0.15)          # the ROS thread, while the CAN thread stalls
+    core.awake(0.21, 0.05)
+    status = {s.name: s for s in core.status(0.21)}
+    assert status['a'].command_age == pytest.approx(0.06)   # 0.21 - 0.15, not negative
+    _run(core, 0.212, 0.26, feedback=True)
+    assert slots(core, 0.26)[1] == 0                        # it expires on time

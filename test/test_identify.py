@@ -127,13 +127,15 @@ def test_bag_round_trip_and_identify_cli_recovers_the_truth(perturbed_bag, tmp_p
     assert again.youngs_modulus == pytest.approx(result['parameters']['gripper.youngs_modulus_pa'])
     assert again.cable_stiffness == pytest.approx(
         result['parameters']['gripper.cable_stiffness_n_per_m'])
-    document = yaml.safe_load(out.read_text())      # the sim driver's plant options
-    assert document['/**/gm6020_driver']['ros__parameters']['plant']['motor_coulomb_nm'] \
+    document = yaml.safe_load(out.read_text())      # the simulated rig's plant options
+    assert document['/**/sim_rig']['ros__parameters']['plant']['motor_coulomb_nm'] \
         == pytest.approx(result['parameters']['plant.motor_coulomb_nm'])
     # the same shaft friction for the kinematics node's dynamic estimator, names it declares
     from logspiral_ros.nodes.kinematics import KinematicsNode
     shaft = document['/**/kinematics']['ros__parameters']['plant']
-    assert shaft == document['/**/gm6020_driver']['ros__parameters']['plant']
+    assert shaft == document['/**/sim_rig']['ros__parameters']['plant']
+    # every node takes the file (the driver on the rig has no plant.*: not in its section)
+    assert set(document) == {'/**', '/**/sim_rig', '/**/kinematics'}
     assert {f'plant.{k}' for k in shaft} <= {p.name for p in KinematicsNode.parameter_table()}
     assert sorted(p.name for p in (tmp_path / 'plots').iterdir()) == [
         'identify_hysteresis.png', 'identify_time.png']

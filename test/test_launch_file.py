@@ -89,6 +89,11 @@ def test_sim_starts_the_rig_process_and_the_driver_connects_to_it(launch_descrip
     arguments = gripper.kwargs['arguments']
     mode = arguments[arguments.index('--can-channel') - 1].args[0]
     assert mode[0] == "'--rig' if '"
+
+    def evaluate(parts, sim):          # what PythonExpression gives for sim:=<sim>
+        return eval(''.join(p if isinstance(p, str) else sim for p in parts))  # noqa: S307
+    assert (evaluate(mode, 'true'), evaluate(mode, 'false')) == ('--rig', '--hardware')
+    assert (evaluate(interface, 'true'), evaluate(interface, 'false')) == ('rig', 'socketcan')
     assert parse(['--rig', '--can-channel', 'x'])[0].bus == 'rig'
 
 

@@ -39,7 +39,7 @@ def test_errors_of_the_child_are_raised_here(design):
 
 def test_the_truth_is_stamped_when_its_state_was_computed_before_its_frame(design):
     """sim/joint_states carries the plant state's time: the feedback frame of that state
-    is stamped (virtual bus: at send) no earlier, and less than a period later."""
+    is stamped (virtual bus: at send) no earlier, and before the next step's state."""
     from logspiral_ros.sim.rig import RigConfig, SimRig
     rig = SimRig(RigConfig(channel=f'truth-{id(design)}', motor_ids=(1,), design=design,
                            plant_process=False))
@@ -49,8 +49,11 @@ def test_the_truth_is_stamped_when_its_state_was_computed_before_its_frame(desig
             rig.emulator.advance(1)
             state, stamp = rig.truth()
             frame = rig.driver_bus.recv(timeout=1.0)
-            assert before <= stamp <= frame.timestamp < stamp + 1e-3
+            assert before <= stamp <= frame.timestamp
             assert state is rig.emulator.snapshot(1).last_load_state
+            rig.emulator.advance(1)
+            assert frame.timestamp <= rig.truth()[1]
+            rig.driver_bus.recv(timeout=1.0)
     finally:
         rig.stop()
         rig.driver_bus.shutdown()

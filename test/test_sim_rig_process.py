@@ -49,6 +49,11 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
     probe.record(JointState, f'{NS}/sim/joint_states', key='truth')
     probe.record(JointState, f'{NS}/motor/joint_states', lambda m: m.position[0], key='motor')
     driver = _driver()                     # first: it waits for the rig (one line)
+    first, line = '', ''
+    while 'waiting for it' not in line:    # before the rig exists
+        line = driver.stderr.readline()
+        assert line, 'the driver ended before it waited for the rig'
+        first += line
     rig = start_node('sim_rig', ROOT / 'config/gripper.yaml',
                      args=('-r', f'__ns:={NS}', '-p', 'channel:=rig-test'))
     procs = [rig, driver]
@@ -57,7 +62,7 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
         (plant,) = _children(rig.pid)      # the plant's process
         driver.kill()                      # a crash: no zeros, no goodbye
         driver.wait()
-        first = driver.stderr.read()
+        first += driver.stderr.read()
         assert 'no simulated rig on channel' in first and 'waiting for it' in first
         killed = len(probe.snapshot('truth'))
         assert probe.wait(lambda: len(probe.rows['truth']) > killed + 50, 30), \

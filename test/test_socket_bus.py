@@ -147,3 +147,26 @@ def test_a_full_receive_buffer_is_enobufs_not_a_block(channel):
     finally:
         driver.shutdown()
         rig.shutdown()
+
+
+def test_a_datagram_that_is_not_a_frame_is_dropped_and_the_rig_goes_on(pair):
+    rig, driver = pair
+    driver._sock.send(b'\x01\x02\x03')                     # short: not a can_frame
+    driver.send(_frame(0x1FE, bytes(8)))
+    got = [rig.recv(timeout=0.5) for _ in range(2)]
+    frames = [m for m in got if m is not None]
+    assert rig.malformed == 1 and len(frames) == 1 and frames[0].arbitration_id == 0x1FE
+
+
+def test_another_users_driver_is_refused(channel, monkeypatch):
+    rig = RigSocket(channel, can_filters=command_filters())
+    try:
+        other = os.getuid() + 1
+        monkeypatch.setattr('logspiral_ros.sim.socket_bus.os.getuid', lambda: other)
+        driver = SocketBus(channel, can_filters=feedback_filters([1]))
+        for _ in range(20):
+            rig.recv(timeout=0.01)
+        assert rig.clients == 0 and rig.refused == 1
+        driver.shutdown()
+    finally:
+        rig.shutdown()

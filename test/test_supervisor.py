@@ -252,28 +252,33 @@ def test_an_angle_outside_the_physical_range_is_not_a_position(path):
     assert d[-1].torque == pytest.approx(tension * sup.loop.radius, rel=0.2)
 
 
+def _lose_position(path, effort, velocity=0.0, angle=1.0):
+    sup = make(path)
+    feed(sup, 0, 5)
+    sup.command_closure(0.5)
+    feed(sup, 5, 100, effort=effort)
+    model = sup.path.tension_of_p(sup._valid_p)
+    sup.driver_state(DriverStatus(True, False, 'position uncertain'))
+    d = [sup.sample(WALL + (105 + k) * H, MONO + (105 + k) * H, angle, velocity, effort)
+         for k in range(5)]
+    assert sup.mode == 'tension' and sup.held is None
+    return d[-1].torque, model * sup.loop.radius, sup
+
+
 def test_position_lost_while_pressing_keeps_the_measured_tension(path):
     """Contact not yet detected (a grasp still closing) when the position is lost: the
-    tension the motor pulls is kept, not the lower free-space one of the last position."""
-    sup = make(path)
-    feed(sup, 0, 5)
-    sup.command_closure(0.5)
-    pressing = 9.0 * sup.loop.radius                         # N*m the motor gives now
-    feed(sup, 5, 100, effort=pressing)
-    model = sup.path.tension_of_p(sup._valid_p)
-    assert model < 8.0 and sup.held is None
-    sup.driver_state(DriverStatus(True, False, 'position uncertain'))
-    d = feed(sup, 105, 5, effort=pressing)
-    assert sup.mode == 'tension' and d[-1].torque == pytest.approx(pressing)
-    # in free space the measured tension is the model's: the model's is kept, not less
-    sup = make(path)
-    feed(sup, 0, 5)
-    sup.command_closure(0.5)
-    feed(sup, 5, 100)
-    tension = sup.path.tension_of_p(sup._valid_p)
-    sup.driver_state(DriverStatus(True, False, 'position uncertain'))
-    d = feed(sup, 105, 5, effort=0.0)
-    assert d[-1].torque == pytest.approx(sup.loop.limits.clamp(tension) * sup.loop.radius)
+    tension the motor pulls is kept, not the lower free-space one of the last position;
+    but never the measured one of a moving rotor (an acceleration) or a runaway angle."""
+    pressing = 9.0 * make(path).loop.radius                  # N*m the motor gives now
+    torque, model, _ = _lose_position(path, pressing)
+    assert model < 8.0 * make(path).loop.radius and torque == pytest.approx(pressing)
+    torque, model, _ = _lose_position(path, pressing, velocity=3.0)      # accelerating
+    assert torque == pytest.approx(model)
+    torque, model, sup = _lose_position(path, pressing, angle=1e3)       # out of range
+    assert torque == pytest.approx(model)
+    torque, model, sup = _lose_position(path, 0.0)                       # free space
+    assert torque == pytest.approx(sup.loop.limits.clamp(model / sup.loop.radius)
+                                   * sup.loop.radius)
 
 
 @pytest.mark.slow        # ~3 s of plant with an object

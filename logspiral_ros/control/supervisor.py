@@ -23,9 +23,9 @@ re-acquired) is remembered while the loop is stopped and re-applied with the sam
 when commanding resumes; only a new grasp command, ``open`` or homing end it
 (``on_fault='release'``: a fault ends it and the gripper opens when it can). While the
 position is not valid (driver ``position_uncertain``, or a reading outside the physical
-range) the supervisor commands a tension only: the held one, else the larger of the measured
-tension and the quasi-static one of the last valid position; an ``open`` then commands the
-minimum tension.
+range) the supervisor commands a tension only: the held one, else the quasi-static one of
+the last valid position (the measured one while the motor presses on an undetected object,
+:meth:`Supervisor._blind_tension`); an ``open`` then commands the minimum tension.
 """
 from __future__ import annotations
 
@@ -47,6 +47,9 @@ STAMP_TOLERANCE_S = 0.6e-3
 # by far less (NTP slews at most 0.5 ms/s).
 _DRIFT = 1e-3
 _MESSAGE_CHARS = 200
+# Rotor speed below which a tension above the free model is pressing, not accelerating
+# (the closing's reference moves the drum at up to about 4 rad/s).
+PRESSING_SPEED_RAD_S = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -333,13 +336,7 @@ class Supervisor:
             elif self.held is not None:
                 self.tension_hold = self.held
             else:
-                # the last safe tension: what the motor pulls now (pressing on an object not
-                # yet detected it is above the free model, which alone would let it slip),
-                # at least the free model's at the last valid position
-                measured = _finite(self._meas[2]) / self.loop.radius
-                model = -math.inf if self._valid_p is None else \
-                    self.path.tension_of_p(self._valid_p)
-                self.tension_hold = self.loop.limits.clamp(max(measured, model))
+                self.tension_hold = self._blind_tension()
             self._event('mode', f'position not valid: holding {self.tension_hold:.2f} N '
                         'without position commanding', warning=True)
         else:
@@ -347,6 +344,23 @@ class Supervisor:
             self._reacquire()
         self.mode, self.reason = mode, ''
         self.status_changed = True
+
+    def _blind_tension(self) -> float:
+        """The tension to hold without a position and without a detected hold: the free
+        model's at the last valid position; the measured one instead when the motor is
+        pressing on something not yet detected (the driver lost the turn count with the
+        angle still plausible, the rotor nearly still, the measured tension above the
+        model by ``reacquire_margin``), which the model's alone would let slip. Never the
+        measured one of a moving rotor (an acceleration) or of an angle out of range."""
+        angle, velocity, effort = self._meas
+        measured = _finite(effort) / self.loop.radius
+        if self._valid_p is None:
+            return self.loop.limits.clamp(measured)
+        model = self.path.tension_of_p(self._valid_p)
+        full = self.path.x_max / self.loop.radius
+        pressing = (not self.driver.position_valid and abs(velocity) < PRESSING_SPEED_RAD_S
+                    and 0.0 <= angle <= full and measured > model + self.config.reacquire_margin)
+        return self.loop.limits.clamp(measured if pressing else model)
 
     def _reacquire(self) -> None:
         """Just (re)started from the measured position: put a held object back, or pick up

@@ -183,13 +183,18 @@ class DriverCore:
         controller gets its fresh feedback and answers before a timeout zeroes a hold. A
         silent motor or controller still times out, one timeout after the resume.
         Returns the stall that was forgiven (0 if none)."""
-        gap = now - self._awake
-        self._awake = max(self._awake, now)
+        last = self._awake
+        gap = now - last
+        self._awake = max(last, now)
         if not math.isfinite(gap) or gap <= stall_after:
             return 0.0
         for motor in self.motors.values():
-            motor.feedback_time += gap
-            motor.command_time += gap
+            # only what was already there when the thread stopped: a command another
+            # thread stored during the stall is fresh, and nothing may end up in the future
+            if motor.feedback_time <= last:
+                motor.feedback_time = min(motor.feedback_time + gap, now)
+            if motor.command_time <= last:
+                motor.command_time = min(motor.command_time + gap, now)
         return gap
 
     # --- inputs --------------------------------------------------------------------

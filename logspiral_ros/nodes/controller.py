@@ -71,6 +71,9 @@ GAIN_PARAMS = {'smc.lambda_per_s': 'lam', 'smc.ki_per_s2': 'ki', 'smc.ks_n': 'ks
 
 WIRINGS = ('auto', 'local', 'topics')
 
+# open = at most this share of the tip path curled (the cable taut at tension_min_n)
+OPEN_POSE_FRACTION = 0.05
+
 PARAMS = (
     Param('motor_name', 'gm6020', "the driver's motor.names entry to command"),
     Param('wiring', 'auto', 'local: the update runs in the driver\'s CAN thread on every '
@@ -170,6 +173,16 @@ class SmcController(Node):
     def parameter_table() -> tuple[Param, ...]:
         return PARAMS + tuple(gripper_table())
 
+    def _check_open_pose(self) -> None:
+        """'Open' is where the cable is taut at tension_min_n: a minimum the design's
+        straight body cannot hold straight would turn grasp/open into a curl."""
+        p_taut, p_max = self.loop.p_taut, self.path.p_max
+        if p_taut > OPEN_POSE_FRACTION * p_max:
+            allowed = self.path.tension_of_p(OPEN_POSE_FRACTION * p_max)
+            raise ParamError(f"tension_min_n: {self.p['tension_min_n']!r} N curls this design "
+                             f'{p_taut * 1e3:.0f} mm along its {p_max * 1e3:.0f} mm path '
+                             f'when open; allowed up to {allowed:.3g} N')
+
     def __init__(self, **kwargs) -> None:
         super().__init__('smc_controller',
                          automatically_declare_parameters_from_overrides=True, **kwargs)
@@ -189,6 +202,7 @@ class SmcController(Node):
             if self.p['contact.enabled'] else None,
             grip_tension=self.p['contact.grip_tension_n'],
             opening_velocity=self.p['trajectory.opening_max_velocity_m_s'])
+        self._check_open_pose()
         self.sup = Supervisor(self.loop, self._supervisor_config(), self._homing_config())
         self._throttle = EventThrottle(1.0)     # one line per event kind per second
         self._homing_done = None                # Future while grasp/home waits

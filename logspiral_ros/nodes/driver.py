@@ -116,6 +116,10 @@ class DriverNode(Node):
         except BaseException:
             if self.rig is not None:                  # no plant process may outlive us
                 self.rig.stop()
+            if hasattr(self, 'driver'):               # nor a receive thread or a socket
+                self.driver.canbus.close()
+            else:
+                bus.shutdown()
             raise
 
     def _build(self, bus) -> None:

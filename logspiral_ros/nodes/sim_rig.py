@@ -168,7 +168,11 @@ class SimRigNode(Node):
         self.rig = open_rig(self, self.p, rig_config(
             self.p, channel, tuple(self.p['motor.ids']), self.p['voltage_full_scale_raw'],
             serve=True))
-        self.rig.start()
+        try:
+            self.rig.start()
+        except BaseException:
+            self.stop()                     # the socket and the plant process go with us
+            raise
         if self.rig.emulator.priority_error:
             self.get_logger().warning(self.rig.emulator.priority_error)
         obj = self.rig.config.object_diameter

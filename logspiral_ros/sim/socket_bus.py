@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
 import select
 import socket
 import struct
@@ -35,6 +36,7 @@ from logspiral_ros.hardware.emulator import kernel_match
 LOG = logging.getLogger(__name__)
 
 _FRAME = struct.Struct('=IB3x8s')        # linux/can.h struct can_frame: 16 bytes
+_CREDS = struct.Struct('3i')             # struct ucred: pid, uid, gid (SO_PEERCRED)
 _EFF_FLAG, _RTR_FLAG, _ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 RECONNECT_PERIOD = 0.05                  # s between two connection attempts without a rig
 
@@ -177,6 +179,8 @@ class RigSocket(can.BusABC):
         self._listener.listen(4)
         self._clients: list[socket.socket] = []
         self.dropped = 0                   # frames a driver's full receive buffer refused
+        self.refused = 0                   # connections refused (another user, accept error)
+        self.malformed = 0                 # datagrams that were not a frame
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         self.channel_info = f'simulated rig socket {channel} (serving)'
 
@@ -210,8 +214,7 @@ class RigSocket(can.BusABC):
             ready, _, _ = select.select([self._listener, *self._clients], [], [], remaining)
             for sock in ready:
                 if sock is self._listener:
-                    client, _ = self._listener.accept()
-                    self._clients.append(client)
+                    self._accept()
                     continue
                 msg = self._read(sock)
                 if msg is not None and (msg.is_error_frame
@@ -220,6 +223,21 @@ class RigSocket(can.BusABC):
             if not ready or (deadline is not None and time.monotonic() >= deadline):
                 return None, True
 
+    def _accept(self) -> None:
+        """A driver of this user only (the abstract namespace has no file permissions):
+        another user's process is refused; an accept that fails leaves the rig running."""
+        try:
+            client, _ = self._listener.accept()
+        except OSError:
+            self.refused += 1
+            return
+        creds = client.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _CREDS.size)
+        if _CREDS.unpack(creds)[1] != os.getuid():
+            self.refused += 1
+            client.close()
+            return
+        self._clients.append(client)
+
     def _read(self, client: socket.socket) -> can.Message | None:
         try:
             datagram = client.recv(_FRAME.size)
@@ -227,6 +245,9 @@ class RigSocket(can.BusABC):
             datagram = b''
         if not datagram:                   # the driver went away: the rig goes on
             self._drop(client)
+            return None
+        if len(datagram) != _FRAME.size:   # not a frame: dropped, the motors go on
+            self.malformed += 1
             return None
         self._broadcast(datagram, client)  # the other drivers hear it, as on a real bus
         return decode(datagram, self._name)

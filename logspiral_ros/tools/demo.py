@@ -190,11 +190,12 @@ def grasp_sequence(diameter: float, hold: float, wiring: str, bag: Path | None,
              f'{cylinder.center[1] * 1e3:.1f}) mm', True)
     # motor/joint_states at 500 Hz: the recorder and the topic wiring share two cores (on
     # the fast path the controller sees every 1 kHz frame whatever this rate)
-    suite = spawn_suite(object_args(design, diameter), ['-p', 'publish_rate_hz:=500.0'],
-                        wiring)
-    recorder = [] if bag is None else [_spawn('record', '-o', str(bag), '--namespace',
-                                              NAMESPACE)]
+    suite, recorder = [], []
     try:
+        suite = spawn_suite(object_args(design, diameter), ['-p', 'publish_rate_hz:=500.0'],
+                            wiring)
+        if bag is not None:
+            recorder = [_spawn('record', '-o', str(bag), '--namespace', NAMESPACE)]
         with DemoCommander(NAMESPACE) as commander:
             phases = commander.run_sequence(
                 hold, progress, lambda: all(p.poll() is None for p in suite),

@@ -122,7 +122,7 @@ def read_record(path: str | Path, motor_name: str = 'gm6020') -> tuple[Record, E
 
 # --- the identified parameter file ----------------------------------------------------
 
-PLANT_SECTION = '/**/gm6020_driver'   # the sim driver's plant.* (its simulated gripper)
+PLANT_SECTION = '/**/sim_rig'   # the simulated rig's plant.* (its simulated gripper)
 ESTIMATOR_SECTION = '/**/kinematics'  # the dynamic estimator's shaft friction (plant.*)
 
 
@@ -130,7 +130,7 @@ def identified_document(params, estimate, source: str) -> tuple[str, dict]:
     """(header comment, document) of the parameter file ``model identify`` writes: the whole
     ``gripper:`` table with the identified values (every node takes it as a --params-file
     over config/gripper.yaml: the design, the cable stiffness and friction are ``gripper.*``)
-    and the plant options of the sim driver for simulating this gripper; the same shaft
+    and the plant options of the simulated rig (sim_rig) for simulating this gripper; the same shaft
     friction for the kinematics node's dynamic estimator."""
     from logspiral_ros.model.design import params_to_yaml_dict
     values = estimate.yaml_values()
@@ -147,7 +147,7 @@ def identified_document(params, estimate, source: str) -> tuple[str, dict]:
                 ESTIMATOR_SECTION: {'ros__parameters': {'plant': dict(plant)}}}
     header = (f'# Identified by `model identify {source}`: the printed gripper\'s physical\n'
               '# parameters (gripper.*, for every node) and the simulated plant\'s options\n'
-              '# (plant.*, for the sim driver and the kinematics node\'s dynamic estimator).\n'
+              '# (plant.*, for the sim_rig node and the kinematics node\'s dynamic estimator).\n'
               '# Expanded uncertainties (k = 2):\n'
               + ''.join(f'#   {k}: +- {u:.4g}\n' for k, u in estimate.yaml_uncertainty().items()))
     return header, document
