@@ -73,8 +73,8 @@ def build_frozen(create: Callable[[], Iterable[Node]], add: Callable[[Node], obj
     """``add`` every node ``create`` yields, with the garbage collector paused, then move
     everything built so far into the collector's permanent generation (gc.freeze). A full
     collection over the startup heap (pinocchio models, path tables, rclpy) holds the GIL
-    for 0.1-0.3 s: the driver's CAN thread, running from the first node on, missed that many
-    frames, and a gap with the rotor moving leaves the position uncertain. Frozen, later
+    for a tenth of a second or more (README, benchmarks): the driver's CAN thread, running
+    from the first node on, misses that many frames, and a gap with the rotor moving leaves the position uncertain. Frozen, later
     collections scan only what the loops allocate since."""
     gc.disable()
     try:
