@@ -323,10 +323,12 @@ class Supervisor:
         return Decision('step', sample.torque, sample, gap, self._take())
 
     def _position_ok(self) -> bool:
-        angle = self._meas[0]
+        return self.driver.position_valid and self._angle_in_range(self.config.position_margin)
+
+    def _angle_in_range(self, margin: float) -> bool:
+        """The measured motor angle within [0, full curl] widened by ``margin`` (rad)."""
         full = self.path.x_max / self.loop.radius
-        m = self.config.position_margin
-        return self.driver.position_valid and -m <= angle <= full + m
+        return -margin <= self._meas[0] <= full + margin
 
     def _enter(self, mode: str) -> None:
         if mode == 'tension':
@@ -352,14 +354,14 @@ class Supervisor:
         angle still plausible, the rotor nearly still, the measured tension above the
         model by ``reacquire_margin``), which the model's alone would let slip. Never the
         measured one of a moving rotor (an acceleration) or of an angle out of range."""
-        angle, velocity, effort = self._meas
+        _, velocity, effort = self._meas
         measured = _finite(effort) / self.loop.radius
         if self._valid_p is None:
             return self.loop.limits.clamp(measured)
         model = self.path.tension_of_p(self._valid_p)
-        full = self.path.x_max / self.loop.radius
         pressing = (not self.driver.position_valid and abs(velocity) < PRESSING_SPEED_RAD_S
-                    and 0.0 <= angle <= full and measured > model + self.config.reacquire_margin)
+                    and self._angle_in_range(0.0)
+                    and measured > model + self.config.reacquire_margin)
         return self.loop.limits.clamp(measured if pressing else model)
 
     def _reacquire(self) -> None:
