@@ -308,3 +308,16 @@ def test_a_command_stored_during_the_stall_is_not_pushed_into_the_future():
     assert status['a'].command_age == pytest.approx(0.06)   # 0.21 - 0.15, not negative
     _run(core, 0.212, 0.26, feedback=True)
     assert slots(core, 0.26)[1] == 0                        # it expires on time
+
+
+def test_feedback_rate_counts_the_frames_of_the_last_second():
+    """At 1 kHz, then silent: the rate is the number of frames newer than now - 1 s (a
+    count made here frame by frame), also once the feedback has stopped."""
+    core = make(feedback_timeout=10.0)
+    times = [k * 1e-3 for k in range(2500)]
+    for t in times:
+        feed(core, 1, t)
+    for now in (2.499, 2.8, 3.2, 3.4990, 3.6):
+        expected = sum(1 for t in times if t > now - 1.0)
+        assert core.status(now)[0].feedback_rate == expected, now
+    assert core.status(2.499)[0].feedback_rate == 1000

@@ -14,6 +14,7 @@ from zero and a command from before the fault can never be sent after it.
 """
 from __future__ import annotations
 
+import bisect
 import collections
 import dataclasses
 import math
@@ -379,7 +380,10 @@ class DriverCore:
                 level=max((REASONS[r] for r in reasons), default=OK), reasons=reasons,
                 output_raw=self.output_raw(motor, now), command=motor.command,
                 command_age=now - motor.command_time, feedback_age=now - motor.feedback_time,
-                feedback_rate=float(sum(1 for t in motor.stamps if t > now - 1.0)),
+                # bisection, not a pass over the ~1000 stamps: status() runs under the
+                # lock the CAN thread's every frame needs (the controller's watchdog, 100 Hz)
+                feedback_rate=float(len(motor.stamps)
+                                    - bisect.bisect_right(motor.stamps, now - 1.0)),
                 temperature=None if fb is None else float(fb.temperature),
                 position=motor.position, velocity=motor.velocity, effort=motor.effort,
                 gap_flags=motor.gap_flags, invalid_frames=motor.invalid))
