@@ -20,7 +20,7 @@ from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 
-from logspiral_ros.executables import BRINGUP
+from logspiral_ros.executables import BRINGUP, nice_prefix
 
 CONFIG = os.path.join(get_package_share_directory('logspiral_ros'), 'config')
 _FILES = {exe: files for exe, _, _, files in BRINGUP} | {'sim_rig': ['gripper.yaml']}
@@ -34,10 +34,11 @@ def _on_exit(what: str) -> Shutdown:
 
 def _node(executable, name, namespace, overrides=None, condition=None):
     files = [os.path.join(CONFIG, f) for f in _FILES[executable]]
+    prefix = ' '.join(nice_prefix(executable)) or None   # observers yield the CPU to the loop
     return Node(package='logspiral_ros', executable=executable, name=name,
                 namespace=namespace, output='screen', condition=condition,
                 parameters=files + ([overrides] if overrides else []),
-                on_exit=_on_exit(name))
+                on_exit=_on_exit(name), prefix=prefix)
 
 
 def generate_launch_description():

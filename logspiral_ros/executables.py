@@ -26,3 +26,14 @@ BRINGUP = [
     ('controller', 'smc_controller', 'logspiral_ros.nodes.controller:SmcController',
      ['gripper.yaml', 'controller.yaml']),
 ]
+
+# Processes that only watch the loop run niced (kinematics: the pose for RViz and the
+# estimates, about half a core with the dynamic estimator): on a small machine they get the
+# CPU the 1 kHz driver + controller process and the simulated rig leave, not the other way
+# round (README, "Bringup"). Launch prefixes them with ``nice -n``, so does the demo.
+NICENESS = {'kinematics': 10}
+
+
+def nice_prefix(executable: str) -> list[str]:
+    """``['nice', '-n', N]`` for an executable of :data:`NICENESS`, else []."""
+    return ['nice', '-n', str(NICENESS[executable])] if executable in NICENESS else []

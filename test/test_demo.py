@@ -50,3 +50,26 @@ def test_demo_rejects_bad_diameter():
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and '--diameter' in proc.stderr
     assert proc.stderr.count('\n') == 1
+
+
+def test_the_demo_niced_kinematics_is_the_node_itself_and_ends_on_sigint():
+    """``nice`` execs the node (same pid, lower priority): Ctrl-C still reaches it and it
+    ends cleanly, and the driver's process is not the one niced."""
+    import os
+    import signal
+    from logspiral_ros.tools import demo
+    proc = subprocess.Popen(demo.command('kinematics', *demo.ros_args('kinematics')), cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stderr:                 # blocks until the node runs
+            if 'publishing at' in line:
+                break
+        assert b'kinematics' in open(f'/proc/{proc.pid}/cmdline', 'rb').read()
+        assert os.getpriority(os.PRIO_PROCESS, proc.pid) == min(os.nice(0) + 10, 19)
+        assert demo.command('bringup')[0] == sys.executable
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -113,3 +113,10 @@ def test_a_node_that_exits_ends_the_launch(launch_description):
     for node in _nodes(launch_description):
         action = node.kwargs['on_exit']
         assert type(action).__name__ == 'Shutdown' and 'exited' in action.kwargs['reason']
+
+
+def test_only_the_observing_kinematics_process_is_niced(launch_description):
+    """The 1 kHz loop's processes keep their priority; kinematics yields the CPU to them."""
+    prefixes = {n.kwargs['executable']: n.kwargs.get('prefix') for n in _nodes(launch_description)}
+    assert prefixes.pop('kinematics') == 'nice -n 10'
+    assert set(prefixes.values()) == {None}

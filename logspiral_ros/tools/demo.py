@@ -28,7 +28,7 @@ import numpy as np
 from rosbags.highlevel import AnyReaderError
 from rosbags.rosbag2.errors import ReaderError
 
-from logspiral_ros.executables import BRINGUP
+from logspiral_ros.executables import BRINGUP, nice_prefix
 from logspiral_ros.model.design import DesignError, default_params_path, load_design
 from logspiral_ros.sim.grasp import level_pitch, place_on_top
 from logspiral_ros.tools.cli import OneLineParser
@@ -54,8 +54,13 @@ def parse(argv: list[str]) -> argparse.Namespace:
     return args
 
 
+def command(*args: str) -> list[str]:
+    """The command line of ``python -m logspiral_ros ARGS``, niced as launch does it."""
+    return [*nice_prefix(args[0]), sys.executable, '-m', 'logspiral_ros', *args]
+
+
 def _spawn(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, '-m', 'logspiral_ros', *args],
+    return subprocess.Popen(command(*args),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             env=os.environ.copy(), text=True)
 
