@@ -7,9 +7,11 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
   command per sample (what any loop that crosses processes is bounded by);
 - fast path: ``sim_rig`` + ``bringup --rig --nodes driver controller`` (simulated gripper,
   no object; as the launch file and the demo start it): the controller's update runs in the
-  driver's CAN thread on every feedback frame;
+  driver's CAN thread on every feedback frame (normal scheduling, the default);
 - object: the same with the movable 40 mm object laid on the level-mounted gripper;
-- fifo: the fast path with thread_priority 50 (SCHED_FIFO) in the driver and the rig;
+- fifo: the fast path with the driver's CAN thread under SCHED_FIFO 50 (``thread_priority``;
+  what the README advises on hardware), the rig at normal priority;
+- rigfifo: the same with the rig's threads under SCHED_FIFO 50 too (``sim.thread_priority``);
 - inproc: the fast path with the rig inside the driver's process (``bringup --sim``);
 - topics: driver and controller as two processes (motor/joint_states -> motor/command).
 
@@ -17,7 +19,7 @@ Figures: the controller's own /diagnostics (updates per second, update period p5
 max from the feedback stamps, latency from the sample's arrival to the command written),
 the driver's feedback frames per second, and the share of frames that got an update.
 
-    python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo inproc topics]
+    python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo rigfifo inproc topics]
 """
 from __future__ import annotations
 
@@ -116,12 +118,12 @@ def _suite(row: str, channel: str) -> list[subprocess.Popen]:
                        '-p', f'channel:={channel}', '-p', 'sim.load:=gripper')]
     rig = [_spawn(*mod, 'sim_rig', '--ros-args', '-p', f'channel:={channel}',
                   *(_object_args() if row == 'object' else []),
-                  *(['-p', 'thread_priority:=50'] if row == 'fifo' else []))]
+                  *(['-p', 'sim.thread_priority:=50'] if row == 'rigfifo' else []))]
     if row == 'topics':
         return rig + [_spawn(*mod, 'driver', '--ros-args', '-p', 'interface:=rig',
                              '-p', f'channel:={channel}'),
                       _spawn(*mod, 'controller')]
-    fifo = ['-p', 'thread_priority:=50'] if row == 'fifo' else []
+    fifo = ['-p', 'thread_priority:=50'] if row in ('fifo', 'rigfifo') else []
     return rig + [_spawn(*mod, 'bringup', '--nodes', 'driver', 'controller', '--rig',
                          '--can-channel', channel, '--ros-args', *fifo)]
 
@@ -180,7 +182,8 @@ def _spin_until(executor, done, timeout: float) -> None:
 NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
          'fast': 'fast path: driver + controller in one process, the rig in its own',
          'object': 'fast path, movable 40 mm object held',
-         'fifo': 'fast path, thread_priority 50 (SCHED_FIFO, rig too)',
+         'fifo': 'fast path, the CAN thread under SCHED_FIFO 50 (thread_priority)',
+         'rigfifo': 'the same, the rig under SCHED_FIFO 50 too (sim.thread_priority)',
          'inproc': 'fast path, the rig inside the driver process',
          'topics': 'topics: driver and controller as 2 processes'}
 

@@ -10,6 +10,8 @@
 #     names: [left, right]
 #     directions: [1, -1]
 #     zero_offsets_rad: [0.0, 0.0]
+#   thread_priority: 50   # with the real motor: the CAN thread (the fast path) under
+#                         # SCHED_FIFO, needs an rtprio limit (README, "Real-time priority")
 # For the emulator use config/driver_sim.yaml.
 /**/gm6020_driver:   # any namespace
   ros__parameters: {}

@@ -104,3 +104,48 @@ def test_a_second_rig_on_the_same_channel_is_one_line():
         first.send_signal(signal.SIGINT)
         first.wait(30)
     assert first.returncode == 0
+
+
+def _fifo_threads(pid: int) -> list[int]:
+    """The SCHED_FIFO priorities of the threads of ``pid``."""
+    out = []
+    for task in os.listdir(f'/proc/{pid}/task'):
+        if os.sched_getscheduler(int(task)) == os.SCHED_FIFO:
+            out.append(os.sched_getparam(int(task)).sched_priority)
+    return sorted(out)
+
+
+def test_each_process_runs_at_its_own_priority():
+    """The rig's motors thread and plant at sim.thread_priority, the driver's CAN thread at
+    its thread_priority: one no longer sets the other (the simulator need not outrank the
+    loop, and a FIFO driver need not bring a FIFO simulator)."""
+    if not _fifo_allowed():
+        pytest.skip('SCHED_FIFO not allowed here (test_realtime covers the warning)')
+    rig = start_node('sim_rig', ROOT / 'config/gripper.yaml',
+                     args=('-r', f'__ns:={NS}', '-p', 'channel:=rig-prio',
+                           '-p', 'sim.thread_priority:=7'))
+    driver = start_node('driver', ROOT / 'config/gripper.yaml',
+                        args=('-r', f'__ns:={NS}', '-p', 'interface:=rig',
+                              '-p', 'channel:=rig-prio', '-p', 'thread_priority:=9'))
+    try:
+        for proc, needle in ((rig, 'serving'), (driver, 'motors [')):
+            line = ''
+            while needle not in line:
+                line = proc.stderr.readline()
+                assert line, f'{proc.args[3]} ended before it ran'
+        (plant,) = _children(rig.pid)
+        assert _fifo_threads(rig.pid) == [7] and _fifo_threads(plant) == [7]
+        assert _fifo_threads(driver.pid) == [9]
+    finally:
+        for proc in (driver, rig):
+            proc.send_signal(signal.SIGINT)
+            proc.wait(30)
+
+
+def _fifo_allowed() -> bool:
+    import threading
+    from logspiral_ros.hardware.realtime import fifo
+    result = []
+    t = threading.Thread(target=lambda: result.append(fifo(1) is None))
+    t.start(), t.join()
+    return result[0]

@@ -85,9 +85,9 @@ PARAMS = (
           'once)', range=(10.0, 1000.0)),
     Param('start_enabled', False, 'hardware: start with output enabled'),
     Param('thread_priority', 0, 'SCHED_FIFO priority of the CAN receive thread, where the '
-          "fast path's read -> update -> write runs (and of the simulated rig's motor and "
-          "plant); 0 = normal scheduling (default: see the README); refused by the OS: a "
-          'warning, normal priority', range=PRIORITY_RANGE),
+          "fast path's read -> update -> write runs (50: controller_manager's; the README "
+          'says when to set it); 0 = normal scheduling; refused by the OS: one warning, '
+          'normal priority', range=PRIORITY_RANGE),
 )
 class DriverNode(Node):
     """Thin adapter: parameters -> :class:`Driver`, ROS messages <-> driver calls."""

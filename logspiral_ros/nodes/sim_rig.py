@@ -22,6 +22,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from logspiral_ros.hardware.driver_core import ConfigError
+from logspiral_ros.hardware.realtime import PRIORITY_RANGE
 from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
 from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.runtime import node_args, run_nodes
@@ -50,6 +51,9 @@ RIG_PARAMS = (
     Param('sim.plant_process', True, "sim, load gripper: step the plant in a process of "
           "its own (its CPU time then does not hold this process's GIL, which the CAN "
           "thread and the controller's fast path need); false: in the emulator's thread"),
+    Param('sim.thread_priority', 0, "sim: SCHED_FIFO priority of the emulated motors' thread "
+          'and the plant process; 0 (default) = normal scheduling: the simulator yields the '
+          "CPU to the loop's FIFO thread (the driver's thread_priority)", range=PRIORITY_RANGE),
     Param('sim.joint_states_rate_hz', 100.0, "sim, load gripper: rate of sim/joint_states "
           "(the plant's true joints, URDF names); 0 = off", range=(0.0, 1000.0)),
 ) + tuple(
@@ -73,8 +77,7 @@ SIM_FAULT_PARAMS = (
 RIG_FAULT_PARAMS = tuple(p for p in SIM_FAULT_PARAMS if p.name in (
     'sim_fault.drop_feedback', 'sim_fault.corrupt_feedback', 'sim_fault.temperature_c'))
 # The driver's parameters the rig shares (one definition: the driver's table).
-SHARED_DRIVER_PARAMS = ('channel', 'motor.ids', 'supply_voltage_v', 'voltage_full_scale_raw',
-                        'thread_priority')
+SHARED_DRIVER_PARAMS = ('channel', 'motor.ids', 'supply_voltage_v', 'voltage_full_scale_raw')
 
 
 def rig_channel(namespace: str, channel: str) -> str:
@@ -109,7 +112,7 @@ def rig_config(p: dict, channel: str, motor_ids: tuple[int, ...],
         object_center=tuple(p['sim.object_center_m']), pitch=p['sim.mount_pitch_rad'],
         plant_options=tuple(options.items()), supply_voltage=p['supply_voltage_v'],
         voltage_full_scale_raw=voltage_full_scale_raw, plant_process=p['sim.plant_process'],
-        serve=serve, thread_priority=p['thread_priority'])
+        serve=serve, thread_priority=p['sim.thread_priority'])
 
 
 def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
