@@ -1,9 +1,13 @@
 """The README's main command, end to end: suite + recorder + grasp sequence -> outputs."""
 import json
+import os
+import signal
 import subprocess
 import sys
+import threading
 
 import pytest
+from logspiral_ros.tools import demo
 from logspiral_ros.tools.bag import bag_summary
 from ros_helpers import ROOT
 
@@ -55,21 +59,22 @@ def test_demo_rejects_bad_diameter():
 def test_the_demo_niced_kinematics_is_the_node_itself_and_ends_on_sigint():
     """``nice`` execs the node (same pid, lower priority): Ctrl-C still reaches it and it
     ends cleanly, and the driver's process is not the one niced."""
-    import os
-    import signal
-    from logspiral_ros.tools import demo
     proc = subprocess.Popen(demo.command('kinematics', *demo.ros_args('kinematics')), cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    hung = threading.Timer(60.0, proc.kill)      # a node that never gets ready fails, not hangs
+    hung.start()
     try:
         for line in proc.stderr:                 # blocks until the node runs
             if 'publishing at' in line:
                 break
-        assert b'kinematics' in open(f'/proc/{proc.pid}/cmdline', 'rb').read()
+        argv = open(f'/proc/{proc.pid}/cmdline', 'rb').read().split(b'\0')
+        assert argv[0] == sys.executable.encode() and b'kinematics' in argv   # nice exec'd it
         assert os.getpriority(os.PRIO_PROCESS, proc.pid) == min(os.nice(0) + 10, 19)
         assert demo.command('bringup')[0] == sys.executable
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20) == 0
     finally:
+        hung.cancel()
         if proc.poll() is None:
             proc.kill()
             proc.wait()

@@ -34,6 +34,8 @@ def test_refused_is_one_line_naming_the_parameter_and_the_fix(monkeypatch):
     reason = realtime.fifo(50)
     assert reason.count('\n') == 0
     assert 'thread_priority 50' in reason and 'rtprio' in reason and 'not permitted' in reason
+    rig = realtime.fifo(50, 'sim.thread_priority')         # the rig's own parameter, named
+    assert rig.startswith('sim.thread_priority 50:') and rig.endswith('set sim.thread_priority 0')
 
 
 def test_the_can_thread_and_the_emulator_run_fifo_at_their_priority():

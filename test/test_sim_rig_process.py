@@ -4,6 +4,7 @@ plant's child process ends with the rig."""
 import os
 import signal
 import subprocess
+import threading
 import time
 
 import pytest
@@ -121,13 +122,16 @@ def test_each_process_runs_at_its_own_priority():
     loop, and a FIFO driver need not bring a FIFO simulator)."""
     if not _fifo_allowed():
         pytest.skip('SCHED_FIFO not allowed here (test_realtime covers the warning)')
-    rig = start_node('sim_rig', ROOT / 'config/gripper.yaml',
-                     args=('-r', f'__ns:={NS}', '-p', 'channel:=rig-prio',
-                           '-p', 'sim.thread_priority:=7'))
-    driver = start_node('driver', ROOT / 'config/gripper.yaml',
-                        args=('-r', f'__ns:={NS}', '-p', 'interface:=rig',
-                              '-p', 'channel:=rig-prio', '-p', 'thread_priority:=9'))
+    procs = [start_node('sim_rig', ROOT / 'config/gripper.yaml',
+                        args=('-r', f'__ns:={NS}', '-p', 'channel:=rig-prio',
+                              '-p', 'sim.thread_priority:=7'))]
+    hung = threading.Timer(60.0, lambda: [p.kill() for p in procs])   # fails, never hangs
+    hung.start()
     try:
+        procs.append(start_node('driver', ROOT / 'config/gripper.yaml',
+                                args=('-r', f'__ns:={NS}', '-p', 'interface:=rig',
+                                      '-p', 'channel:=rig-prio', '-p', 'thread_priority:=9')))
+        rig, driver = procs
         for proc, needle in ((rig, 'serving'), (driver, 'motors [')):
             line = ''
             while needle not in line:
@@ -137,13 +141,15 @@ def test_each_process_runs_at_its_own_priority():
         assert _fifo_threads(rig.pid) == [7] and _fifo_threads(plant) == [7]
         assert _fifo_threads(driver.pid) == [9]
     finally:
-        for proc in (driver, rig):
-            proc.send_signal(signal.SIGINT)
+        hung.cancel()
+        for proc in reversed(procs):         # the driver first: its zeros reach the rig
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
             proc.wait(30)
+    assert [p.returncode for p in procs] == [0, 0]
 
 
 def _fifo_allowed() -> bool:
-    import threading
     from logspiral_ros.hardware.realtime import fifo
     result = []
     t = threading.Thread(target=lambda: result.append(fifo(1) is None))

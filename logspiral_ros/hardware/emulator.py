@@ -343,7 +343,7 @@ class GM6020Emulator:
 
     def _run(self, started: threading.Event) -> None:
         self.native_id = threading.get_native_id()
-        self.priority_error = fifo(self.priority)
+        self.priority_error = fifo(self.priority, 'sim.thread_priority')   # the rig's parameter
         started.set()
         next_time = time.monotonic()
         while not self._stop.is_set():

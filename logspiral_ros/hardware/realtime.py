@@ -15,16 +15,17 @@ import os
 PRIORITY_RANGE = (0, 99)      # 0: normal scheduling (SCHED_OTHER)
 
 
-def fifo(priority: int) -> str | None:
+def fifo(priority: int, name: str = 'thread_priority') -> str | None:
     """Put the calling thread under SCHED_FIFO at ``priority`` (0: leave it as it is).
-    None when done (or 0), else one line saying why not and how to allow it."""
+    None when done (or 0), else one line saying why not and how to allow it (``name``:
+    the parameter that asked for it)."""
     if priority <= 0:
         return None
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except OSError as err:
-        return (f'thread_priority {priority}: SCHED_FIFO not allowed ({err.strerror}), '
+        return (f'{name} {priority}: SCHED_FIFO not allowed ({err.strerror}), '
                 'running at normal priority; allow it with an rtprio limit (e.g. '
                 '"@realtime - rtprio 99" in /etc/security/limits.conf and the user in group '
-                'realtime) or set thread_priority 0')
+                f'realtime) or set {name} 0')
     return None
