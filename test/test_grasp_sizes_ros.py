@@ -13,8 +13,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 def test_the_suite_scoops_and_holds_the_object(diameter):
     for _ in range(3):
         # Over processes the outcome follows this machine's timing (README, bench_sizes:
-        # held in 30 of 30 idle, 19 of 20 beside a CPU-bound process, 20 mm about 3 in 4 on
-        # a loaded machine): up to two more runs (a broken grasp fails all three).
+        # 73 of 80 held without load, 19 of 20 beside a CPU-bound process): up to two more
+        # runs (a broken grasp fails all three).
         _, grasp, contact, _ = demo.grasp_sequence(diameter, 0.5, 'local', None,
                                                    lambda *a, **k: None)
         if contact and grasp is not None and grasp['held']:
