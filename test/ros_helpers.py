@@ -19,6 +19,16 @@ ROOT = Path(__file__).resolve().parents[1]
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def fifo_allowed() -> bool:
+    """Whether this user may put a thread under SCHED_FIFO (probed in a thread of its own,
+    which ends with it)."""
+    from logspiral_ros.hardware.realtime import fifo
+    result = []
+    probe = threading.Thread(target=lambda: result.append(fifo(1) is None))
+    probe.start(), probe.join()
+    return result[0]
+
+
 def start_node(exe: str, *param_files: Path, args: tuple[str, ...] = (),
                flags: tuple[str, ...] = ()) -> subprocess.Popen:
     """``python -m logspiral_ros exe [flags]`` with parameter files and ROS ``args``; stderr

@@ -1,6 +1,5 @@
 """SCHED_FIFO for the loop's threads: applied where the OS allows it, one line where not."""
 import os
-import threading
 
 import can
 import pytest
@@ -8,18 +7,9 @@ import pytest
 from logspiral_ros.hardware import realtime
 from logspiral_ros.hardware.bus import CanBus
 from logspiral_ros.hardware.emulator import GM6020Emulator, RotorLoad
+from ros_helpers import fifo_allowed
 
 pytestmark = pytest.mark.unit
-
-
-def _allowed() -> bool:
-    result = []
-
-    def probe():
-        result.append(realtime.fifo(1) is None)
-    t = threading.Thread(target=probe)
-    t.start(), t.join()
-    return result[0]
 
 
 def test_zero_leaves_the_thread_as_it_is():
@@ -39,7 +29,7 @@ def test_refused_is_one_line_naming_the_parameter_and_the_fix(monkeypatch):
 
 
 def test_the_can_thread_and_the_emulator_run_fifo_at_their_priority():
-    if not _allowed():
+    if not fifo_allowed():
         pytest.skip('SCHED_FIFO not allowed here (the warning path is tested above)')
     bus = can.Bus(interface='virtual', channel='rt-test', receive_own_messages=False)
     canbus = CanBus(bus, on_frame=lambda *a: None, on_error=lambda *a: None, priority=7)

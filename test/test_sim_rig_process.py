@@ -10,7 +10,7 @@ import time
 import pytest
 from sensor_msgs.msg import JointState
 
-from ros_helpers import ROOT, Recorder, start_node
+from ros_helpers import ROOT, Recorder, fifo_allowed, start_node
 
 pytestmark = pytest.mark.ros
 
@@ -120,7 +120,7 @@ def test_each_process_runs_at_its_own_priority():
     """The rig's motors thread and plant at sim.thread_priority, the driver's CAN thread at
     its thread_priority: one no longer sets the other (the simulator need not outrank the
     loop, and a FIFO driver need not bring a FIFO simulator)."""
-    if not _fifo_allowed():
+    if not fifo_allowed():
         pytest.skip('SCHED_FIFO not allowed here (test_realtime covers the warning)')
     procs = [start_node('sim_rig', ROOT / 'config/gripper.yaml',
                         args=('-r', f'__ns:={NS}', '-p', 'channel:=rig-prio',
@@ -147,11 +147,3 @@ def test_each_process_runs_at_its_own_priority():
                 proc.send_signal(signal.SIGINT)
             proc.wait(30)
     assert [p.returncode for p in procs] == [0, 0]
-
-
-def _fifo_allowed() -> bool:
-    from logspiral_ros.hardware.realtime import fifo
-    result = []
-    t = threading.Thread(target=lambda: result.append(fifo(1) is None))
-    t.start(), t.join()
-    return result[0]
