@@ -140,7 +140,7 @@ def summarize(bag: Path, phases: dict[str, float], grasp: dict | None, contact: 
     grasp (time from the command until sim/grasp held for good, hold tension) and the
     release, a free-space step back to straight (settling time into the open band,
     steady-state error). Times are from each phase's command."""
-    from logspiral_ros.nodes.demo_commander import OPEN_BAND
+    from logspiral_ros.tools.demo_commander import OPEN_BAND
     series = series_from_bag(bag)
     error, tension, held = series['error'], series['tension'], series.get('held')
 
@@ -187,7 +187,7 @@ def grasp_sequence(diameter: float, hold: float, wiring: str, bag: Path | None,
     """The simulated suite with the movable object of ``diameter`` (m) on the level mount,
     the close-hold-open sequence, recorded to ``bag`` if given: (phase times, the sim's
     grasp report at the end of the hold, contact felt, the closing step length (m))."""
-    from logspiral_ros.nodes.demo_commander import DemoCommander
+    from logspiral_ros.tools.demo_commander import DemoCommander
     design = load_design()
     cylinder = place_on_top(design, diameter)
     progress('starting the simulated suite', f'object {diameter * 1e3:.0f} mm, '

@@ -1,4 +1,5 @@
-"""Node ``demo_commander``: the grasp sequence the ``demo`` sends, and what it watches."""
+"""The ``demo`` tool's ROS client (nav2_simple_commander style: a node in its own context, driven
+by blocking calls): the grasp sequence the ``demo`` sends, and what it watches."""
 from __future__ import annotations
 
 import json
