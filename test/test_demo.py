@@ -24,12 +24,14 @@ def _demo(out):
 
 def test_demo_writes_bag_plots_and_summary(tmp_path):
     out = tmp_path / 'demo'
-    proc, summary = _demo(out)
-    if not summary['grasp_held']:
-        # Over the ROS processes the grasp's outcome follows this machine's timing (the
-        # README's bench_sizes table: 9 of 10 held at 40 mm): one more run, and that one
-        # must hold (a broken grasp fails both).
+    for _ in range(3):
+        # Over the ROS processes the grasp's outcome follows this machine's timing (README,
+        # bench_sizes: about 1 run in 7 misses, 40 mm 8/10 in one set of 10): up to two more
+        # runs, as test_grasp_sizes_ros (one more failed both in a CI run: 2 % at that rate);
+        # a broken grasp fails all three.
         proc, summary = _demo(out)
+        if summary['grasp_held']:
+            break
     assert summary['diameter_m'] == 0.04
     assert summary['contact_detected'] is True, proc.stdout  # felt from the motor current
     assert summary['hold_tension_n'] > 1.0               # and the controller holds on
