@@ -8,7 +8,9 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Callable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from typing import Callable, TypeVar
 
 import rclpy
 from rclpy.context import Context
@@ -27,6 +29,34 @@ def fifo_allowed() -> bool:
     probe = threading.Thread(target=lambda: result.append(fifo(1) is None))
     probe.start(), probe.join()
     return result[0]
+
+
+@contextmanager
+def kill_after(seconds: float, procs: Iterable[subprocess.Popen]) -> Iterator[None]:
+    """Kill ``procs`` (read when the time is up: a list may grow) if the block is still
+    running after ``seconds``: a node that never gets ready fails the test, never hangs it."""
+    timer = threading.Timer(seconds, lambda: [p.kill() for p in procs])
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+
+
+T = TypeVar('T')
+
+
+def grasp_attempts(run: Callable[[], T], held: Callable[[T], bool], attempts: int = 3) -> T:
+    """``run()`` until ``held`` of its result, at most ``attempts`` times; the last result.
+
+    Over the ROS processes a grasp's outcome follows this machine's timing (README,
+    bench_sizes: 73 of 80 held without load, 19 of 20 beside a CPU-bound process): up to two
+    more runs, and a broken grasp fails all three."""
+    for _ in range(attempts):
+        result = run()
+        if held(result):
+            break
+    return result
 
 
 def start_node(exe: str, *param_files: Path, args: tuple[str, ...] = (),

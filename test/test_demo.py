@@ -4,12 +4,12 @@ import os
 import signal
 import subprocess
 import sys
-import threading
+from pathlib import Path
 
 import pytest
 from logspiral_ros.tools import demo
 from logspiral_ros.tools.bag import bag_summary
-from ros_helpers import ROOT
+from ros_helpers import ROOT, grasp_attempts, kill_after
 
 pytestmark = pytest.mark.ros
 
@@ -24,14 +24,7 @@ def _demo(out):
 
 def test_demo_writes_bag_plots_and_summary(tmp_path):
     out = tmp_path / 'demo'
-    for _ in range(3):
-        # Over the ROS processes the grasp's outcome follows this machine's timing (README,
-        # bench_sizes: about 1 run in 7 misses, 40 mm 8/10 in one set of 10): up to two more
-        # runs, as test_grasp_sizes_ros (one more failed both in a CI run: 2 % at that rate);
-        # a broken grasp fails all three.
-        proc, summary = _demo(out)
-        if summary['grasp_held']:
-            break
+    proc, summary = grasp_attempts(lambda: _demo(out), lambda r: r[1]['grasp_held'])
     assert summary['diameter_m'] == 0.04
     assert summary['contact_detected'] is True, proc.stdout  # felt from the motor current
     assert summary['hold_tension_n'] > 1.0               # and the controller holds on
@@ -63,20 +56,18 @@ def test_the_demo_niced_kinematics_is_the_node_itself_and_ends_on_sigint():
     ends cleanly, and the driver's process is not the one niced."""
     proc = subprocess.Popen(demo.command('kinematics', *demo.ros_args('kinematics')), cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    hung = threading.Timer(60.0, proc.kill)      # a node that never gets ready fails, not hangs
-    hung.start()
     try:
-        for line in proc.stderr:                 # blocks until the node runs
-            if 'publishing at' in line:
-                break
-        argv = open(f'/proc/{proc.pid}/cmdline', 'rb').read().split(b'\0')
+        with kill_after(60.0, [proc]):
+            for line in proc.stderr:             # blocks until the node runs
+                if 'publishing at' in line:
+                    break
+        argv = Path(f'/proc/{proc.pid}/cmdline').read_bytes().split(b'\0')
         assert argv[0] == sys.executable.encode() and b'kinematics' in argv   # nice exec'd it
         assert os.getpriority(os.PRIO_PROCESS, proc.pid) == min(os.nice(0) + 10, 19)
         assert demo.command('bringup')[0] == sys.executable
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20) == 0
     finally:
-        hung.cancel()
         if proc.poll() is None:
             proc.kill()
             proc.wait()

@@ -6,12 +6,11 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
 
-from ros_helpers import ROOT, sim_driver_file
+from ros_helpers import ROOT, kill_after, sim_driver_file
 
 pytestmark = pytest.mark.ros
 
@@ -48,25 +47,23 @@ def test_ctrl_c_twice_to_the_process_group_ends_every_node_cleanly(tmp_path):
              'controller': _start('controller', driver.pid)}
     logs = {}
     # a node that hangs before it is ready must not hang the suite: killed after 90 s
-    watchdog = threading.Timer(90.0, lambda: [p.kill() for p in procs.values()])
-    watchdog.start()
-    try:
-        logs = {exe: _wait_ready(p, READY[exe]) for exe, p in procs.items()}
-    finally:
-        # The terminal's Ctrl-C, then repeated ones until every node is gone, so that one
-        # lands in each phase of the clean-up (bounded: 3000 signals, about 3 s).
-        for _ in range(3000):
-            if all(p.poll() is not None for p in procs.values()):
-                break
-            try:
-                os.killpg(driver.pid, signal.SIGINT)
-            except ProcessLookupError:
-                break
-            time.sleep(0.001)     # paces the injected signals; nothing waits on it
-        for exe, p in procs.items():
-            _, rest = p.communicate(timeout=30)
-            logs[exe] = ''.join(logs.get(exe, [])) + rest
-        watchdog.cancel()
+    with kill_after(90.0, procs.values()):
+        try:
+            logs = {exe: _wait_ready(p, READY[exe]) for exe, p in procs.items()}
+        finally:
+            # The terminal's Ctrl-C, then repeated ones until every node is gone, so that one
+            # lands in each phase of the clean-up (bounded: 3000 signals, about 3 s).
+            for _ in range(3000):
+                if all(p.poll() is not None for p in procs.values()):
+                    break
+                try:
+                    os.killpg(driver.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    break
+                time.sleep(0.001)     # paces the injected signals; nothing waits on it
+            for exe, p in procs.items():
+                _, rest = p.communicate(timeout=30)
+                logs[exe] = ''.join(logs.get(exe, [])) + rest
     for exe, p in procs.items():
         assert p.returncode == 0, (exe, logs[exe])
         assert 'Traceback' not in logs[exe] and 'KeyboardInterrupt' not in logs[exe], logs[exe]

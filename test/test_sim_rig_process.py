@@ -4,13 +4,12 @@ plant's child process ends with the rig."""
 import os
 import signal
 import subprocess
-import threading
 import time
 
 import pytest
 from sensor_msgs.msg import JointState
 
-from ros_helpers import ROOT, Recorder, fifo_allowed, start_node
+from ros_helpers import ROOT, Recorder, fifo_allowed, kill_after, start_node
 
 pytestmark = pytest.mark.ros
 
@@ -125,23 +124,21 @@ def test_each_process_runs_at_its_own_priority():
     procs = [start_node('sim_rig', ROOT / 'config/gripper.yaml',
                         args=('-r', f'__ns:={NS}', '-p', 'channel:=rig-prio',
                               '-p', 'sim.thread_priority:=7'))]
-    hung = threading.Timer(60.0, lambda: [p.kill() for p in procs])   # fails, never hangs
-    hung.start()
     try:
-        procs.append(start_node('driver', ROOT / 'config/gripper.yaml',
-                                args=('-r', f'__ns:={NS}', '-p', 'interface:=rig',
-                                      '-p', 'channel:=rig-prio', '-p', 'thread_priority:=9')))
-        rig, driver = procs
-        for proc, needle in ((rig, 'serving'), (driver, 'motors [')):
-            line = ''
-            while needle not in line:
-                line = proc.stderr.readline()
-                assert line, f'{proc.args[3]} ended before it ran'
+        with kill_after(60.0, procs):
+            procs.append(start_node('driver', ROOT / 'config/gripper.yaml',
+                                    args=('-r', f'__ns:={NS}', '-p', 'interface:=rig',
+                                          '-p', 'channel:=rig-prio', '-p', 'thread_priority:=9')))
+            rig, driver = procs
+            for proc, needle in ((rig, 'serving'), (driver, 'motors [')):
+                line = ''
+                while needle not in line:
+                    line = proc.stderr.readline()
+                    assert line, f'{proc.args[3]} ended before it ran'
         (plant,) = _children(rig.pid)
         assert _fifo_threads(rig.pid) == [7] and _fifo_threads(plant) == [7]
         assert _fifo_threads(driver.pid) == [9]
     finally:
-        hung.cancel()
         for proc in reversed(procs):         # the driver first: its zeros reach the rig
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
