@@ -14,9 +14,9 @@ def make(mode=Mode.CURRENT, **kw):
     return DriverCore(DriverConfig(motors=motors, mode=mode, start_enabled=True, **kw))
 
 
-def feed(core, motor_id, t, angle=0, rpm=0, current=0, temperature=30):
+def feed(core, motor_id, t, angle=0, rpm=0, current=0, temperature=30, stamp=None):
     can_id, data = gm6020.encode_feedback(Feedback(motor_id, angle, rpm, current, temperature))
-    return core.feedback(can_id, data, False, t)
+    return core.feedback(can_id, data, False, t, stamp)
 
 
 def slots(core, t):
@@ -187,6 +187,36 @@ def test_unwrap_gap_is_reported():
     feed(core, 1, 0.2, angle=4000)
     status = core.status(0.2)[0]
     assert status.gap_flags == 1 and 'position_uncertain' in status.reasons
+
+
+def _turning(core, reads, stamps, rpm=300):
+    """Frames of motor 1 turning at ``rpm`` (counts from the bus times ``stamps``), read by
+    the driver at ``reads``."""
+    for now, stamp in zip(reads, stamps):
+        angle = round(rpm / 60 * 8192 * stamp) % 8192
+        feed(core, 1, now, angle=angle, rpm=rpm, stamp=stamp)
+    return core.motors['a']
+
+
+def test_frames_queued_while_the_driver_stalled_keep_the_turn_count():
+    # 300 rpm: a turn every 0.2 s. Our thread stops for 0.3 s; the socket keeps the
+    # frames, 1 ms apart on the bus, all read at once after the stall.
+    core = make(command_timeout=10.0)
+    stamps = [1000.0 + k * 1e-3 for k in range(400)]
+    reads = [s - 1000.0 if k < 50 else 0.35 + k * 1e-6 for k, s in enumerate(stamps)]
+    motor = _turning(core, reads, stamps)
+    assert motor.gap_flags == 0 and 'position_uncertain' not in core.status(0.4)[0].reasons
+    turns = (stamps[-1] - stamps[0]) * 300 / 60            # 2.0: the counts know both turns
+    assert motor.unwrapper.counts == pytest.approx(round(turns * 8192), abs=1)
+
+
+def test_frames_missing_on_the_bus_still_flag_the_turn_count():
+    # the same 0.3 s, but the frames never came (the motor or the queue lost them): the
+    # bus times show the gap, read promptly or not
+    core = make(command_timeout=10.0)
+    stamps = [1000.0 + k * 1e-3 for k in range(50)] + [1000.35 + k * 1e-3 for k in range(5)]
+    motor = _turning(core, [s - 1000.0 for s in stamps], stamps)
+    assert motor.gap_flags == 1 and 'position_uncertain' in core.status(0.36)[0].reasons
 
 
 def test_malformed_feedback_counted_not_applied():

@@ -4,6 +4,7 @@ import errno
 import logging
 import os
 import socket
+import time
 
 import can
 import pytest
@@ -69,6 +70,21 @@ def test_frames_both_ways_with_the_kernel_filters(pair):
     got = driver.recv(timeout=1.0)
     assert got.arbitration_id == 0x205 and bytes(got.data) == bytes(range(8))
     assert driver.recv(timeout=0.05) is None
+
+
+def test_frames_carry_the_time_they_were_sent_not_read(pair):
+    # as SocketCAN's kernel stamps: a reader that was paused gets each frame's own time
+    rig, driver = pair
+    sent = []
+    for _ in range(3):
+        before = time.time()
+        rig.send(_frame(0x205))
+        sent.append((before, time.time()))
+    time.sleep(0.1)                        # the reader paused (the fault under test)
+    read_at = time.time()
+    stamps = [driver.recv(timeout=1.0).timestamp for _ in sent]
+    for (before, after), stamp in zip(sent, stamps):
+        assert before <= stamp <= after < read_at - 0.05
 
 
 def test_error_frames_pass_the_filters(pair):

@@ -199,8 +199,16 @@ class DriverCore:
         return gap
 
     # --- inputs --------------------------------------------------------------------
-    def feedback(self, can_id: int, data: bytes, is_extended: bool, now: float) -> str | None:
-        """Apply one received frame; returns the motor name, None if it was not valid."""
+    def feedback(self, can_id: int, data: bytes, is_extended: bool, now: float,
+                 stamp: float | None = None) -> str | None:
+        """Apply one received frame (``now``: when we read it; ``stamp``: when it was on
+        the bus, by the bus's clock, e.g. SocketCAN's kernel receive time; None: ``now``).
+        Returns the motor name, None if it was not valid.
+
+        The encoder's turn count is judged on the bus times: after a stall of our own
+        thread the frames the socket queued meanwhile are 1 ms apart however late we read
+        them, so only frames the motor did not send (or the queue lost) leave a gap that
+        can hide a turn."""
         fb = gm6020.decode_feedback(can_id, data, is_extended)
         motor = self._by_feedback_id.get(can_id) if fb is not None else None
         if motor is None:
@@ -208,7 +216,8 @@ class DriverCore:
             if can_id in self._by_feedback_id:
                 self._by_feedback_id[can_id].invalid += 1
             return None
-        counts, flagged = motor.unwrapper.update(fb.angle, fb.rpm, now)
+        counts, flagged = motor.unwrapper.update(fb.angle, fb.rpm,
+                                                 now if stamp is None else stamp)
         if flagged:
             motor.gap_flags += 1
             motor.uncertain = True
@@ -492,7 +501,8 @@ class Driver:
     def _on_frame(self, msg: can.Message, now: float) -> None:
         with self.lock:
             self._awake_locked(now)
-            name = self.core.feedback(msg.arbitration_id, msg.data, msg.is_extended_id, now)
+            name = self.core.feedback(msg.arbitration_id, msg.data, msg.is_extended_id, now,
+                                      msg.timestamp or None)
             if name is None:
                 return
             self._stamp = msg.timestamp or time.time()
