@@ -15,19 +15,17 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 - inproc: the fast path with the rig inside the driver's process (``bringup --sim``);
 - topics: driver and controller as two processes (motor/joint_states -> motor/command).
 
-Figures: the controller's own /diagnostics (updates per second, update period p50 / p99 /
-max from the feedback stamps, latency from the sample's arrival to the command written, and
-the frame's age when the command was written: from the kernel's stamp of the frame, so it
-includes the time the frame waited in the socket for the driver's thread), the driver's
-feedback frames per second, and the share of frames that got an update. The floor's age is
-its sample's stamp to the echoed command received here (its in-loop latency: -).
+Figures: the controller's own /diagnostics (updates per second of the wall clock, update
+period p50 / p99 / max from the feedback stamps: the emulated world's clock, which slips
+behind the wall clock when the rig cannot keep real time, latency from the sample's arrival
+to the command written), the driver's feedback frames per second, and the share of frames
+that got an update.
 
     python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo rigfifo inproc topics]
 """
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import subprocess
 import sys
@@ -103,8 +101,8 @@ def measure_floor(node, executor, seconds: float) -> dict:
     periods = np.diff(a[:, 0]) * 1e3
     return {'rate': (len(a) - 1) / (a[-1, 0] - a[0, 0]), 'frames': 1000.0,
             'p50': np.percentile(periods, 50), 'p99': np.percentile(periods, 99),
-            'max': periods.max(), 'lat50': math.nan, 'lat99': math.nan,
-            'age50': 1e3 * np.percentile(a[:, 1], 50), 'age99': 1e3 * np.percentile(a[:, 1], 99)}
+            'max': periods.max(), 'lat50': 1e3 * np.percentile(a[:, 1], 50),
+            'lat99': 1e3 * np.percentile(a[:, 1], 99)}
 
 
 # --- the suite ------------------------------------------------------------------------------
@@ -166,8 +164,7 @@ def measure_suite(node, executor, row: str, seconds: float) -> dict:
     return {'rate': value(loop, 'rate_hz'), 'frames': value(motor, 'feedback_rate_hz'),
             'p50': value(loop, 'period_p50_ms'), 'p99': value(loop, 'period_p99_ms'),
             'max': value(loop, 'period_max_ms'), 'lat50': value(loop, 'latency_p50_ms'),
-            'lat99': value(loop, 'latency_p99_ms'), 'age50': value(loop, 'feedback_age_p50_ms'),
-            'age99': value(loop, 'feedback_age_p99_ms')}
+            'lat99': value(loop, 'latency_p99_ms')}
 
 
 def _spin_for(executor, seconds: float) -> None:
@@ -221,17 +218,13 @@ def main() -> None:
     floor = results.get('floor', {}).get('rate', float('nan'))
     print(f'\n## Control loop, {args.seconds:g} s each, one run\n')
     print('| wiring | updates/s | vs floor | feedback frames/s | frames updated | period p50 / '
-          'p99 / max (ms) | latency p50 / p99 (ms) | frame sent -> command p50 / p99 (ms) |')
-    print('|---|---|---|---|---|---|---|---|')
+          'p99 / max (ms) | latency p50 / p99 (ms) |')
+    print('|---|---|---|---|---|---|---|')
     for row, m in results.items():
         share = m['rate'] / m['frames'] if m['frames'] > 0 else float('nan')
         print(f"| {NAMES[row]} | {m['rate']:.0f} | {m['rate'] / floor:.2f}x | {m['frames']:.0f} "
               f"| {100 * share:.1f} % | {m['p50']:.2f} / {m['p99']:.2f} / {m['max']:.1f} | "
-              f"{_ms(m['lat50'])} / {_ms(m['lat99'])} | {m['age50']:.3f} / {m['age99']:.3f} |")
-
-
-def _ms(value: float) -> str:
-    return '-' if math.isnan(value) else f'{value:.3f}'
+              f"{m['lat50']:.3f} / {m['lat99']:.3f} |")
 
 
 if __name__ == '__main__':

@@ -5,11 +5,12 @@ import math
 import time
 
 import can
+import numpy as np
 import pytest
 
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.emulator import (
-    FaultInjector, GM6020Emulator, RotorLoad, sim_bus_pair)
+    CATCH_UP, MAX_LAG, FaultInjector, GM6020Emulator, RotorLoad, catch_up, sim_bus_pair)
 from logspiral_ros.hardware.gm6020 import Mode
 from logspiral_ros.model.motor import GM6020
 
@@ -238,34 +239,75 @@ def test_reported_temperature_override(rig):
 
 
 class _StallingLoad(RotorLoad):
-    """A rotor whose 20th step takes 40 ms (a plant stuck on a hard contact)."""
+    """A rotor whose 20th step takes ``stall`` s (a plant stuck on a hard contact)."""
 
-    def __init__(self) -> None:
+    def __init__(self, stall: float = 0.04) -> None:
         super().__init__()
+        self.stall = stall
         self.walls: list[float] = []
+        self.dts: list[float] = []
 
     def step(self, dt, motor_torque):
         self.walls.append(time.monotonic())
+        self.dts.append(dt)
         if len(self.walls) == 20:
-            time.sleep(0.04)   # the stall under test, not synchronisation
+            time.sleep(self.stall)   # the stall under test, not synchronisation
         return super().step(dt, motor_torque)
 
 
-def test_real_time_loop_falls_behind_instead_of_bursting(rig):
-    """After a 40 ms stall the emulator does not run the missed steps back to back (the
-    plant would advance 40 ms on one stale command): the simulated time stays behind."""
-    build, _ = rig
-    load = _StallingLoad()
-    emu, _ = build({1: load})
+def _run_until(emu, load, steps: int) -> None:
     emu.start()
     try:
-        deadline = time.monotonic() + 5.0
-        while len(load.walls) < 80 and time.monotonic() < deadline:
+        deadline = time.monotonic() + 10.0
+        while len(load.walls) < steps and time.monotonic() < deadline:
             emu._stop.wait(0.01)
     finally:
         emu.stop()
+
+
+def _stamps(sniffer) -> list[float]:
+    out = []
+    while (msg := sniffer.recv(timeout=0)) is not None:
+        out.append(msg.timestamp)
+    return out
+
+
+def test_a_late_thread_catches_up_without_a_burst_or_a_gap(rig):
+    """After a 40 ms stall the emulator neither runs the missed steps back to back (the
+    plant would advance 40 ms on one stale command) nor jumps its clock (a 40 ms gap in
+    the stamps, in which the rotor could have turned): its steps are at most CATCH_UP
+    periods long until the world is back with the wall clock, and the frames' stamps step
+    as the world did."""
+    build, sniffer = rig
+    load = _StallingLoad()
+    emu, _ = build({1: load})
+    _run_until(emu, load, 400)
     after = load.walls[20:]
     burst = max(sum(1 for t in after if t0 <= t < t0 + 0.005) for t0 in after)
-    assert burst <= 8                       # about 5 steps per 5 ms, not 40 at once
-    assert emu.overruns >= 1
-    assert emu.time < load.walls[-1] - load.walls[0] - 0.02   # behind the wall clock
+    assert burst <= 8                                   # about 5 steps per 5 ms
+    assert max(load.dts) <= CATCH_UP * emu.period + 1e-12
+    assert sum(1 for dt in load.dts if dt > 1.1e-3) >= 100    # 40 ms made up 0.25 ms a step
+    assert emu.overruns >= 1 and emu.slipped == 0.0
+    stamps = _stamps(sniffer)
+    assert len(stamps) == len(load.dts)
+    assert max(np.diff(stamps)) <= CATCH_UP * emu.period + 1e-6
+    assert stamps[-1] - emu.epoch == pytest.approx(emu.time, abs=1e-6)
+
+
+def test_a_lag_beyond_max_lag_slips_the_clock_without_a_gap(rig):
+    build, sniffer = rig
+    load = _StallingLoad(stall=0.15)
+    emu, _ = build({1: load})
+    _run_until(emu, load, 100)
+    assert emu.slipped >= 0.15 - MAX_LAG - 0.01          # the rest is made up
+    assert max(np.diff(_stamps(sniffer))) <= CATCH_UP * emu.period + 1e-6
+
+
+@pytest.mark.parametrize('behind, dt, drop', [
+    (1e-3, 1e-3, 0.0), (0.2e-3, 1e-3, 0.0), (1.9e-3, 1e-3, 0.0),   # on the grid's jitter
+    (2.1e-3, 1.1e-3, 0.0), (5e-3, 1.25e-3, 0.0),         # late: longer steps, at most 1.25
+    (0.08, 1.25e-3, 0.03)])                              # beyond MAX_LAG: the excess dropped
+def test_catch_up_steps(behind, dt, drop):
+    assert catch_up(behind, 1e-3) == pytest.approx((dt, drop))
+    # an overloaded thread (it did not wait for this step) does not lengthen its steps
+    assert catch_up(behind, 1e-3, headroom=False) == pytest.approx((1e-3, drop))

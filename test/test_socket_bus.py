@@ -4,6 +4,7 @@ import errno
 import logging
 import os
 import socket
+import struct
 import time
 
 import can
@@ -45,14 +46,16 @@ def _until_connected(rig: RigSocket, n: int = 1) -> None:
     raise AssertionError('no driver connected')
 
 
-def test_layout_is_linux_can_frame_and_round_trips():
-    msg = _frame(0x205, bytes(range(8)))
+def test_layout_is_linux_can_frame_then_the_bus_time_and_round_trips():
+    msg = _frame(0x205, bytes(range(8)), timestamp=1765800000.123456)
     datagram = encode(msg)
-    assert len(datagram) == 16 and datagram[:4] == (0x205).to_bytes(4, 'little')
-    assert datagram[4] == 8 and datagram[8:] == bytes(range(8))
+    assert len(datagram) == 24 and datagram[:4] == (0x205).to_bytes(4, 'little')
+    assert datagram[4] == 8 and datagram[8:16] == bytes(range(8))
+    assert struct.unpack('=d', datagram[16:]) == (1765800000.123456,)
     back = decode(datagram, 'x')
     assert (back.arbitration_id, bytes(back.data), back.is_extended_id) == (0x205, bytes(range(8)),
                                                                             False)
+    assert back.timestamp == 1765800000.123456
     ext = decode(encode(can.Message(arbitration_id=0x1ABCDE, data=b'\1', is_extended_id=True)),
                  'x')
     assert ext.is_extended_id and ext.arbitration_id == 0x1ABCDE and bytes(ext.data) == b'\1'
@@ -72,9 +75,12 @@ def test_frames_both_ways_with_the_kernel_filters(pair):
     assert driver.recv(timeout=0.05) is None
 
 
-def test_frames_carry_the_time_they_were_sent_not_read(pair):
-    # as SocketCAN's kernel stamps: a reader that was paused gets each frame's own time
+def test_frames_carry_their_bus_time_not_the_time_they_were_read(pair):
+    # as SocketCAN's kernel stamps: a reader that was paused gets each frame's own time;
+    # a frame without one is stamped when it was sent
     rig, driver = pair
+    rig.send(_frame(0x205, timestamp=42.5))
+    assert driver.recv(timeout=1.0).timestamp == 42.5
     sent = []
     for _ in range(3):
         before = time.time()

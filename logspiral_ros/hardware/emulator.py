@@ -14,6 +14,17 @@ frames): it fills while the bus is off or transmissions stall (no ACK: the contr
 turns error-passive), is delivered, old frames first, when the bus recovers, and raises
 ENOBUFS when full. What the motor received, in order, is in ``FaultyBus.delivered``.
 
+Time. The emulated world has its own clock, ``epoch + time`` (wall-clock seconds; the
+epoch is fixed when the real-time thread starts), and every frame is stamped with it, as a
+CAN interface stamps a frame off the bus. On a loaded machine the thread can be starved
+for tens of ms; a motor never is. So a late thread neither bursts (the plant would run tens
+of ms on one stale command, sent in a heap) nor jumps its clock (the driver would see a
+gap in which the rotor could have turned: ``position_uncertain``): it catches up by
+steps of at most ``CATCH_UP`` periods while it has the time to (the world runs fast for a
+while, every stamp step at most that long); an overloaded thread steps one period at a
+time, and a lag beyond ``MAX_LAG`` s is dropped (the world's clock slips behind the wall
+clock; ``slipped`` counts the seconds).
+
 When command frames stop, the emulated motor keeps its last command forever. No motor-side
 command timeout is documented for the GM6020 and public drivers agree it keeps the last
 command, so this is the conservative case: only the driver (and a power cut) can zero it.
@@ -198,7 +209,24 @@ class MotorState:
     commands: int = 0              # command frames applied
     command_time: float = 0.0      # emulator time of the last one: held since then
     last_load_state: object = None
-    state_stamp: float = 0.0       # wall clock (time.time()) when last_load_state was computed
+    state_stamp: float = 0.0       # the emulator's clock (s) at last_load_state
+
+
+CATCH_UP = 1.25      # longest step, in periods, while the world catches up with the wall
+MAX_LAG = 0.05       # s the world may lag the wall clock before the rest is dropped
+
+
+def catch_up(behind: float, period: float, headroom: bool = True) -> tuple[float, float]:
+    """(the next step, s; the lag to drop, s) for a world ``behind`` the wall clock (s,
+    measured when a step is due, so one period on time): one period up to two periods
+    behind (the schedule's own jitter); beyond, up to ``CATCH_UP`` periods, but only with
+    ``headroom`` (the thread waited before this step: a longer step costs more plant
+    substeps, which an overloaded thread cannot afford); what exceeds ``MAX_LAG`` dropped."""
+    drop = max(0.0, behind - MAX_LAG)
+    late = behind - drop - 2.0 * period
+    if not headroom:
+        return period, drop
+    return period + min(max(late, 0.0), (CATCH_UP - 1.0) * period), drop
 
 
 class GM6020Emulator:
@@ -223,8 +251,10 @@ class GM6020Emulator:
             if state is not None:
                 motor.angle, motor.velocity = state.motor_angle, state.motor_velocity
         self.time = 0.0
+        self.epoch: float | None = None   # wall clock at time 0; None: stamps are time.time()
         self.feedback_sent = 0
-        self.overruns = 0
+        self.overruns = 0                 # steps taken over two periods behind the wall
+        self.slipped = 0.0                # s of lag dropped: the world's clock behind the wall
         self._bus_off_reported = False
         self._stall_reported = False
         self._rng = random.Random(seed)
@@ -239,13 +269,20 @@ class GM6020Emulator:
     def advance(self, n: int = 1) -> None:
         for _ in range(n):
             with self._lock:
-                self._step()
+                self._step(self.period)
 
-    def _step(self) -> None:
+    def clock(self) -> float:
+        """The world's time (s, wall-clock epoch): what the frames are stamped with."""
+        return time.time() if self.epoch is None else self.epoch + self.time
+
+    def _step(self, dt: float) -> None:
         self._read_commands()
         for motor in self.motors.values():
-            self._step_motor(motor, self.period)
-        self.time += self.period
+            self._step_motor(motor, dt)
+        self.time += dt
+        stamp = self.clock()
+        for motor in self.motors.values():
+            motor.state_stamp = stamp
         self._report_bus_state()
         if not self.faults.bus_off and not self.faults.drop_feedback:
             for motor in self.motors.values():
@@ -281,7 +318,7 @@ class GM6020Emulator:
             target = max(low, min(high, reference))
         m.current += (target - m.current) * self.alpha
         state = m.load.step(dt, s.torque_constant * m.current)
-        m.last_load_state, m.state_stamp = state, time.time()
+        m.last_load_state = state
         m.angle, m.velocity = float(state.motor_angle), float(state.motor_velocity)
         heating = m.current ** 2 * s.winding_resistance
         cooling = (m.temperature - s.ambient_temperature) / s.thermal_resistance
@@ -323,11 +360,13 @@ class GM6020Emulator:
                               else CAN_ERR_CRTL_ACTIVE)
 
     def _error_frame(self, classes: int, ctrl: int) -> None:
-        self.bus.send(can.Message(arbitration_id=classes, is_error_frame=True,
-                                  is_extended_id=False, data=bytes([0, ctrl]) + bytes(6)))
+        self.bus.send(can.Message(timestamp=self.clock(), arbitration_id=classes,
+                                  is_error_frame=True, is_extended_id=False,
+                                  data=bytes([0, ctrl]) + bytes(6)))
 
     def _send(self, can_id: int, data: bytes) -> None:
-        self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        self.bus.send(can.Message(timestamp=self.clock(), arbitration_id=can_id, data=data,
+                                  is_extended_id=False))
         self.feedback_sent += 1
 
     # --- real time -----------------------------------------------------------------
@@ -344,20 +383,30 @@ class GM6020Emulator:
     def _run(self, started: threading.Event) -> None:
         self.native_id = threading.get_native_id()
         self.priority_error = fifo(self.priority, 'sim.thread_priority')   # the rig's parameter
+        start, t0 = time.monotonic(), self.time     # wall and world agree here
+        self.epoch = time.time() - self.time
         started.set()
-        next_time = time.monotonic()
-        while not self._stop.is_set():
-            self.advance(1)
-            next_time += self.period
-            delay = next_time - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            elif delay < -2 * self.period:
-                # Behind (a loaded machine, a plant slower than real time): the simulated
-                # time falls behind rather than catching up in a burst, which would run
-                # the plant for tens of ms on one stale command (grasps were lost that way).
+        tick = start
+        while True:
+            # on the wall clock's 1 ms grid; a thread more than two periods late starts a
+            # new grid from now rather than bursting through the missed steps (the world
+            # catches up through the steps' length instead)
+            tick += self.period
+            now = time.monotonic()
+            if tick < now - 2.0 * self.period:
+                tick = now
+            headroom = tick > now
+            if self._stop.wait(max(0.0, tick - now)):
+                return
+            behind = time.monotonic() - start - (self.time - t0)
+            dt, drop = catch_up(behind, self.period, headroom)
+            if behind > 2 * self.period:
                 self.overruns += 1
-                next_time = time.monotonic()
+            if drop:                        # the world's clock slips; no stamp jumps
+                start += drop
+                self.slipped += drop
+            with self._lock:
+                self._step(dt)
 
     def stop(self) -> None:
         self._stop.set()
@@ -376,6 +425,6 @@ def sim_bus_pair(channel: str, motor_ids, faults: FaultInjector | None = None,
     from logspiral_ros.hardware.bus import feedback_filters
     faults = faults or FaultInjector()
     emulator_end = can.Bus(interface='virtual', channel=channel, receive_own_messages=False,
-                           can_filters=command_filters())
+                           can_filters=command_filters(), preserve_timestamps=True)
     driver_end = FaultyBus(channel, faults, can_filters=feedback_filters(motor_ids))
     return driver_end, emulator_end, faults

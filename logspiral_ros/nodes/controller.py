@@ -145,15 +145,16 @@ PARAMS = (
 
 
 class LoopStats:
-    """The last few thousand control steps: period (feedback stamps), feedback age at the
+    """The last few thousand control steps: when each sample arrived (the rate is per second
+    of this clock), period (feedback stamps: the data's own time), feedback age at the
     update (now - stamp), latency from the sample's arrival to the command written. In s."""
 
     def __init__(self, size: int = 4000) -> None:
         self.rows: collections.deque[tuple[float, float, float, float]] = \
             collections.deque(maxlen=size)
 
-    def add(self, stamp: float, period: float, age: float, latency: float) -> None:
-        self.rows.append((stamp, period, age, latency))
+    def add(self, received: float, period: float, age: float, latency: float) -> None:
+        self.rows.append((received, period, age, latency))
 
     def summary(self) -> dict[str, float]:
         if len(self.rows) < 3:
@@ -432,7 +433,7 @@ class SmcController(Node):
                 self._telemetry = (stamp, decision.sample)
         if decision.action == 'step' and math.isfinite(decision.gap):
             now = time.monotonic()
-            self.stats.add(stamp, decision.gap, time.time() - stamp, now - received)
+            self.stats.add(received, decision.gap, time.time() - stamp, now - received)
 
     def _watchdog(self) -> None:
         status = None if self._driver is None else \

@@ -11,7 +11,6 @@ ros2_control's mock components swap in behind the hardware interface.
 from __future__ import annotations
 
 import dataclasses
-import time
 
 from logspiral_ros.hardware.emulator import (
     FaultInjector, GM6020Emulator, RotorLoad, command_filters, sim_bus_pair)
@@ -114,16 +113,15 @@ class SimRig:
             self.plant.close()
 
     def truth(self) -> tuple[PlantState, float] | None:
-        """The plant's latest complete step and the wall-clock time (s) it was computed at,
-        the clock the driver stamps the following feedback frame with (None without a
-        plant)."""
+        """The plant's latest complete step and its time on the emulator's clock (s), the
+        stamp of the feedback frame that reports it (None without a plant)."""
         if self.plant is None:
             return None
         # The emulator thread replaces (never mutates) the plant's state, and snapshot()
         # copies under its lock: a consistent, complete step.
         motor = self.emulator.snapshot(self.config.motor_ids[0])
         if motor.last_load_state is None:
-            return self.plant.state, time.time()
+            return self.plant.state, self.emulator.clock()
         return motor.last_load_state, motor.state_stamp
 
     def grasp_report(self) -> GraspReport | None:

@@ -3,7 +3,9 @@
 python-can's ``virtual`` bus joins the buses of one process only, and this machine has no
 ``vcan``. Here every frame is one datagram on a Unix-domain ``SOCK_SEQPACKET`` socket, in
 the layout of Linux's ``struct can_frame`` (32-bit ID with the EFF/RTR/ERR flags, DLC,
-8 data bytes), so a frame is delivered whole or not at all, as with SocketCAN. The address
+8 data bytes) followed by the frame's bus time (a double, wall-clock s: the rig's world
+clock, which a loaded machine cannot make jump; what SocketCAN's kernel stamp is on a real
+bus), so a frame is delivered whole or not at all, as with SocketCAN. The address
 is in Linux's abstract namespace (no file to leave behind; it vanishes with the process;
 nothing leaves the machine).
 
@@ -14,9 +16,9 @@ nothing leaves the machine).
   SocketCAN reader does.
 - :class:`SocketBus`: a driver's end, a :class:`can.BusABC` like SocketCAN's: kernel-like
   receive filters (error frames bypass them), a send that never blocks (a full buffer is
-  ENOBUFS), and each frame stamped by the kernel when the rig sent it (``SO_TIMESTAMPNS``,
-  wall clock), as SocketCAN stamps a frame when it comes off the bus: frames that waited
-  in the socket while the reader was paused keep their 1 ms spacing. It connects when the rig is there and reconnects when it returns; while there
+  ENOBUFS), every frame with its bus time (frames that waited in the socket while the
+  reader was paused keep their 1 ms spacing). It connects when the rig is there and
+  reconnects when it returns; while there
   is no rig nothing is received and every send raises :class:`can.CanOperationError` (the
   driver sees a bus failure: no feedback, failed sends) and one line says so on the
   ``logging`` logger of this module.
@@ -37,9 +39,7 @@ from logspiral_ros.hardware.emulator import kernel_match
 
 LOG = logging.getLogger(__name__)
 
-_FRAME = struct.Struct('=IB3x8s')        # linux/can.h struct can_frame: 16 bytes
-_TIMESPEC = struct.Struct('qq')          # struct timespec: s, ns (SCM_TIMESTAMPNS)
-_SO_TIMESTAMPNS = getattr(socket, 'SO_TIMESTAMPNS', 35)   # Linux asm-generic/socket.h
+_FRAME = struct.Struct('=IB3x8sd')       # linux/can.h struct can_frame (16 bytes), bus time
 _CREDS = struct.Struct('3i')             # struct ucred: pid, uid, gid (SO_PEERCRED)
 _EFF_FLAG, _RTR_FLAG, _ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 RECONNECT_PERIOD = 0.05                  # s between two connection attempts without a rig
@@ -55,33 +55,18 @@ def encode(msg: can.Message) -> bytes:
     can_id |= (_EFF_FLAG if msg.is_extended_id else 0) | (_RTR_FLAG if msg.is_remote_frame
                                                           else 0)
     can_id |= _ERR_FLAG if msg.is_error_frame else 0
-    return _FRAME.pack(can_id, msg.dlc, bytes(msg.data))
+    return _FRAME.pack(can_id, msg.dlc, bytes(msg.data), msg.timestamp or time.time())
 
 
-def decode(datagram: bytes, channel: str, timestamp: float | None = None) -> can.Message:
-    """``timestamp``: when the frame was sent (s, wall clock); None: now."""
-    can_id, dlc, data = _FRAME.unpack(datagram)
+def decode(datagram: bytes, channel: str) -> can.Message:
+    can_id, dlc, data, timestamp = _FRAME.unpack(datagram)
     is_error = bool(can_id & _ERR_FLAG)
     extended = bool(can_id & _EFF_FLAG)
     return can.Message(
-        timestamp=time.time() if timestamp is None else timestamp, channel=channel,
-        is_error_frame=is_error,
+        timestamp=timestamp, channel=channel, is_error_frame=is_error,
         arbitration_id=can_id & (0x1FFFFFFF if extended or is_error else 0x7FF),
         is_extended_id=extended, is_remote_frame=bool(can_id & _RTR_FLAG),
         dlc=dlc, data=data[:min(dlc, 8)])
-
-
-_ANCILLARY_SIZE = socket.CMSG_SPACE(_TIMESPEC.size)
-
-
-def sent_time(ancillary: list[tuple[int, int, bytes]]) -> float | None:
-    """The kernel's send time of a datagram (s) from recvmsg's ancillary data, if there."""
-    for level, kind, data in ancillary:
-        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and \
-                len(data) >= _TIMESPEC.size:
-            sec, nsec = _TIMESPEC.unpack_from(data)
-            return sec + nsec * 1e-9
-    return None
 
 
 def _send_now(sock: socket.socket, datagram: bytes) -> None:
@@ -106,7 +91,6 @@ class SocketBus(can.BusABC):
             return False
         self._next_attempt = now + RECONNECT_PERIOD
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
         try:
             sock.connect(address(self._name))
         except OSError:
@@ -158,9 +142,9 @@ class SocketBus(can.BusABC):
             if not ready:
                 return None, True
             try:
-                datagram, ancillary, _, _ = sock.recvmsg(_FRAME.size, _ANCILLARY_SIZE)
+                datagram = sock.recv(_FRAME.size)
             except OSError as err:
-                datagram, ancillary, why = b'', [], err.strerror or str(err)
+                datagram, why = b'', err.strerror or str(err)
             else:
                 why = 'connection closed'
             if not datagram:
@@ -168,7 +152,7 @@ class SocketBus(can.BusABC):
                 # flags the loss and every send fails until the rig is back
                 self._lost(why)
                 continue
-            msg = decode(datagram, self._name, sent_time(ancillary))
+            msg = decode(datagram, self._name)
             if msg.is_error_frame or kernel_match(self._filters, msg):
                 return msg, True
             if deadline is not None and time.monotonic() >= deadline:
