@@ -16,10 +16,10 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 - topics: driver and controller as two processes (motor/joint_states -> motor/command).
 
 Figures: the controller's own /diagnostics (updates per second of the wall clock, update
-period p50 / p99 / max from the feedback stamps: the emulated world's clock, which slips
-behind the wall clock when the rig cannot keep real time, latency from the sample's arrival
-to the command written), the driver's feedback frames per second, and the share of frames
-that got an update.
+period p50 / p99 / max from the feedback stamps: the emulated world's clock, which lags the
+wall clock by up to 50 ms when the rig cannot keep real time, latency from the sample's
+arrival to the command written), the driver's feedback frames per second, and the share of
+frames that got an update.
 
     python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo rigfifo inproc topics]
 """

@@ -294,13 +294,19 @@ def test_a_late_thread_catches_up_without_a_burst_or_a_gap(rig):
     assert stamps[-1] - emu.epoch == pytest.approx(emu.time, abs=1e-6)
 
 
-def test_a_lag_beyond_max_lag_slips_the_clock_without_a_gap(rig):
+def test_a_lag_beyond_max_lag_is_lost_in_one_shorter_gap(rig):
+    """A 150 ms stall: 50 ms are made up, the other 100 ms are lost in one stamp gap, and
+    the stamps stay within MAX_LAG of the wall clock (ROS consumers compare them)."""
     build, sniffer = rig
     load = _StallingLoad(stall=0.15)
     emu, _ = build({1: load})
-    _run_until(emu, load, 100)
-    assert emu.slipped >= 0.15 - MAX_LAG - 0.01          # the rest is made up
-    assert max(np.diff(_stamps(sniffer))) <= CATCH_UP * emu.period + 1e-6
+    _run_until(emu, load, 400)
+    steps = np.diff(_stamps(sniffer))
+    jumps = steps[steps > CATCH_UP * emu.period + 1e-6] - emu.period
+    assert emu.slipped == pytest.approx(0.15 - MAX_LAG, abs=0.02)
+    assert jumps.sum() == pytest.approx(emu.slipped, abs=1e-3)   # lost only in the gaps
+    assert jumps.max() >= 0.15 - MAX_LAG - 0.01                  # one for the stall itself
+    assert time.time() - emu.clock() < MAX_LAG
 
 
 @pytest.mark.parametrize('behind, dt, drop', [

@@ -74,16 +74,6 @@ def test_a_stamp_clock_step_resynchronises(path, shift):
     assert sup.t == pytest.approx((49 + 100 - first) * H, abs=1e-5)   # no jump in the loop's time
 
 
-def test_a_slow_stamp_clock_is_followed_not_resynchronised(path):
-    # a simulated world at 55 % of real time (a starved rig): its frames 0.55 ms apart
-    sup = make(path)
-    decisions = [sup.sample(WALL + k * 0.55 * H, MONO + k * H, 1.0, 0.0, 0.0)
-                 for k in range(2000)]
-    assert actions(decisions) == ['step'] * 2000
-    assert sup.counts['stamp_jumps'] == sup.counts['resyncs'] == 0
-    assert sup.t == pytest.approx(1999 * 0.55 * H, abs=1e-5)   # the world's time
-
-
 def test_repeated_and_old_samples_are_skipped(path):
     sup = make(path)
     feed(sup, 0, 10)

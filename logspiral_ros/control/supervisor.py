@@ -43,11 +43,9 @@ FEEDBACK_RATE_HZ = 1000.0
 # Stamps sit on the GM6020's 1 kHz frame grid (+- jitter): a sample up to this much early
 # still counts as due.
 STAMP_TOLERANCE_S = 0.6e-3
-# d_min may rise this fast (s per s): the stamp clock may run slow, down to half the
-# receive clock's rate (hardware's drift apart by far less, NTP slews at most 0.5 ms/s; a
-# simulated world that cannot keep real time runs at a fraction of it, about half beside a
-# CPU-bound process here); a step of the stamp clock still shows, as a jump.
-_DRIFT = 0.5
+# d_min may rise this fast (s per s): the stamp clock and the receive clock drift apart
+# by far less (NTP slews at most 0.5 ms/s).
+_DRIFT = 1e-3
 _MESSAGE_CHARS = 200
 # Rotor speed below which a tension above the free model is pressing, not accelerating
 # (the closing's reference moves the drum at up to about 4 rad/s).

@@ -22,8 +22,10 @@ of ms on one stale command, sent in a heap) nor jumps its clock (the driver woul
 gap in which the rotor could have turned: ``position_uncertain``): it catches up by
 steps of at most ``CATCH_UP`` periods while it has the time to (the world runs fast for a
 while, every stamp step at most that long); an overloaded thread steps one period at a
-time, and a lag beyond ``MAX_LAG`` s is dropped (the world's clock slips behind the wall
-clock; ``slipped`` counts the seconds).
+time, and a lag beyond ``MAX_LAG`` s is lost: the world's clock jumps by it, so the
+stamps never fall further behind the wall clock than that (ROS consumers compare them
+with their own clock), and only a stall longer than ``MAX_LAG`` leaves a gap, that much
+shorter (``slipped`` counts the seconds lost).
 
 When command frames stop, the emulated motor keeps its last command forever. No motor-side
 command timeout is documented for the GM6020 and public drivers agree it keeps the last
@@ -213,7 +215,7 @@ class MotorState:
 
 
 CATCH_UP = 1.25      # longest step, in periods, while the world catches up with the wall
-MAX_LAG = 0.05       # s the world may lag the wall clock before the rest is dropped
+MAX_LAG = 0.05       # s the world may lag the wall clock before the rest is lost
 
 
 def catch_up(behind: float, period: float, headroom: bool = True) -> tuple[float, float]:
@@ -402,8 +404,9 @@ class GM6020Emulator:
             dt, drop = catch_up(behind, self.period, headroom)
             if behind > 2 * self.period:
                 self.overruns += 1
-            if drop:                        # the world's clock slips; no stamp jumps
+            if drop:                        # lost: the world's clock (and stamps) jump
                 start += drop
+                self.epoch += drop
                 self.slipped += drop
             with self._lock:
                 self._step(dt)
