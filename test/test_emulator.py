@@ -266,10 +266,7 @@ def _run_until(emu, load, steps: int) -> None:
 
 
 def _stamps(sniffer) -> list[float]:
-    out = []
-    while (msg := sniffer.recv(timeout=0)) is not None:
-        out.append(msg.timestamp)
-    return out
+    return [msg.timestamp for msg in drain(sniffer)]
 
 
 def test_a_late_thread_catches_up_without_a_burst_or_a_gap(rig):

@@ -225,9 +225,9 @@ def catch_up(behind: float, period: float, headroom: bool = True) -> tuple[float
     ``headroom`` (the thread waited before this step: a longer step costs more plant
     substeps, which an overloaded thread cannot afford); what exceeds ``MAX_LAG`` dropped."""
     drop = max(0.0, behind - MAX_LAG)
-    late = behind - drop - 2.0 * period
     if not headroom:
         return period, drop
+    late = behind - drop - 2.0 * period
     return period + min(max(late, 0.0), (CATCH_UP - 1.0) * period), drop
 
 
@@ -385,10 +385,10 @@ class GM6020Emulator:
     def _run(self, started: threading.Event) -> None:
         self.native_id = threading.get_native_id()
         self.priority_error = fifo(self.priority, 'sim.thread_priority')   # the rig's parameter
-        start, t0 = time.monotonic(), self.time     # wall and world agree here
+        start = time.monotonic() - self.time        # the wall at the world's time 0
         self.epoch = time.time() - self.time
         started.set()
-        tick = start
+        tick = time.monotonic()
         while True:
             # on the wall clock's 1 ms grid; a thread more than two periods late starts a
             # new grid from now rather than bursting through the missed steps (the world
@@ -400,7 +400,7 @@ class GM6020Emulator:
             headroom = tick > now
             if self._stop.wait(max(0.0, tick - now)):
                 return
-            behind = time.monotonic() - start - (self.time - t0)
+            behind = time.monotonic() - start - self.time
             dt, drop = catch_up(behind, self.period, headroom)
             if behind > 2 * self.period:
                 self.overruns += 1

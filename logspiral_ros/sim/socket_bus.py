@@ -18,10 +18,9 @@ nothing leaves the machine).
   receive filters (error frames bypass them), a send that never blocks (a full buffer is
   ENOBUFS), every frame with its bus time (frames that waited in the socket while the
   reader was paused keep their 1 ms spacing). It connects when the rig is there and
-  reconnects when it returns; while there
-  is no rig nothing is received and every send raises :class:`can.CanOperationError` (the
-  driver sees a bus failure: no feedback, failed sends) and one line says so on the
-  ``logging`` logger of this module.
+  reconnects when it returns; while there is no rig nothing is received and every send
+  raises :class:`can.CanOperationError` (the driver sees a bus failure: no feedback, failed
+  sends) and one line says so on the ``logging`` logger of this module.
 """
 from __future__ import annotations
 
