@@ -9,7 +9,7 @@ along the path, RMS tracking error during the reference, steady-state error (mea
 
 Part 2 (cross-process, this machine): the closure steps through the real nodes on the fast
 path (sim_rig, driver + controller in one process, kinematics; a fresh suite per step):
-true tip = FK of sim/joint_states at 1 kHz (stamped when the plant state was computed),
+true tip = FK of sim/joint_states at 200 Hz (stamped when the plant state was computed),
 reference = grasp/reference_tip at 200 Hz (stamped with its motor sample), interpolated at
 the truth's stamps; the same metrics beside the in-process ones. (The loop's rate beside the
 bare-rclpy floor is bench_loop.py.)
@@ -89,16 +89,16 @@ def step_table() -> None:
 # --- part 2: the same steps through the real nodes on the fast path ------------------------
 def _truth_and_reference(node, executor, design, closure: float, settle: float,
                          seconds: float) -> tuple[np.ndarray, np.ndarray]:
-    """Command ``closure`` from rest at straight; (truth rows t, x, y from sim/joint_states
-    FK, reference rows t, x, y from grasp/reference_tip)."""
+    """Command ``closure`` from rest at straight and record ``seconds`` of the world's time
+    (its clock lags the wall's when the rig is late); (truth rows t, x, y from
+    sim/joint_states FK, reference rows t, x, y from grasp/reference_tip)."""
     from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, String
     from logspiral_ros.ros.msgs import stamp_seconds
     truth, refs, status = [], [], {}
     subs = [node.create_subscription(JointState, '/demo/sim/joint_states', lambda m: truth.append(
-                (stamp_seconds(m.header.stamp), *batch_tip(design, np.array([m.position]))[0])),
-                2000),
+                (stamp_seconds(m.header.stamp), *m.position)), 2000),   # FK after: CPU
             node.create_subscription(PointStamped, '/demo/grasp/reference_tip', lambda m: refs.append(
                 (stamp_seconds(m.header.stamp), m.point.x, m.point.y)), 2000),
             node.create_subscription(String, '/demo/grasp/status',
@@ -110,12 +110,16 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
         _spin(executor, settle)                  # at rest at straight
         truth.clear(), refs.clear()
         pub.publish(Float64(data=closure))
-        _spin(executor, seconds)
+        _spin(executor, 1.0, lambda: truth)
+        _spin(executor, 4 * seconds, lambda: truth[-1][0] - truth[0][0] >= seconds)
     finally:
         for sub in subs:
             node.destroy_subscription(sub)
         node.destroy_publisher(pub)
-    return np.array(truth), np.array(refs)
+    if not truth or truth[-1][0] - truth[0][0] < seconds:
+        raise RuntimeError(f'sim/joint_states covered less than {seconds:.1f} s of the world')
+    q = np.array(truth)
+    return np.column_stack([q[:, 0], batch_tip(design, q[:, 1:])]), np.array(refs)
 
 
 def _spin(executor, seconds: float, until=lambda: False) -> None:
@@ -129,7 +133,7 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
     a fresh suite (the in-process step starts from the plant's initial rest too)."""
     from logspiral_ros.tools import demo
     end, _ = closed_loop.step_response(path, closure, h=H)
-    suite = demo.spawn_suite(['-p', 'sim.joint_states_rate_hz:=1000.0'],
+    suite = demo.spawn_suite(['-p', 'sim.joint_states_rate_hz:=200.0'],
                              ['-p', 'telemetry_rate_hz:=200.0'], 'local')
     try:
         truth, refs = _truth_and_reference(node, executor, path.design, closure, 1.0,

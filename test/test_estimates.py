@@ -12,8 +12,9 @@ from logspiral_ros.control.grasp_loop import CONTACT, GraspLoop, PathObserver, t
 from logspiral_ros.control.smc import TensionLimits
 from logspiral_ros.control.trajectory import Limits, Reference
 from logspiral_ros.model.kinematics import batch_tip, geometric_fk
-from logspiral_ros.sim.closed_loop import grasp
+from logspiral_ros.sim.closed_loop import grasp, run, supervised
 from logspiral_ros.sim.grasp import level_pitch, place_on_top
+from logspiral_ros.sim.plant import GripperPlant
 
 H = 1e-3
 CLOSE_AT, OPEN_AT, END = 0.5, 4.5, 8.5
@@ -208,3 +209,31 @@ def test_goals_start_at_the_straightest_pose_the_cable_holds_taut(path):
     assert loop.reference.goal == pytest.approx(loop.p_taut, abs=1e-12)
     assert taut_straight(path, 0.0) == 0.0
     assert taut_straight(path, 1e3) == path.p_max               # more than full curl needs
+
+
+@pytest.mark.unit
+def test_a_start_below_the_taut_pose_goes_there_and_one_above_holds(path):
+    loop = GraspLoop(path)
+    loop.feedback(0.0, 0.0)                           # slack cable: p of the angle is 0
+    loop.start(0.0)
+    assert loop.reference.sample(0.0)[0] == 0.0       # no jump: from where it is
+    assert loop.reference.goal == pytest.approx(loop.p_taut, abs=1e-12)
+    curled = path.x_of_p(0.3 * path.p_max) / loop.radius
+    loop.feedback(curled, 0.0)
+    loop.start(1.0)
+    p, v, _ = loop.reference.sample(2.0)
+    assert loop.reference.goal == pytest.approx(p) and v == 0.0 and p > 0.25 * path.p_max
+
+
+@pytest.mark.unit
+def test_started_without_a_command_the_gripper_rests_still_at_taut_straight(path):
+    """The suite's start: the controller runs before any grasp command, the cable slack.
+    Holding the measured (straighter) pose sat on T_min, open loop: the tip still swung
+    with a standard deviation of about 1 mm 2 s later (bench_control's node rows started
+    their steps from that swing)."""
+    plant = GripperPlant(path.design)
+    loop = GraspLoop(path)
+    rows = list(run(supervised(loop, 1e-3), plant, 2000, 1e-3))
+    late = batch_tip(path.design, np.array([state.q for _, _, state in rows[1500:]]))
+    assert late[:, 1].std() < 0.1e-3
+    assert np.linalg.norm(late.mean(axis=0) - path.tip_of_p(loop.p_taut)) < 0.2e-3

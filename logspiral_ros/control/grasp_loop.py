@@ -210,13 +210,19 @@ class GraspLoop:
         self.smc.frozen = True
 
     def start(self, t: float) -> None:
-        """(Re)start holding the measured position (e = 0, integral 0, s = de/dt)."""
+        """(Re)start holding the measured position (e = 0, integral 0, s = de/dt), or,
+        below ``p_taut``, from there to it along the trajectory: a hold straighter than that
+        sits on T_min, open loop, and the slack body rocks for seconds (at start-up, the
+        cable not yet taut, before any command)."""
         if self._meas is None:
             raise RuntimeError('start: no motor feedback yet')
         x, v = self._measured_x()
         self.observer.reset(x, v)
         self.estimator.reset(x, v)
-        self.reference.hold(t, self.path.p_of_x(x))
+        p = self.path.p_of_x(x)
+        self.reference.hold(t, p)
+        if p < self.p_taut:
+            self.reference.command(t, self.p_taut)
         self.smc.reset()
         self.smc.frozen = False
         self.running = True
