@@ -110,8 +110,7 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
         _spin(executor, settle)                  # at rest at straight
         truth.clear(), refs.clear()
         pub.publish(Float64(data=closure))
-        _spin(executor, 1.0, lambda: truth)
-        _spin(executor, 4 * seconds, lambda: truth[-1][0] - truth[0][0] >= seconds)
+        _spin(executor, 4 * seconds, lambda: truth and truth[-1][0] - truth[0][0] >= seconds)
     finally:
         for sub in subs:
             node.destroy_subscription(sub)
