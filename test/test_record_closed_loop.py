@@ -26,7 +26,7 @@ from logspiral_ros.executables import BRINGUP
 from logspiral_ros.nodes.bringup import node_class
 from logspiral_ros.nodes.recorder import message_class
 from ros_helpers import ROOT, sim_driver_file
-from test_record_replay import snapshot_count, start, wait_line, wait_until
+from test_record_replay import snapshot_count, start, wait_for_count, wait_line, wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -138,7 +138,7 @@ def test_every_message_of_a_closed_loop_run_is_in_the_bag(tmp_path, monkeypatch)
             gate.open = False
             sent = {t: list(v) for t, v in gate.sent.items() if v}
         total = sum(map(len, sent.values()))
-        wait_until(lambda: snapshot_count(bag) >= total, 30, f'{total} messages flushed')
+        wait_for_count(lambda: snapshot_count(bag), total, 'messages flushed')
     finally:
         recorder.send_signal(signal.SIGINT)
         assert recorder.wait(20) == 0

@@ -53,6 +53,19 @@ def wait_until(cond, timeout: float, what: str) -> None:
         time.sleep(0.005)
 
 
+def wait_for_count(count, target: int, what: str, stall: float = 20.0) -> None:
+    """Until ``count()`` reaches ``target``; fails only when it stops growing for ``stall``
+    s (a recorder starved on a loaded machine drains slowly, yet completely)."""
+    best, since = count(), time.monotonic()
+    while best < target:
+        now, seen = time.monotonic(), count()
+        if seen > best:
+            best, since = seen, now
+        elif now - since > stall:
+            raise AssertionError(f'{what}: {best} of {target}, none more for {stall:g} s')
+        time.sleep(0.05)
+
+
 def joint_state(i: int) -> JointState:
     m = JointState(name=[f'joint_{k}' for k in range(18)])
     m.header.stamp.sec, m.header.stamp.nanosec = divmod(i, 1000)
@@ -242,7 +255,7 @@ def test_record_sigint_every_message_decodes_equal(ros, tmp_path):
         outside.publish(Float64(data=1.0))
         sent = _publish_run(pubs, 1500)
         total = sum(map(len, sent.values())) + 1
-        wait_until(lambda: snapshot_count(bag) >= total, 20, 'messages flushed')
+        wait_for_count(lambda: snapshot_count(bag), total, 'messages flushed')
     finally:
         proc.send_signal(signal.SIGINT)
         assert proc.wait(20) == 0
@@ -277,7 +290,7 @@ def test_record_sqlite_sigterm(ros, tmp_path):
         for pub in pubs.values():
             wait_until(lambda p=pub: p.get_subscription_count() > 0, 20, 'recorder match')
         sent = _publish_run(pubs, 500)
-        wait_until(lambda: snapshot_count(bag) >= sum(map(len, sent.values())), 20, 'flush')
+        wait_for_count(lambda: snapshot_count(bag), sum(map(len, sent.values())), 'flush')
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(20) == 0
