@@ -54,8 +54,8 @@ def wait_until(cond, timeout: float, what: str) -> None:
 
 
 def wait_for_count(count, target: int, what: str, stall: float = 20.0) -> None:
-    """Until ``count()`` reaches ``target``; fails only when it stops growing for ``stall``
-    s (a recorder starved on a loaded machine drains slowly, yet completely)."""
+    """Until ``count()`` reaches ``target``; fails when it stops growing for ``stall`` s,
+    saying how far it got (no fixed deadline: a recorder on a loaded machine is slow)."""
     best, since = count(), time.monotonic()
     while best < target:
         now, seen = time.monotonic(), count()

@@ -141,9 +141,9 @@ def metadata_dict(storage: str, file_name: str, topics: Sequence[TopicStat],
 
 def write_metadata(bag: Path, metadata: dict) -> None:
     """Atomic replace, so a kill never leaves half a metadata.yaml. Emitted by libyaml
-    (PyYAML's C dumper): a recorder writes it at every flush, and ruamel's pure-Python
-    emitter took about 12 ms for 20 topics, long enough for a recorder on a loaded machine
-    to fall behind a 1 kHz topic."""
+    (PyYAML's C dumper): a recorder writes it at every flush, and with ruamel's pure-Python
+    emitter a recorder on a loaded machine fell behind a 1 kHz topic (README, Recording
+    and replaying)."""
     text = yaml.dump(metadata, Dumper=_DUMPER, default_flow_style=False, sort_keys=False,
                      width=4096)   # width: the long type hashes stay on one line
     write_atomic(bag / 'metadata.yaml', lambda tmp: tmp.write_text(text, 'utf8'))
