@@ -98,7 +98,8 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
     from logspiral_ros.ros.msgs import stamp_seconds
     truth, refs, status = [], [], {}
     subs = [node.create_subscription(JointState, '/demo/sim/joint_states', lambda m: truth.append(
-                (stamp_seconds(m.header.stamp), *m.position)), 2000),   # FK after: CPU
+                (stamp_seconds(m.header.stamp), *m.position)), 2000),   # FK after the run: a cheap
+                                                            # callback keeps up at 200 Hz
             node.create_subscription(PointStamped, '/demo/grasp/reference_tip', lambda m: refs.append(
                 (stamp_seconds(m.header.stamp), m.point.x, m.point.y)), 2000),
             node.create_subscription(String, '/demo/grasp/status',
@@ -142,6 +143,8 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
             demo._stop(proc)
     t0 = _reference_start(path, closure, refs)
     t = truth[:, 0] - t0
+    if t[-1] < end + 1.5:
+        raise RuntimeError(f'sim/joint_states ended {end + 1.5 - t[-1]:.2f} s before the step did')
     inside = (t >= 0) & (t <= end + 1.5)
     t, tips = t[inside], truth[inside, 1:]
     ref = np.column_stack([np.interp(t, refs[:, 0] - t0, refs[:, k]) for k in (1, 2)])

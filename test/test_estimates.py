@@ -222,15 +222,14 @@ def test_a_start_below_the_taut_pose_goes_there_and_one_above_holds(path):
     loop.feedback(curled, 0.0)
     loop.start(1.0)
     p, v, _ = loop.reference.sample(2.0)
-    assert loop.reference.goal == pytest.approx(p) and v == 0.0 and p > 0.25 * path.p_max
+    assert loop.reference.goal == pytest.approx(p) == pytest.approx(0.3 * path.p_max) and v == 0.0
 
 
 @pytest.mark.unit
 def test_started_without_a_command_the_gripper_rests_still_at_taut_straight(path):
     """The suite's start: the controller runs before any grasp command, the cable slack.
-    Holding the measured (straighter) pose sat on T_min, open loop: the tip still swung
-    with a standard deviation of about 1 mm 2 s later (bench_control's node rows started
-    their steps from that swing)."""
+    Holding the measured (straighter) pose sat on T_min, open loop: the tip swung for
+    seconds (bench_control's node rows started their steps in that swing)."""
     plant = GripperPlant(path.design)
     loop = GraspLoop(path)
     rows = list(run(supervised(loop, 1e-3), plant, 2000, 1e-3))

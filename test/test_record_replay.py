@@ -53,16 +53,18 @@ def wait_until(cond, timeout: float, what: str) -> None:
         time.sleep(0.005)
 
 
-def wait_for_count(count, target: int, what: str, stall: float = 20.0) -> None:
-    """Until ``count()`` reaches ``target``; fails when it stops growing for ``stall`` s,
-    saying how far it got (no fixed deadline: a recorder on a loaded machine is slow)."""
-    best, since = count(), time.monotonic()
+def wait_for_count(count, target: int, what: str, stall: float = 20.0,
+                   limit: float = 180.0) -> None:
+    """Until ``count()`` reaches ``target``; fails when it stops growing for ``stall`` s or
+    after ``limit`` s, saying how far it got (a recorder on a loaded machine is slow)."""
+    start = since = time.monotonic()
+    best = count()
     while best < target:
         now, seen = time.monotonic(), count()
         if seen > best:
             best, since = seen, now
-        elif now - since > stall:
-            raise AssertionError(f'{what}: {best} of {target}, none more for {stall:g} s')
+        elif now - since > stall or now - start > limit:
+            raise AssertionError(f'{what}: {best} of {target} after {now - start:.0f} s')
         time.sleep(0.05)
 
 

@@ -34,6 +34,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import NamedTuple
 
+import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import (
     Connection, ConnectionExtRosbag2, MessageDefinition, MessageDefinitionFormat, Qos,
@@ -46,7 +47,6 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 from ruamel.yaml import YAML
 from ruamel.yaml.error import YAMLError
-import yaml
 
 from logspiral_ros.tools.bag_salvage import MCAP_MAGIC, Salvage, salvage_mcap, salvage_sqlite
 from logspiral_ros.tools.outputs import write_atomic
