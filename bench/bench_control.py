@@ -5,7 +5,9 @@ speed quantisation on the feedback, one period of command delay, the paper's gai
 Per closure step 0 -> c and per object diameter (wrap closure): reference duration,
 settling time (true tip within 1 mm of the goal for good, from the command), overshoot
 along the path, RMS tracking error during the reference, steady-state error (mean over
-1.0-1.5 s after the reference ends). "True" = FK of the plant's joints.
+1.0-1.5 s after the reference ends). "True" = FK of the plant's joints. Then the closure
+0.50 step with the samples reaching the loop 0-200 ms late (stamped when taken): what a
+queue between the motor and the loop does to it.
 
 Part 2 (cross-process, this machine): the closure steps through the real nodes on the fast
 path (sim_rig, driver + controller in one process, kinematics; a fresh suite per step):
@@ -37,13 +39,18 @@ from logspiral_ros.sim import closed_loop  # noqa: E402
 H = 1e-3
 
 
-def step_response(path: CurlPath, closure: float) -> dict[str, float]:
+def step_response(path: CurlPath, closure: float, delay: int = 0) -> dict[str, float]:
+    """Part 1's metrics (and the motor's angle range), the feedback ``delay`` periods late."""
     design = path.design
-    end, run = closed_loop.step_response(path, closure, h=H)   # paper gains (defaults)
-    rows = [(t, *batch_tip(design, state.q[None])[0], *sample.tip_ref)
-            for t, sample, state in run]
+    end, run = closed_loop.step_response(path, closure, h=H,      # paper gains (defaults)
+                                         feedback_delay=delay)
+    rows, ref = [], None
+    for t, sample, state in run:
+        ref = ref if sample is None else sample.tip_ref    # None: the loop held (no step)
+        rows.append((t, *batch_tip(design, state.q[None])[0], *ref, state.motor_angle))
     r = np.array(rows)
-    return metrics(path, closure, end, r[:, 0], r[:, 1:3], r[:, 3:5])
+    return dict(metrics(path, closure, end, r[:, 0], r[:, 1:3], r[:, 3:5]),
+                motor_min=r[:, 5].min(), motor_max=r[:, 5].max())
 
 
 def metrics(path: CurlPath, closure: float, end: float, t: np.ndarray, tips: np.ndarray,
@@ -84,6 +91,22 @@ def step_table() -> None:
         m = step_response(path, closure)
         print(f"| {name} | {m['reference_s']:.2f} | {m['settle_s']:.2f} | "
               f"{m['overshoot_pct']:.2f} | {m['rms_mm']:.2f} | {m['steady_mm']:.3f} |")
+
+
+DELAYS_MS = (0, 5, 10, 20, 50, 100, 200)
+
+
+def delay_table() -> None:
+    path = CurlPath(load_design())
+    print('\n## Closure 0.50 on late feedback (in-process as above, the samples D ms old)\n')
+    print('| feedback delay (ms) | RMS tracking (mm) | settling <1 mm (s) | steady-state (mm) '
+          '| motor angle min / max (rad) |')
+    print('|---|---|---|---|---|')
+    for delay in DELAYS_MS:
+        m = step_response(path, 0.5, round(delay * 1e-3 / H))
+        settle = f"{m['settle_s']:.2f}" if m['steady_mm'] < 1.0 else '-'
+        print(f"| {delay} | {m['rms_mm']:.2f} | {settle} | {m['steady_mm']:.3f} | "
+              f"{m['motor_min']:.2f} / {m['motor_max']:.2f} |")
 
 
 # --- part 2: the same steps through the real nodes on the fast path ------------------------
@@ -201,6 +224,7 @@ def main() -> None:
     args = ap.parse_args()
     if not args.skip_steps:
         step_table()
+        delay_table()
     if not args.skip_nodes:
         node_table()
 

@@ -18,14 +18,17 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 Figures: the controller's own /diagnostics (updates per second of the wall clock, update
 period p50 / p99 / max from the feedback stamps: the emulated world's clock, which lags the
 wall clock by up to 50 ms when the rig cannot keep real time, latency from the sample's
-arrival to the command written), the driver's feedback frames per second, and the share of
-frames that got an update.
+arrival to the command written, the age of the sample the update ran on: wall clock less its
+stamp, i.e. the world's lag plus the time the frame waited in the socket), the driver's
+feedback frames per second, and the share of frames that got an update (frames that queued
+more than the driver's ``LOOP_WINDOW`` behind a newer one get none).
 
     python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo rigfifo inproc topics]
 """
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import subprocess
 import sys
@@ -102,7 +105,7 @@ def measure_floor(node, executor, seconds: float) -> dict:
     return {'rate': (len(a) - 1) / (a[-1, 0] - a[0, 0]), 'frames': 1000.0,
             'p50': np.percentile(periods, 50), 'p99': np.percentile(periods, 99),
             'max': periods.max(), 'lat50': 1e3 * np.percentile(a[:, 1], 50),
-            'lat99': 1e3 * np.percentile(a[:, 1], 99)}
+            'lat99': 1e3 * np.percentile(a[:, 1], 99), 'age50': math.nan, 'age99': math.nan}
 
 
 # --- the suite ------------------------------------------------------------------------------
@@ -164,7 +167,8 @@ def measure_suite(node, executor, row: str, seconds: float) -> dict:
     return {'rate': value(loop, 'rate_hz'), 'frames': value(motor, 'feedback_rate_hz'),
             'p50': value(loop, 'period_p50_ms'), 'p99': value(loop, 'period_p99_ms'),
             'max': value(loop, 'period_max_ms'), 'lat50': value(loop, 'latency_p50_ms'),
-            'lat99': value(loop, 'latency_p99_ms')}
+            'lat99': value(loop, 'latency_p99_ms'), 'age50': value(loop, 'feedback_age_p50_ms'),
+            'age99': value(loop, 'feedback_age_p99_ms')}
 
 
 def _spin_for(executor, seconds: float) -> None:
@@ -218,13 +222,13 @@ def main() -> None:
     floor = results.get('floor', {}).get('rate', float('nan'))
     print(f'\n## Control loop, {args.seconds:g} s each, one run\n')
     print('| wiring | updates/s | vs floor | feedback frames/s | frames updated | period p50 / '
-          'p99 / max (ms) | latency p50 / p99 (ms) |')
-    print('|---|---|---|---|---|---|---|')
+          'p99 / max (ms) | latency p50 / p99 (ms) | sample age p50 / p99 (ms) |')
+    print('|---|---|---|---|---|---|---|---|')
     for row, m in results.items():
         share = m['rate'] / m['frames'] if m['frames'] > 0 else float('nan')
         print(f"| {NAMES[row]} | {m['rate']:.0f} | {m['rate'] / floor:.2f}x | {m['frames']:.0f} "
               f"| {100 * share:.1f} % | {m['p50']:.2f} / {m['p99']:.2f} / {m['max']:.1f} | "
-              f"{m['lat50']:.3f} / {m['lat99']:.3f} |")
+              f"{m['lat50']:.3f} / {m['lat99']:.3f} | {m['age50']:.1f} / {m['age99']:.1f} |")
 
 
 if __name__ == '__main__':

@@ -1,6 +1,7 @@
 """The bus owner and the driver runtime on the emulator's virtual bus: receive thread,
 filters, error frames, ENOBUFS and bus-off without crashes or stale commands."""
 import contextlib
+import math
 import re
 import time
 
@@ -269,6 +270,57 @@ def test_driver_starts_when_only_its_motor_answers():
         driver.shutdown()
         driver_end.shutdown()
         emulator_end.shutdown()
+
+
+def test_frames_that_queued_count_for_the_turns_and_the_loop_resumes_on_the_newest():
+    # 300 frames, 1 ms apart on the bus, wait in the socket (the receive thread was away)
+    # from a rotor at 300 rpm turning 1.5 turns: each counts for the turn count, the loop
+    # runs only on those within LOOP_WINDOW of the newest
+    channel = f'bus-test-{next(_counter)}'
+    driver_end = can.Bus(interface='virtual', channel=channel)
+    sender = can.Bus(interface='virtual', channel=channel, preserve_timestamps=True)
+    angles = [round(k * 300 / 60 * 8192 * 1e-3) for k in range(300)]
+    for k, angle in enumerate(angles):
+        can_id, data = gm6020.encode_feedback(gm6020.Feedback(1, angle, 300, 0, 30))
+        sender.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False,
+                                timestamp=1000.0 + k * 1e-3))
+    seen = []
+    driver = Driver(DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True),
+                    driver_end, on_feedback=lambda name: seen.append(driver.sample().position[0]))
+    try:
+        driver.start(check_window=0)
+        assert wait_for(lambda: driver.canbus.stats.rx_frames == 300)
+        window = int(Driver.LOOP_WINDOW / 1e-3)
+        to_rad = 2 * math.pi / 8192
+        assert 1 <= len(seen) <= window + 1
+        assert seen[-1] == pytest.approx(angles[-1] * to_rad)
+        assert min(seen) >= (angles[-2 - window] - 1) * to_rad
+        assert driver.canbus.stats.queued_frames == 299
+        assert driver.status()[0].gap_flags == 0
+    finally:
+        driver.shutdown()
+        driver_end.shutdown()
+        sender.shutdown()
+
+
+def test_a_loop_slower_than_the_frames_runs_on_fresh_samples_not_on_a_growing_queue():
+    # An update that takes 1.5 ms against 1 kHz frames (a starved process): run on every
+    # queued frame in turn, the samples it sees fall 0.5 ms further behind every ms
+    with driver_on_emulator() as (driver, emu, _):
+        ages = []
+
+        def slow_loop(name):
+            ages.append((emu.time, emu.clock() - driver.sample().stamp))
+            time.sleep(0.0015)             # the slow update (not a synchronisation)
+        driver.on_feedback = slow_loop
+        emu.start()
+        try:
+            assert wait_for(lambda: emu.time > 1.0, timeout=30.0)
+        finally:
+            emu.stop()
+        late = sorted(age for t, age in ages if t > 0.5)
+        assert late and late[len(late) // 2] < 0.02, late[len(late) // 2]
+        assert driver.canbus.stats.queued_frames > 0
 
 
 def test_timeouts_act_in_real_time():

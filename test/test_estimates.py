@@ -236,3 +236,12 @@ def test_started_without_a_command_the_gripper_rests_still_at_taut_straight(path
     late = batch_tip(path.design, np.array([state.q for _, _, state in rows[1500:]]))
     assert late[:, 1].std() < 0.1e-3
     assert np.linalg.norm(late.mean(axis=0) - path.tip_of_p(loop.p_taut)) < 0.2e-3
+
+
+def test_the_in_process_loop_gets_the_samples_as_late_as_the_feedback_delay(path):
+    # bench_control's late-feedback table: each sample reaches the supervisor 3 periods
+    # after it was taken, stamped when taken
+    sup = supervised(GraspLoop(path), H)
+    rows = list(run(sup, GripperPlant(path.design), 10, H, feedback_delay=3))
+    assert [sample is None for _, sample, _ in rows] == [True] * 3 + [False] * 7
+    assert sup.clock.last == pytest.approx(6 * H) and sup.clock.lag == pytest.approx(3 * H)

@@ -65,7 +65,7 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
         assert _until(lambda: updates[0] > 200), ctl.sup.reason
         counting[0] = False
         before = driver.driver.status()[0]
-        # every frame that reached the driver ran the update (the frame in flight aside),
+        # every frame the driver passed on ran the update (the frame in flight aside),
         # in the CAN receive thread and nowhere else
         assert abs(frames[0] - updates[0]) <= 1
         assert threads == {driver.driver.canbus._thread.ident}

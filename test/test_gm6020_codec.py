@@ -97,7 +97,8 @@ def test_unwrap_exact_below_ambiguity_limit(start, steps):
         assert abs(counts - offset - true) <= 1.0
 
 
-@given(st.floats(LIMIT * 1.01, 2.0), st.floats(-320, 320).filter(lambda r: abs(r) > 2.5))
+@given(st.floats(LIMIT * 1.01, 2.0),
+       st.floats(-320, 320).filter(lambda r: abs(r) > gm6020.REST_RPM + 0.5))
 def test_unwrap_flags_larger_gaps(gap, rpm):
     u = gm6020.Unwrapper()
     u.update(0, round(rpm), 0.0)
@@ -126,9 +127,10 @@ def test_units_at_the_edge(direction, offset, counts, rpm, current, kt):
     assert cal.current_for(effort) == pytest.approx(current * 3 / 16384, abs=1e-12)
 
 
-@given(st.floats(LIMIT * 1.01, 5.0), st.integers(-2047, 2047), st.integers(-2, 2))
+@given(st.floats(LIMIT * 1.01, 5.0), st.integers(-2047, 2047), st.integers(-10, 10))
 def test_a_long_gap_at_rest_is_not_flagged(gap, moved, rpm):
-    """At rest on both sides of the gap and within a quarter turn: nearest wrap, no flag."""
+    """At rest or creeping (up to 10 rpm: the controller's start tightens a slack cable at
+    2-3 rpm) on both sides of the gap and within a quarter turn: nearest wrap, no flag."""
     u = gm6020.Unwrapper()
     u.update(3000, rpm, 0.0)
     counts, flagged = u.update((3000 + moved) % 8192, rpm, gap)

@@ -39,6 +39,11 @@ CAN_ERR_CRTL_TX_PASSIVE = 0x20
 CAN_ERR_CRTL_ACTIVE = 0x40        # back to error-active
 _BUS_ERROR_CLASSES = CAN_ERR_TX_TIMEOUT | CAN_ERR_PROT | CAN_ERR_ACK | CAN_ERR_BUSERROR
 CALLBACK_LOG_PERIOD = 1.0         # s between two log lines about failing callbacks
+# Most frames read in one go before the tick gets its turn: a socket buffer holds a few
+# hundred frames (about 280 small datagrams at Linux's default rmem_default of 212992
+# bytes, counted on a Unix datagram socket; SocketCAN's is of the same order), so one
+# batch empties it.
+MAX_BATCH = 512
 
 
 class SendResult(enum.Enum):
@@ -101,6 +106,7 @@ class BusStats:
     rx_overflows: int = 0             # controller receive overflows (frames lost)
     error_state: str = 'active'       # active | warning | passive | bus_off
     callback_errors: int = 0
+    queued_frames: int = 0            # read without waiting, behind another (they queued)
     last_error: str = ''
 
     def count(self, err: ErrorFrame) -> None:
@@ -142,7 +148,14 @@ def is_buffer_full(err: can.CanError) -> bool:
 class CanBus:
     """Owns ``bus``: the receive thread calls ``on_frame(msg, now)`` for data frames,
     ``on_error(ErrorFrame, now)`` for error frames and ``on_tick(now)`` every
-    ``tick_period``; ``now`` is ``time.monotonic()``. Callbacks must not block."""
+    ``tick_period``; ``now`` is ``time.monotonic()``. Callbacks must not block.
+
+    Batches: after a frame the thread reads, without waiting, what else the socket holds
+    (frames that queued while it was away: a stall of the process, a slow callback), then
+    dispatches them in order; :attr:`newest_stamp` is the bus time of the batch's last
+    frame, so ``on_frame`` can tell a frame that is already history (a loop run on each
+    queued frame in turn acts on the past, and one slower than the frames never catches
+    up)."""
 
     def __init__(self, bus: can.BusABC, on_frame: Callable[[can.Message, float], None],
                  on_error: Callable[[ErrorFrame, float], None],
@@ -153,6 +166,7 @@ class CanBus:
         self.priority_error: str | None = None
         self._started = threading.Event()
         self.on_frame, self.on_error, self.on_tick = on_frame, on_error, on_tick
+        self.newest_stamp = 0.0               # bus time (s) of the newest frame read
         self.tick_period = tick_period
         self.stats = BusStats()
         self._send_lock = threading.Lock()
@@ -219,19 +233,38 @@ class CanBus:
         self._started.set()
         next_tick = time.monotonic() + self.tick_period
         while not self._stop.is_set():
-            try:
-                msg = self.bus.recv(timeout=max(0.0, next_tick - time.monotonic()))
-            except (can.CanError, OSError, ValueError) as err:
-                self.stats.rx_errors += 1
-                self.stats.last_error = f'recv: {err}'
-                msg = None
-                self._stop.wait(self.tick_period)   # no busy loop on a dead bus
+            msg = self._recv(max(0.0, next_tick - time.monotonic()))
             now = time.monotonic()
             if msg is not None:
-                self._dispatch(msg, now)
+                now = self._dispatch_batch([msg, *self._waiting()])
             if now >= next_tick:
                 next_tick = max(next_tick + self.tick_period, now)
                 self._call(self.on_tick, now)
+
+    def _recv(self, timeout: float) -> can.Message | None:
+        try:
+            return self.bus.recv(timeout=timeout)
+        except (can.CanError, OSError, ValueError) as err:
+            self.stats.rx_errors += 1
+            self.stats.last_error = f'recv: {err}'
+            self._stop.wait(self.tick_period)   # no busy loop on a dead bus
+            return None
+
+    def _waiting(self) -> list[can.Message]:
+        """The frames already in the socket, read without waiting (at most MAX_BATCH - 1)."""
+        batch = []
+        while len(batch) < MAX_BATCH - 1 and (msg := self._recv(0.0)) is not None:
+            batch.append(msg)
+        self.stats.queued_frames += len(batch)
+        return batch
+
+    def _dispatch_batch(self, batch: list[can.Message]) -> float:
+        """Dispatch in order; returns the time after the last."""
+        self.newest_stamp = batch[-1].timestamp
+        for msg in batch:
+            now = time.monotonic()
+            self._dispatch(msg, now)
+        return time.monotonic()
 
     def _dispatch(self, msg: can.Message, now: float) -> None:
         if msg.is_error_frame:

@@ -457,6 +457,11 @@ class Driver:
     at once. One lock covers computing AND sending a frame, so a frame computed earlier
     can never be sent after one computed later.
 
+    ``on_feedback(name)`` runs after each feedback frame is applied, except for frames
+    that queued more than ``LOOP_WINDOW`` behind the newest one read (:class:`CanBus`
+    batches): those count for the turn count and the timeouts only, so after a stall the
+    loop resumes on the present instead of replaying the past frame by frame.
+
     Bus faults (the order matters because the kernel queue cannot be recalled, and on
     recovery it delivers what it holds, oldest first): on bus-off or TX error-passive
     (our frames stall; the queue is filling) zero frames are submitted at once, so they
@@ -466,6 +471,9 @@ class Driver:
     frames; new commands are accepted only once zeros on every command ID were queued."""
 
     RECOVERY_HOLD = 0.02   # s of feedback after an error frame that prove recovery
+    # s of queued frames the loop still runs on, one by one, behind the newest: a few
+    # GM6020 periods, which an update (a fraction of a ms) catches up at once.
+    LOOP_WINDOW = 0.004
     BUS_CHECK_WINDOW = 0.1   # s of listening before the driver takes the bus
     ERROR_FAULTS = {'bus_off', 'tx_passive'}   # set by error frames
 
@@ -509,8 +517,13 @@ class Driver:
             held = self.ERROR_FAULTS & self.core.bus_faults
             if held and now - self._last_error_time > self.RECOVERY_HOLD:
                 self._recovered_locked(*held)
-        if self.on_feedback is not None:
+        if self.on_feedback is not None and not self._history(msg):
             self.on_feedback(name)
+
+    def _history(self, msg: can.Message) -> bool:
+        """Queued more than LOOP_WINDOW (bus time) behind a frame already read."""
+        return bool(msg.timestamp) and \
+            self.canbus.newest_stamp - msg.timestamp > self.LOOP_WINDOW
 
     def _on_error(self, err: ErrorFrame, now: float) -> None:
         with self.lock:

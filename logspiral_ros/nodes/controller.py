@@ -8,7 +8,8 @@ Commands: ``grasp/closure`` (Float64, 0..1), ``grasp/diameter`` (Float64, m), se
 The supervision is :class:`~logspiral_ros.control.supervisor.Supervisor` (pure, injected
 time); this node feeds it and publishes what it decides. Two wirings (``wiring``): next to the
 driver in one process (``local``, the fast path) the update runs in the driver's CAN receive
-thread on every feedback frame and the command is written there; in another process
+thread on each feedback frame (after a stall, not on the frames that queued more than the
+driver's ``LOOP_WINDOW`` behind the newest) and the command is written there; in another process
 (``topics``) it runs on every new ``motor/joint_states`` sample and publishes
 ``motor/command`` at once. Repeated or out-of-line stamps are skipped, h = the stamp
 difference; ``control_rate_hz`` below the 1 kHz feedback rate decimates. It holds (no
@@ -419,7 +420,7 @@ class SmcController(Node):
         self._update(stamp_seconds(msg.header.stamp), received, angle, velocity, effort)
 
     def _on_local_sample(self, sample: JointSample, received: float) -> None:
-        """The fast path: the driver's CAN receive thread, on every feedback frame."""
+        """The fast path: the driver's CAN receive thread, on each feedback frame."""
         i = sample.names.index(self.p['motor_name'])
         self._update(sample.stamp, received, sample.position[i], sample.velocity[i],
                      sample.effort[i])

@@ -10,7 +10,8 @@ rotor angle, clears position_uncertain). The bus comes from a factory: SocketCAN
 ``sim/*`` ground truth); with ``interface: sim`` the same rig built in this process, on a
 virtual bus (one process, and the kernel-queue faults for tests). The driver code path is
 the one used on hardware. A controller built in the same process attaches to :meth:`attach_loop` and
-runs on every feedback frame in the CAN thread (the fast path).
+runs in the CAN thread on each feedback frame (the fast path; after a stall not on the frames
+that queued behind newer ones: ``Driver.LOOP_WINDOW``).
 """
 from __future__ import annotations
 
@@ -182,7 +183,8 @@ class DriverNode(Node):
     # --- the in-process fast path ---------------------------------------------------
     def attach_loop(self, motor: str, update: Callable[[JointSample, float], None]) -> None:
         """``update(sample, received)`` runs in the CAN receive thread on every feedback
-        frame of ``motor``, before anything is published (received: monotonic s)."""
+        frame of ``motor`` (but those queued behind newer ones: ``Driver.LOOP_WINDOW``),
+        before anything is published (received: monotonic s)."""
         if motor not in [m.name for m in self.config.motors]:
             raise ConfigError(f'motor_name: the driver has no motor {motor[:64]!r}; allowed: '
                               + ', '.join(m.name for m in self.config.motors))

@@ -5,17 +5,19 @@ gains (GraspLoop defaults), the node's supervision (:class:`Supervisor`, fed the
 time as stamp and receive time), feedback quantised like the GM6020 (8192 counts per
 turn, 1 rpm, torque current 3 A / 16384) and one period of command delay (a step's
 torque drives the plant's next step). No command (the supervisor holds) = zero torque,
-as the driver's command timeout gives.
+as the driver's command timeout gives. ``feedback_delay``: the samples reach the loop that
+many periods late, stamped when they were taken (a queue between motor and loop).
 """
 from __future__ import annotations
 
+import collections
 import itertools
 import math
 from collections.abc import Iterator
 
 from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import GraspLoop, LoopSample
-from logspiral_ros.control.supervisor import Decision, Supervisor, SupervisorConfig
+from logspiral_ros.control.supervisor import Supervisor, SupervisorConfig
 from logspiral_ros.hardware.gm6020 import CURRENT_FULL_SCALE, CURRENT_FULL_SCALE_A
 from logspiral_ros.model.motor import GM6020
 from logspiral_ros.sim.plant import Cylinder, GripperPlant, PlantState
@@ -39,35 +41,37 @@ def supervised(loop: GraspLoop, h: float, **config) -> Supervisor:
     return Supervisor(loop, SupervisorConfig(control_rate=1.0 / h, **config))
 
 
-def step(sup: Supervisor, plant: GripperPlant, t: float, torque: float,
-         offset: float = 0.0) -> tuple[Decision, PlantState]:
-    """One period: the supervisor decides on the plant's state (stamp = receive time = t),
-    then the plant runs with the previous period's torque."""
-    decision = sup.sample(t, t, *measure(plant.state, offset))
-    return decision, plant.step(sup.period, torque)
-
-
-def run(sup: Supervisor, plant: GripperPlant, steps: int, h: float) -> Iterator[Row]:
-    torque = 0.0
+def run(sup: Supervisor, plant: GripperPlant, steps: int, h: float,
+        feedback_delay: int = 0) -> Iterator[Row]:
+    torque, queue = 0.0, collections.deque()
     for k in range(steps):
         t = k * h
-        decision, state = step(sup, plant, t, torque)
-        torque = decision.torque if decision.torque is not None else 0.0
-        yield t, decision.sample, state
+        queue.append((t, measure(plant.state)))
+        decision = None
+        if len(queue) > feedback_delay:
+            stamp, sample = queue.popleft()
+            decision = sup.sample(stamp, t, *sample)
+        state = plant.step(sup.period, torque)
+        torque = decision.torque if decision is not None and decision.torque is not None \
+            else 0.0
+        yield t, None if decision is None else decision.sample, state
 
 
 def step_response(path: CurlPath, closure: float, seconds: float | None = None,
-                  h: float = 1e-3) -> tuple[float, Iterator[Row]]:
+                  h: float = 1e-3, feedback_delay: int = 0) -> tuple[float, Iterator[Row]]:
     """A closure step from straight: the reference's end time and the run's
     (t, loop sample, plant state) per period, for ``seconds`` (default: end + 1.5 s)."""
     plant = GripperPlant(path.design)
     loop = GraspLoop(path)
     sup = supervised(loop, h)
     sup.command_closure(closure)
-    rows = run(sup, plant, 2 ** 62, h)
-    first = next(rows)                  # the first sample starts the loop and the reference
+    rows = itertools.dropwhile(lambda row: row[1] is None,   # the delay's first periods
+                               run(sup, plant, 2 ** 62, h, feedback_delay))
+    t0, sample, state = next(rows)      # the first sample starts the loop and the reference
     end = loop.reference.segment.end_time
-    return end, itertools.chain([first], itertools.islice(rows, int((seconds or end + 1.5) / h) - 1))
+    rest = ((t - t0, sample, state) for t, sample, state in rows)
+    steps = int((seconds or end + 1.5) / h) - 1
+    return end, itertools.chain([(0.0, sample, state)], itertools.islice(rest, steps))
 
 
 def grasp(path: CurlPath, obstacle: Cylinder | None, seconds: float = 4.0, closure: float = 1.0,
