@@ -7,7 +7,7 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
   command per sample (what any loop that crosses processes is bounded by);
 - fast path: ``sim_rig`` + ``bringup --rig --nodes driver controller`` (simulated gripper,
   no object; as the launch file and the demo start it): the controller's update runs in the
-  driver's CAN thread on every feedback frame (normal scheduling, the default);
+  driver's CAN thread on each feedback frame (normal scheduling, the default);
 - object: the same with the movable 40 mm object laid on the level-mounted gripper;
 - fifo: the fast path with the driver's CAN thread under SCHED_FIFO 50 (``thread_priority``;
   what the README advises on hardware), the rig at normal priority;

@@ -4,7 +4,7 @@
 
 wiring:=local (default): the driver and the controller run in one process (``bringup
 --nodes driver controller``) so the controller's update runs in the driver's CAN thread on
-every feedback frame (the fast path); kinematics runs in its own process. wiring:=topics:
+each feedback frame (the fast path); kinematics runs in its own process. wiring:=topics:
 three processes joined by motor/joint_states and motor/command (as with a controller on
 another machine). sim:=true adds the simulated rig (``sim_rig``: emulated GM6020, gripper
 plant, ``sim/*``) as a process of its own, which the driver reaches over a local socket

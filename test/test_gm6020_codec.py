@@ -127,14 +127,26 @@ def test_units_at_the_edge(direction, offset, counts, rpm, current, kt):
     assert cal.current_for(effort) == pytest.approx(current * 3 / 16384, abs=1e-12)
 
 
-@given(st.floats(LIMIT * 1.01, 5.0), st.integers(-2047, 2047), st.integers(-10, 10))
-def test_a_long_gap_at_rest_is_not_flagged(gap, moved, rpm):
+@given(st.floats(0.0, 1.0), st.integers(-2047, 2047), st.integers(-10, 10))
+def test_a_long_gap_at_rest_is_not_flagged(share, moved, rpm):
     """At rest or creeping (up to 10 rpm: the controller's start tightens a slack cable at
-    2-3 rpm) on both sides of the gap and within a quarter turn: nearest wrap, no flag."""
+    2-3 rpm) on both sides of the gap, within a quarter turn, and a gap short enough that
+    such a creep covers at most a quarter turn: nearest wrap, no flag."""
+    longest = 0.25 / ((abs(rpm) + 1) / 60)
+    gap = LIMIT * 1.01 + share * (longest - LIMIT * 1.01)
     u = gm6020.Unwrapper()
     u.update(3000, rpm, 0.0)
     counts, flagged = u.update((3000 + moved) % 8192, rpm, gap)
     assert not flagged and counts == 3000 + moved
+
+
+def test_a_long_gap_of_steady_creep_that_can_hide_a_turn_is_flagged():
+    # 10 rpm for 4.5 s is 0.75 turn, which reads as -0.25 turn by the nearest wrap
+    u = gm6020.Unwrapper()
+    u.update(0, 10, 0.0)
+    true = round(10 / 60 * 8192 * 4.5)
+    counts, flagged = u.update(true % 8192, 10, 4.5)
+    assert flagged and counts == true          # the speed field gives the turn count
 
 
 def test_a_long_gap_near_half_a_turn_at_rest_is_still_flagged():

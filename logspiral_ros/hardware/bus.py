@@ -152,8 +152,8 @@ class CanBus:
 
     Batches: after a frame the thread reads, without waiting, what else the socket holds
     (frames that queued while it was away: a stall of the process, a slow callback), then
-    dispatches them in order; :attr:`newest_stamp` is the bus time of the batch's last
-    frame, so ``on_frame`` can tell a frame that is already history (a loop run on each
+    dispatches them in order (the tick still runs on time between them); :attr:`newest_stamp`
+    is the newest bus time in the batch, so ``on_frame`` can tell a frame that is already history (a loop run on each
     queued frame in turn acts on the past, and one slower than the frames never catches
     up)."""
 
@@ -172,6 +172,7 @@ class CanBus:
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._next_tick = 0.0
         self.native_id: int | None = None   # of the receive thread, for CPU accounting
         self._last_callback_log = -math.inf
 
@@ -231,15 +232,17 @@ class CanBus:
         self.native_id = threading.get_native_id()
         self.priority_error = fifo(self.priority)
         self._started.set()
-        next_tick = time.monotonic() + self.tick_period
+        self._next_tick = time.monotonic() + self.tick_period
         while not self._stop.is_set():
-            msg = self._recv(max(0.0, next_tick - time.monotonic()))
-            now = time.monotonic()
+            msg = self._recv(max(0.0, self._next_tick - time.monotonic()))
             if msg is not None:
-                now = self._dispatch_batch([msg, *self._waiting()])
-            if now >= next_tick:
-                next_tick = max(next_tick + self.tick_period, now)
-                self._call(self.on_tick, now)
+                self._dispatch_batch([msg, *self._waiting()])
+            self._tick_if_due(time.monotonic())
+
+    def _tick_if_due(self, now: float) -> None:
+        if now >= self._next_tick:
+            self._next_tick = max(self._next_tick + self.tick_period, now)
+            self._call(self.on_tick, now)
 
     def _recv(self, timeout: float) -> can.Message | None:
         try:
@@ -258,13 +261,12 @@ class CanBus:
         self.stats.queued_frames += len(batch)
         return batch
 
-    def _dispatch_batch(self, batch: list[can.Message]) -> float:
-        """Dispatch in order; returns the time after the last."""
-        self.newest_stamp = batch[-1].timestamp
+    def _dispatch_batch(self, batch: list[can.Message]) -> None:
+        self.newest_stamp = max(msg.timestamp for msg in batch)
         for msg in batch:
             now = time.monotonic()
+            self._tick_if_due(now)
             self._dispatch(msg, now)
-        return time.monotonic()
 
     def _dispatch(self, msg: can.Message, now: float) -> None:
         if msg.is_error_frame:

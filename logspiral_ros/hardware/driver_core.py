@@ -490,6 +490,7 @@ class Driver:
         self._stall_after = max(0.5 * min(config.command_timeout, config.feedback_timeout),
                                 5.0 / output_rate)
         self.stalls = 0
+        self.history_frames = 0   # applied, but queued too far behind to run the loop on
         self.canbus = CanBus(bus, on_frame=self._on_frame, on_error=self._on_error,
                              on_tick=self._tick, tick_period=1.0 / output_rate,
                              priority=priority)
@@ -517,7 +518,9 @@ class Driver:
             held = self.ERROR_FAULTS & self.core.bus_faults
             if held and now - self._last_error_time > self.RECOVERY_HOLD:
                 self._recovered_locked(*held)
-        if self.on_feedback is not None and not self._history(msg):
+        if self._history(msg):
+            self.history_frames += 1
+        elif self.on_feedback is not None:
             self.on_feedback(name)
 
     def _history(self, msg: can.Message) -> bool:

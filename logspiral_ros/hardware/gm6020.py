@@ -152,10 +152,11 @@ def ambiguity_limit(max_speed_rpm: float = MAX_SPEED_RPM) -> float:
     return 0.5 / (max_speed_rpm / 60.0)
 
 
-# A rotor reading at most this speed before and after a long gap, and at most a quarter
-# turn away, is taken to have rested or crept: it would have had to spin up, turn some
-# three quarters of a turn more and slow down again within the gap to fool the
-# nearest-wrap choice. (Flagging every long gap at rest made a CPU hiccup at start-up stop
+# A rotor reading at most this speed before and after a long gap, at most a quarter turn
+# away, and whose creep at that speed (+ 1 rpm of quantisation) covers at most a quarter
+# turn in the gap, is taken to have rested or crept: it would have had to spin up, turn
+# some three quarters of a turn more and slow down again within the gap to fool the
+# nearest-wrap choice (a long gap of steady creep is flagged: it can hide a turn). (Flagging every long gap at rest made a CPU hiccup at start-up stop
 # the controller's position commanding; at 2 rpm the same hiccup still did it while the
 # controller's start crept the slack cable taut at 2-3 rpm. The closing turns the drum at
 # up to about 40 rpm, so a gap in it is still flagged.)
@@ -195,7 +196,9 @@ class Unwrapper:
         last_angle, last_rpm, last_time = self._last
         gap = now - last_time
         delta = (angle - last_angle + half) % COUNTS_PER_TURN - half
-        rested = max(abs(rpm), abs(last_rpm)) <= REST_RPM and abs(delta) <= _REST_COUNTS
+        slowest = max(abs(rpm), abs(last_rpm))
+        creep = (slowest + 1) / 60.0 * COUNTS_PER_TURN * gap     # counts, at that speed
+        rested = slowest <= REST_RPM and abs(delta) <= _REST_COUNTS and creep <= _REST_COUNTS
         flagged = gap > self.limit and not rested
         if flagged:
             expected = 0.5 * (rpm + last_rpm) / 60.0 * COUNTS_PER_TURN * gap

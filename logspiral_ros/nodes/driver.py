@@ -325,7 +325,8 @@ class DriverNode(Node):
         values = dict(vars(st), rejected_commands=self.rejected_commands,
                       **{f'rejected_{k}': n for k, n in self.driver.core.rejections.items()},
                       invalid_frames=self.driver.core.invalid_frames, bus_faults=','.join(faults),
-                      driver_stalls=self.driver.stalls)
+                      driver_stalls=self.driver.stalls,
+                      history_frames=self.driver.history_frames)
         return DiagnosticStatus(
             level=bytes([level]), name='gm6020_driver: bus',
             message=', '.join(faults) if faults else 'ok', hardware_id=self.p['channel'],
