@@ -152,10 +152,10 @@ class CanBus:
 
     Batches: after a frame the thread reads, without waiting, what else the socket holds
     (frames that queued while it was away: a stall of the process, a slow callback), then
-    dispatches them in order (the tick still runs on time between them); :attr:`newest_stamp`
-    is the newest bus time in the batch, so ``on_frame`` can tell a frame that is already history (a loop run on each
-    queued frame in turn acts on the past, and one slower than the frames never catches
-    up)."""
+    dispatches them in order (the tick still runs on time between them).
+    :attr:`newest_stamp` is the newest bus time in the batch, so ``on_frame`` can tell a
+    frame that is already history (a loop run on each queued frame in turn acts on the
+    past, and one slower than the frames never catches up)."""
 
     def __init__(self, bus: can.BusABC, on_frame: Callable[[can.Message, float], None],
                  on_error: Callable[[ErrorFrame, float], None],

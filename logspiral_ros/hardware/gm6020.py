@@ -156,10 +156,11 @@ def ambiguity_limit(max_speed_rpm: float = MAX_SPEED_RPM) -> float:
 # away, and whose creep at that speed (+ 1 rpm of quantisation) covers at most a quarter
 # turn in the gap, is taken to have rested or crept: it would have had to spin up, turn
 # some three quarters of a turn more and slow down again within the gap to fool the
-# nearest-wrap choice (a long gap of steady creep is flagged: it can hide a turn). (Flagging every long gap at rest made a CPU hiccup at start-up stop
-# the controller's position commanding; at 2 rpm the same hiccup still did it while the
-# controller's start crept the slack cable taut at 2-3 rpm. The closing turns the drum at
-# up to about 40 rpm, so a gap in it is still flagged.)
+# nearest-wrap choice (a long gap of steady creep is flagged: it can hide a turn).
+# (Flagging every long gap at rest made a CPU hiccup at start-up stop the controller's
+# position commanding; at 2 rpm the same hiccup still did it while the controller's start
+# crept the slack cable taut at 2-3 rpm. The closing turns the drum at up to about 40 rpm,
+# so a gap in it is still flagged.)
 REST_RPM = 10
 _REST_COUNTS = COUNTS_PER_TURN // 4
 
