@@ -14,6 +14,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
@@ -43,12 +44,14 @@ class DemoCommander:
         self.last_grasp: dict | None = None      # latest sim/grasp report
         self.hold_grasp: dict | None = None      # ... at the end of the hold
         self.contact = False                     # the controller felt the object closing
+        self.estimated = False                   # the kinematics node published its joints
         n = self.node
         n.create_subscription(String, 'grasp/status', self._on_status, _LATCHED)
         n.create_subscription(Float64, 'grasp/error', self._on_error, 10)
         n.create_subscription(PointStamped, 'grasp/tip', self._on_tip, 10)
         n.create_subscription(PointStamped, 'grasp/reference_tip', self._on_reference, 10)
         n.create_subscription(String, 'sim/grasp', self._on_grasp, 10)
+        n.create_subscription(JointState, 'joint_states', self._on_estimate, 10)
         self.closure_pub = n.create_publisher(Float64, 'grasp/closure', 10)
         self.open_client = n.create_client(Trigger, 'grasp/open')
         self._stop = threading.Event()
@@ -100,6 +103,11 @@ class DemoCommander:
             self.reference_moved, self.inside_since = True, None
         self.reference = reference
 
+    def _on_estimate(self, msg: JointState) -> None:
+        if not self.estimated:
+            self.estimated = True
+            self._notify()
+
     def _on_grasp(self, msg: String) -> None:
         self.last_grasp = json.loads(msg.data)
 
@@ -138,11 +146,13 @@ class DemoCommander:
                      recorded: bool = True) -> dict[str, float]:
         """Close (closure 1.0: scoop the object), hold, open; returns the phase start times
         (ROS clock, s). ``recorded``: first wait until a recorder subscribes."""
-        # what the summary is computed from must be recorded from the command on
+        # what the summary is computed from must be recorded from the command on, and the
+        # kinematics (started niced, it can come up seconds after the loop) be in the bag
         topics = [self.node.resolve_topic_name(t) for t in
-                  ('grasp/tip', 'grasp/error', 'grasp/tension', 'sim/grasp')]
-        self._wait(lambda: self.status.get('running') and self.tip is not None, 60.0,
-                   'waiting for the controller', alive, lambda: progress('waiting for the suite'))
+                  ('grasp/tip', 'grasp/error', 'grasp/tension', 'sim/grasp', 'joint_states')]
+        self._wait(lambda: self.status.get('running') and self.tip is not None
+                   and self.estimated, 60.0, 'waiting for the controller and the kinematics',
+                   alive, lambda: progress('waiting for the suite'))
         self._wait(lambda: not recorded or all(self._recorded(t) for t in topics), 30.0,
                    'waiting for the recorder', alive, lambda: progress('waiting for the recorder'))
         self.initial_tip = self.tip.copy()
