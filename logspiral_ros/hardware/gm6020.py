@@ -197,9 +197,9 @@ class Unwrapper:
         last_angle, last_rpm, last_time = self._last
         gap = now - last_time
         delta = (angle - last_angle + half) % COUNTS_PER_TURN - half
-        slowest = max(abs(rpm), abs(last_rpm))
-        creep = (slowest + 1) / 60.0 * COUNTS_PER_TURN * gap     # counts, at that speed
-        rested = slowest <= REST_RPM and abs(delta) <= _REST_COUNTS and creep <= _REST_COUNTS
+        fastest = max(abs(rpm), abs(last_rpm))    # of the two readings
+        creep = (fastest + 1) / 60.0 * COUNTS_PER_TURN * gap     # counts, at that speed
+        rested = fastest <= REST_RPM and abs(delta) <= _REST_COUNTS and creep <= _REST_COUNTS
         flagged = gap > self.limit and not rested
         if flagged:
             expected = 0.5 * (rpm + last_rpm) / 60.0 * COUNTS_PER_TURN * gap
