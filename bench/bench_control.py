@@ -127,10 +127,15 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
                 (stamp_seconds(m.header.stamp), m.point.x, m.point.y)), 2000),
             node.create_subscription(String, '/demo/grasp/status',
                                      lambda m: status.update(running='"running": true' in m.data),
-                                     10)]
+                                     10),
+            # the kinematics process starts last (niced) and its start-up takes a core for
+            # seconds: a step measured during it lost its truth samples (a rig starved)
+            node.create_subscription(JointState, '/demo/joint_states',
+                                     lambda m: status.update(estimating=True), 10)]
     pub = node.create_publisher(Float64, '/demo/grasp/closure', 10)
     try:
-        _spin(executor, 60.0, lambda: status.get('running') and pub.get_subscription_count())
+        _spin(executor, 60.0, lambda: status.get('running') and status.get('estimating')
+              and pub.get_subscription_count())
         _spin(executor, settle)                  # at rest at straight
         truth.clear(), refs.clear()
         pub.publish(Float64(data=closure))
@@ -159,8 +164,9 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
     suite = demo.spawn_suite(['-p', 'sim.joint_states_rate_hz:=200.0'],
                              ['-p', 'telemetry_rate_hz:=200.0'], 'local')
     try:
+        # 0.5 s to spare: the reference may start a few tenths after the first truth sample
         truth, refs = _truth_and_reference(node, executor, path.design, closure, 1.0,
-                                           end + 1.6)
+                                           end + 2.0)
     finally:
         for proc in reversed(suite):
             demo._stop(proc)

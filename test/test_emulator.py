@@ -306,6 +306,66 @@ def test_a_lag_beyond_max_lag_is_lost_in_one_shorter_gap(rig):
     assert time.time() - emu.clock() < MAX_LAG
 
 
+class _PipelinedLoad(RotorLoad):
+    """A rotor computed 'elsewhere': when each step was started and collected (monotonic)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.started: list[float] = []
+        self.collected: list[tuple[float, float]] = []    # (monotonic, wall clock)
+        self._next = None
+
+    def start_step(self, dt, motor_torque):
+        self.started.append(time.monotonic())
+        self._next = (dt, motor_torque)
+
+    def finish_step(self):
+        self.collected.append((time.monotonic(), time.time()))
+        return self.step(*self._next)
+
+
+def test_a_computed_elsewhere_step_overlaps_the_wait_and_its_frame_goes_out_on_time(rig):
+    """In real time a pipelined load (the plant's process) is collected at the next tick,
+    not waited for when started, and the frames of a step go out when the world reaches
+    its end: stamped with the wall-clock time they are sent at, not a period ahead."""
+    build, sniffer = rig
+    load = _PipelinedLoad()
+    emu, _ = build({1: load})
+    emu.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while len(load.collected) < 300 and time.monotonic() < deadline:
+            emu._stop.wait(0.01)
+    finally:
+        emu.stop()
+    n = len(load.collected)
+    overlap = [load.collected[k][0] - load.started[k] for k in range(n)]
+    assert np.median(overlap) > 0.5 * emu.period          # a period to compute in
+    stamps = _stamps(sniffer)
+    assert len(stamps) == n                                # every step has its frame
+    ahead = [stamp - wall for stamp, (_, wall) in zip(stamps, load.collected)]
+    assert abs(np.median(ahead)) < 0.3 * emu.period
+
+
+def test_the_state_a_snapshot_shows_is_the_one_its_stamp_says(rig):
+    """In real time, between two ticks, a motor's load state and its stamp describe the
+    same instant (sim/joint_states publishes the pair), also for a load stepped in the
+    emulator's own thread, whose next state is known a period early."""
+    build, _ = rig
+    emu, _ = build({1: RotorLoad()})
+    emu.start()
+    try:
+        seen = []
+        while len(seen) < 40:
+            motor = emu.snapshot(1)
+            if motor.last_load_state is not None:
+                seen.append(motor.last_load_state.time - (motor.state_stamp - emu.epoch))
+            emu._stop.wait(0.0013)      # sample at times out of step with the ticks
+    finally:
+        emu.stop()
+    assert max(abs(x) for x in seen) < 1e-5       # the wall-clock epoch rounds; a step is 1e-3
+
+
 @pytest.mark.parametrize('behind, dt, drop', [
     (1e-3, 1e-3, 0.0), (0.2e-3, 1e-3, 0.0), (1.9e-3, 1e-3, 0.0),   # on the grid's jitter
     (2.1e-3, 1.1e-3, 0.0), (5e-3, 1.25e-3, 0.0),         # late: longer steps, at most 1.25

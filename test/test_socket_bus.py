@@ -12,7 +12,7 @@ import pytest
 
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.bus import CAN_ERR_BUSOFF, classify_error_frame, feedback_filters
-from logspiral_ros.hardware.emulator import command_filters
+from logspiral_ros.hardware.bus import command_filters
 from logspiral_ros.sim.socket_bus import RigSocket, SocketBus, decode, encode
 
 pytestmark = pytest.mark.unit

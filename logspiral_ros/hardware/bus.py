@@ -128,6 +128,19 @@ def feedback_filters(motor_ids: Iterable[int]) -> list[dict]:
             for m in motor_ids]
 
 
+def kernel_match(filters, msg: can.Message) -> bool:
+    """Whether a data frame passes SocketCAN-style receive filters (None: all pass)."""
+    return filters is None or any(
+        (msg.arbitration_id & f['can_mask']) == (f['can_id'] & f['can_mask'])
+        and f.get('extended', msg.is_extended_id) == msg.is_extended_id for f in filters)
+
+
+def command_filters() -> list[dict]:
+    """What an emulated GM6020 listens to: the four command IDs."""
+    return [{'can_id': i, 'can_mask': 0x7FF, 'extended': False}
+            for i in (0x1FE, 0x1FF, 0x2FE, 0x2FF)]
+
+
 def check_filters() -> list[dict]:
     """What the bus check listens to: every GM6020 command ID (0x1FE/0x1FF, 0x2FE/0x2FF)
     and the feedback range 0x200-0x20F."""

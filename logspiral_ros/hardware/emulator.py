@@ -27,6 +27,13 @@ stamps never fall further behind the wall clock than that (ROS consumers compare
 with their own clock), and only a stall longer than ``MAX_LAG`` leaves a gap, that much
 shorter (``slipped`` counts the seconds lost).
 
+In real time a step runs between two ticks: at a tick the thread sends the frames of the
+step that ends there (stamped with that time, sent at it), takes the commands received so
+far and starts the next step with them; a load computed elsewhere (the plant's process:
+``start_step`` / ``finish_step``) computes it while the thread waits for the next tick. So
+a command answering the frame of tick k drives the motor from tick k + 1 (a real motor
+takes it on arrival, within that period); ``advance()`` steps and sends at once.
+
 When command frames stop, the emulated motor keeps its last command forever. No motor-side
 command timeout is documented for the GM6020 and public drivers agree it keeps the last
 command, so this is the conservative case: only the driver (and a power cut) can zero it.
@@ -49,12 +56,26 @@ import can
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.realtime import fifo
 from logspiral_ros.hardware.bus import (
-    CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE, CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_RESTARTED)
+    CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE, CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_RESTARTED,
+    command_filters, kernel_match)
 from logspiral_ros.model.motor import GM6020, MotorSpec
 
 
 class Load(Protocol):
     def step(self, dt: float, motor_torque: float): ...
+
+
+class PipelinedLoad(Load, Protocol):
+    """A load computed elsewhere (the plant's process): the step starts, and its state is
+    collected when the next step is due, so the computing overlaps the wait for it."""
+
+    def start_step(self, dt: float, motor_torque: float) -> None: ...
+
+    def finish_step(self): ...
+
+
+def _pipelined(load: Load) -> bool:
+    return hasattr(load, 'start_step')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,19 +146,6 @@ class FaultInjector:
         if not self.tx_blocked:
             for bus in self._buses:
                 bus.flush_tx_queue()
-
-
-def kernel_match(filters, msg: can.Message) -> bool:
-    """Whether a data frame passes SocketCAN-style receive filters (None: all pass)."""
-    return filters is None or any(
-        (msg.arbitration_id & f['can_mask']) == (f['can_id'] & f['can_mask'])
-        and f.get('extended', msg.is_extended_id) == msg.is_extended_id for f in filters)
-
-
-def command_filters() -> list[dict]:
-    """What an emulated GM6020 listens to: the four command IDs."""
-    return [{'can_id': i, 'can_mask': 0x7FF, 'extended': False}
-            for i in (0x1FE, 0x1FF, 0x2FE, 0x2FF)]
 
 
 class FaultyBus(can.BusABC):
@@ -212,6 +220,7 @@ class MotorState:
     command_time: float = 0.0      # emulator time of the last one: held since then
     last_load_state: object = None
     state_stamp: float = 0.0       # the emulator's clock (s) at last_load_state
+    next_load_state: object = None  # an in-thread load's state at the end of the started step
 
 
 CATCH_UP = 1.25      # longest step, in periods, while the world catches up with the wall
@@ -253,6 +262,7 @@ class GM6020Emulator:
             if state is not None:
                 motor.angle, motor.velocity = state.motor_angle, state.motor_velocity
         self.time = 0.0
+        self._pending: float | None = None   # the step (s) started and not yet collected
         self.epoch: float | None = None   # wall clock at time 0; None: stamps are time.time()
         self.feedback_sent = 0
         self.overruns = 0                 # steps taken over two periods behind the wall
@@ -278,17 +288,37 @@ class GM6020Emulator:
         return time.time() if self.epoch is None else self.epoch + self.time
 
     def _step(self, dt: float) -> None:
+        self._begin(dt)
+        self._finish()
+
+    def _begin(self, dt: float) -> None:
+        """Take the commands received so far and start the step of ``dt`` (s) with them."""
+        self._finish()                      # one step in flight at a time (a load's protocol)
         self._read_commands()
         for motor in self.motors.values():
-            self._step_motor(motor, dt)
-        self.time += dt
-        stamp = self.clock()
-        for motor in self.motors.values():
-            motor.state_stamp = stamp
+            self._drive_motor(motor, dt)
+        self._pending = dt
+
+    def _finish(self) -> None:
+        """Complete the started step (if any): the world at its end, every motor's frame."""
+        if self._pending is None:
+            return
+        self._collect()
         self._report_bus_state()
         if not self.faults.bus_off and not self.faults.drop_feedback:
             for motor in self.motors.values():
                 self._send(*self._feedback_frame(motor))
+
+    def _collect(self) -> None:
+        dt, self._pending = self._pending, None    # a load that raises ends the step too
+        for m in self.motors.values():
+            state = m.load.finish_step() if _pipelined(m.load) else m.next_load_state
+            m.last_load_state = state
+            m.angle, m.velocity = float(state.motor_angle), float(state.motor_velocity)
+        self.time += dt
+        stamp = self.clock()
+        for motor in self.motors.values():
+            motor.state_stamp = stamp
 
     def _read_commands(self) -> None:
         while (msg := self.bus.recv(timeout=0)) is not None:
@@ -305,7 +335,7 @@ class GM6020Emulator:
                     motor.commands += 1
                     motor.command_time = self.time
 
-    def _step_motor(self, m: MotorState, dt: float) -> None:
+    def _drive_motor(self, m: MotorState, dt: float) -> None:
         s = self.spec
         back_emf = s.back_emf_constant * m.velocity
         if m.mode is gm6020.Mode.VOLTAGE:
@@ -319,9 +349,10 @@ class GM6020Emulator:
             low = (-s.rated_voltage - back_emf) / s.winding_resistance
             target = max(low, min(high, reference))
         m.current += (target - m.current) * self.alpha
-        state = m.load.step(dt, s.torque_constant * m.current)
-        m.last_load_state = state
-        m.angle, m.velocity = float(state.motor_angle), float(state.motor_velocity)
+        if _pipelined(m.load):
+            m.load.start_step(dt, s.torque_constant * m.current)
+        else:
+            m.next_load_state = m.load.step(dt, s.torque_constant * m.current)
         heating = m.current ** 2 * s.winding_resistance
         cooling = (m.temperature - s.ambient_temperature) / s.thermal_resistance
         m.temperature += dt * (heating - cooling) / s.thermal_capacitance
@@ -389,6 +420,8 @@ class GM6020Emulator:
         self.epoch = time.time() - self.time
         started.set()
         tick = time.monotonic()
+        with self._lock:
+            self._begin(self.period)        # the first step runs during the first wait
         while True:
             # on the wall clock's 1 ms grid; a thread more than two periods late starts a
             # new grid from now rather than bursting through the missed steps (the world
@@ -399,8 +432,13 @@ class GM6020Emulator:
                 tick = now
             headroom = tick > now
             if self._stop.wait(max(0.0, tick - now)):
+                with self._lock:            # every step taken has its frames
+                    self._finish()
                 return
-            behind = time.monotonic() - start - self.time
+            with self._lock:                # the step started a period ago is due now
+                self._finish()
+            # the next step ends at the next tick: on time, that is one period ahead
+            behind = time.monotonic() - start - self.time + self.period
             dt, drop = catch_up(behind, self.period, headroom)
             if behind > 2 * self.period:
                 self.overruns += 1
@@ -409,7 +447,7 @@ class GM6020Emulator:
                 self.epoch += drop
                 self.slipped += drop
             with self._lock:
-                self._step(dt)
+                self._begin(dt)
 
     def stop(self) -> None:
         self._stop.set()

@@ -38,8 +38,9 @@ from logspiral_ros.ros.local import register_driver, unregister_driver
 from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.params import Param, declare, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
-from logspiral_ros.nodes.sim_rig import (
-    SIM_FAULT_PARAMS, SIM_PARAMS, SIM_START_ENABLED, open_rig, rig_channel, rig_config)
+from logspiral_ros.ros.rig import (
+    CHANNEL, MOTOR_IDS, SIM_FAULT_PARAMS, SIM_PARAMS, SIM_START_ENABLED, SUPPLY_VOLTAGE,
+    VOLTAGE_FULL_SCALE, open_rig, rig_channel, rig_config)
 
 _STATE_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -49,10 +50,10 @@ PARAMS = (
     Param('interface', 'socketcan', 'socketcan (hardware), rig (the sim_rig process of '
           'this namespace and channel, over a local socket) or sim (the simulated rig in '
           'this process, on a virtual bus)', choices=('socketcan', 'rig', 'sim')),
-    Param('channel', 'can0', 'CAN channel (rig, sim: the simulated bus\'s name)'),
+    CHANNEL,
     Param('bitrate', 1000000, 'bit/s; must match `ip link` on socketcan',
           range=(10000, 1000000)),
-    Param('motor.ids', [1], 'GM6020 IDs, one per motor', range=(1, 7)),
+    MOTOR_IDS,
     Param('motor.names', ['gm6020'], 'joint name per motor'),
     Param('motor.directions', [1], '+1 or -1 per motor: joint = direction * (rotor - offset)',
           range=(-1, 1)),
@@ -66,9 +67,8 @@ PARAMS = (
     Param('clamp_commands', False, 'true: saturate commands beyond effort_limit_nm; '
           'false: reject'),
     Param('voltage_limit_raw', 25000, 'voltage mode: largest |raw| sent', range=(0, 30000)),
-    Param('voltage_full_scale_raw', 25000, 'raw value equal to supply_voltage_v (25000 '
-          'current firmware, 30000 old)', range=(25000, 30000)),
-    Param('supply_voltage_v', 24.0, 'V', range=(6.0, 30.0)),
+    VOLTAGE_FULL_SCALE,
+    SUPPLY_VOLTAGE,
     Param('winding_resistance_ohm', 1.8, 'voltage mode feed-forward (estimate)',
           range=(0.01, 100.0)),
     Param('back_emf_constant_v_s_per_rad', _BACK_EMF, 'voltage mode feed-forward',

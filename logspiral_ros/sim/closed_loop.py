@@ -43,18 +43,22 @@ def supervised(loop: GraspLoop, h: float, **config) -> Supervisor:
 
 def run(sup: Supervisor, plant: GripperPlant, steps: int, h: float,
         feedback_delay: int = 0) -> Iterator[Row]:
-    torque, queue = 0.0, collections.deque()
+    """(t, the loop's sample at t or None, the plant's state at t) per period: the state
+    and the reference of one row belong to the same instant (the state after the step
+    is the next row's)."""
+    torque, queue, state = 0.0, collections.deque(), plant.state
     for k in range(steps):
         t = k * h
-        queue.append((t, measure(plant.state)))
+        queue.append((t, measure(state)))
         decision = None
         if len(queue) > feedback_delay:
             stamp, sample = queue.popleft()
             decision = sup.sample(stamp, t, *sample)
-        state = plant.step(sup.period, torque)
+        after = plant.step(sup.period, torque)
         torque = decision.torque if decision is not None and decision.torque is not None \
             else 0.0
         yield t, None if decision is None else decision.sample, state
+        state = after
 
 
 def step_response(path: CurlPath, closure: float, seconds: float | None = None,

@@ -3,9 +3,10 @@
 One Python process has one GIL: a plant stepping in the driver's process (0.1-0.4 ms of
 CPU per 1 ms step, holding the GIL) delays the driver's CAN thread and the controller's
 update that runs in it. Here the emulator's thread sends ``(dt, torque)`` down a pipe and
-waits for the new state with the GIL released, so the plant's CPU time is spent in another
-process (on the other core). Same interface as the plant for the emulator and the sim
-topics: ``step``, ``state``, ``design``, ``obstacle``.
+reads the new state when the next step is due (``start_step`` / ``finish_step``): the plant's
+CPU time is spent in another process (on the other core) while the emulator waits for its
+tick, not in series with it. It also has the plant's interface for the emulator and the
+sim topics: ``step``, ``state``, ``design``, ``obstacle``.
 
 The child is ``python -m logspiral_ros.sim.plant_process`` speaking pickle over its stdin
 and stdout (not multiprocessing: its spawn re-runs the parent's main script, which breaks
@@ -88,7 +89,15 @@ class PlantProcess:
         return reply
 
     def step(self, dt: float, motor_torque: float) -> PlantState:
+        self.start_step(dt, motor_torque)
+        return self.finish_step()
+
+    def start_step(self, dt: float, motor_torque: float) -> None:
+        """The child computes the step while the caller does something else."""
         self._send((dt, motor_torque))
+
+    def finish_step(self) -> PlantState:
+        """The state after the step started last (waits for it)."""
         self.state = self._reply()
         return self.state
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from logspiral_ros.hardware.emulator import (
-    FaultInjector, GM6020Emulator, RotorLoad, command_filters, sim_bus_pair)
+from logspiral_ros.hardware.bus import command_filters
+from logspiral_ros.hardware.emulator import FaultInjector, GM6020Emulator, RotorLoad, sim_bus_pair
 from logspiral_ros.model.design import Design
 from logspiral_ros.sim.grasp import GraspReport, evaluate_grasp, place_object, place_on_top
 from logspiral_ros.sim.plant import Cylinder, GripperPlant, PlantState

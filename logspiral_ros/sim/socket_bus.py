@@ -34,7 +34,7 @@ import time
 
 import can
 
-from logspiral_ros.hardware.emulator import kernel_match
+from logspiral_ros.hardware.bus import kernel_match
 
 LOG = logging.getLogger(__name__)
 
