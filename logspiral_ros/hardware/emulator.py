@@ -74,6 +74,15 @@ class PipelinedLoad(Load, Protocol):
     def finish_step(self): ...
 
 
+def _clocks() -> tuple[float, float]:
+    """(monotonic, wall clock) of one instant: read again if the thread was held up between
+    the two readings (a preemption there would skew every stamp against the schedule)."""
+    while True:
+        before, wall, after = time.monotonic(), time.time(), time.monotonic()
+        if after - before < 50e-6:
+            return 0.5 * (before + after), wall
+
+
 def _pipelined(load: Load) -> bool:
     return hasattr(load, 'start_step')
 
@@ -416,10 +425,11 @@ class GM6020Emulator:
     def _run(self, started: threading.Event) -> None:
         self.native_id = threading.get_native_id()
         self.priority_error = fifo(self.priority, 'sim.thread_priority')   # the rig's parameter
-        start = time.monotonic() - self.time        # the wall at the world's time 0
-        self.epoch = time.time() - self.time
+        now, wall = _clocks()
+        start = now - self.time                     # the monotonic clock at the world's 0
+        self.epoch = wall - self.time
         started.set()
-        tick = time.monotonic()
+        tick = now                  # the grid on the world's clock: a frame goes out at its stamp
         with self._lock:
             self._begin(self.period)        # the first step runs during the first wait
         while True:
