@@ -28,6 +28,31 @@ def test_refused_is_one_line_naming_the_parameter_and_the_fix(monkeypatch):
     assert rig.startswith('sim.thread_priority 50:') and rig.endswith('set sim.thread_priority 0')
 
 
+def test_a_refused_rig_names_its_own_parameter(monkeypatch):
+    """The simulated rig's line names sim.thread_priority (what a user sets for it), which
+    the rig's ROS side hands down; the emulator itself knows no ROS parameter."""
+    from logspiral_ros.sim.rig import RigConfig, SimRig
+
+    def refuse(*_):
+        raise PermissionError(1, 'Operation not permitted')
+    monkeypatch.setattr(realtime.os, 'sched_setscheduler', refuse)
+    rig = SimRig(RigConfig(channel='rt-refused', motor_ids=(1,), load='inertia',
+                           thread_priority=50, priority_name='sim.thread_priority'))
+    rig.start()
+    try:
+        assert rig.emulator.priority_error.startswith('sim.thread_priority 50:')
+    finally:
+        rig.stop()
+    # the emulator alone (no ROS) names its own argument, not a ROS parameter
+    emu = GM6020Emulator(can.Bus(interface='virtual', channel='rt-refused'), {1: RotorLoad()},
+                         priority=50)
+    emu.start()
+    try:
+        assert emu.priority_error.startswith('priority 50:')
+    finally:
+        emu.stop(), emu.bus.shutdown()
+
+
 def test_the_can_thread_and_the_emulator_run_fifo_at_their_priority():
     if not fifo_allowed():
         pytest.skip('SCHED_FIFO not allowed here (the warning path is tested above)')

@@ -258,7 +258,7 @@ class GM6020Emulator:
                  voltage_full_scale_raw: int = gm6020.VOLTAGE_LIMIT_DEFAULT,
                  current_time_constant: float = 3e-4,
                  encoder_offsets: Mapping[int, int] | None = None, seed: int = 0,
-                 priority: int = 0) -> None:
+                 priority: int = 0, priority_name: str = 'priority') -> None:
         gm6020.check_motor_ids(list(loads), gm6020.Mode.CURRENT)
         self.bus, self.spec, self.period = bus, spec, period
         self.faults = faults or FaultInjector()
@@ -285,6 +285,7 @@ class GM6020Emulator:
         self.native_id: int | None = None
         self.priority = priority    # SCHED_FIFO of the real-time thread: the motor keeps
         self.priority_error: str | None = None   # its 1 kHz on a busy machine, as hardware
+        self.priority_name = priority_name       # the caller's name for it, in that line
 
     # --- stepping ------------------------------------------------------------------
     def advance(self, n: int = 1) -> None:
@@ -424,7 +425,7 @@ class GM6020Emulator:
 
     def _run(self, started: threading.Event) -> None:
         self.native_id = threading.get_native_id()
-        self.priority_error = fifo(self.priority, 'sim.thread_priority')   # the rig's parameter
+        self.priority_error = fifo(self.priority, self.priority_name)
         now, wall = _clocks()
         start = now - self.time                     # the monotonic clock at the world's 0
         self.epoch = wall - self.time

@@ -111,7 +111,8 @@ def rig_config(p: dict, channel: str, motor_ids: tuple[int, ...],
         object_center=tuple(p['sim.object_center_m']), pitch=p['sim.mount_pitch_rad'],
         plant_options=tuple(options.items()), supply_voltage=p['supply_voltage_v'],
         voltage_full_scale_raw=voltage_full_scale_raw, plant_process=p['sim.plant_process'],
-        serve=serve, thread_priority=p['sim.thread_priority'])
+        serve=serve, thread_priority=p['sim.thread_priority'],
+        priority_name='sim.thread_priority')
 
 
 def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:

@@ -43,6 +43,7 @@ class RigConfig:
     plant_process: bool = True                # step the plant in a process of its own
     serve: bool = False                       # the bus is a socket drivers connect to
     thread_priority: int = 0                  # SCHED_FIFO of the motors' thread and plant
+    priority_name: str = 'thread_priority'    # what asked for it (named in the refusal line)
 
 
 def place(design: Design, diameter: float, mass: float,
@@ -81,7 +82,8 @@ class SimRig:
                                                                       config.motor_ids)
         self.emulator = GM6020Emulator(emulator_end, loads, faults=self.faults,
                                        voltage_full_scale_raw=config.voltage_full_scale_raw,
-                                       priority=config.thread_priority)
+                                       priority=config.thread_priority,
+                                       priority_name=config.priority_name)
 
     @staticmethod
     def _plant(config: RigConfig):
