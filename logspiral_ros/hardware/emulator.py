@@ -65,9 +65,10 @@ class Load(Protocol):
     def step(self, dt: float, motor_torque: float): ...
 
 
-class PipelinedLoad(Load, Protocol):
-    """A load computed elsewhere (the plant's process): the step starts, and its state is
-    collected when the next step is due, so the computing overlaps the wait for it."""
+class PipelinedLoad(Protocol):
+    """How the emulator steps every load: the step starts, and its state is collected when
+    the next step is due. A load computed elsewhere (the plant's process) has it itself, so
+    its computing overlaps the wait; one stepped in this thread gets it from _InThread."""
 
     def start_step(self, dt: float, motor_torque: float) -> None: ...
 
@@ -83,8 +84,22 @@ def _clocks() -> tuple[float, float]:
             return 0.5 * (before + after), wall
 
 
-def _pipelined(load: Load) -> bool:
-    return hasattr(load, 'start_step')
+class _InThread:
+    """A load stepped in the emulator's thread behind the pipelined interface: the step is
+    computed when it starts and handed out when it is collected."""
+
+    def __init__(self, load: Load) -> None:
+        self.load, self._next = load, None
+
+    def start_step(self, dt: float, motor_torque: float) -> None:
+        self._next = self.load.step(dt, motor_torque)
+
+    def finish_step(self):
+        return self._next
+
+
+def _pipelined(load: Load) -> PipelinedLoad:
+    return load if hasattr(load, 'start_step') else _InThread(load)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -217,7 +232,7 @@ class MotorState:
     """One emulated motor, rotor frame."""
 
     motor_id: int
-    load: Load
+    load: PipelinedLoad            # an in-thread one behind _InThread
     encoder_offset: int = 0        # counts added to the encoder reading
     angle: float = 0.0             # rad
     velocity: float = 0.0          # rad/s
@@ -229,7 +244,6 @@ class MotorState:
     command_time: float = 0.0      # emulator time of the last one: held since then
     last_load_state: object = None
     state_stamp: float = 0.0       # the emulator's clock (s) at last_load_state
-    next_load_state: object = None  # an in-thread load's state at the end of the started step
 
 
 CATCH_UP = 1.25      # longest step, in periods, while the world catches up with the wall
@@ -265,11 +279,13 @@ class GM6020Emulator:
         self.voltage_full_scale_raw = voltage_full_scale_raw
         self.alpha = 1.0 - math.exp(-period / current_time_constant)
         offsets = encoder_offsets or {}
-        self.motors = {m: MotorState(m, load, offsets.get(m, 0)) for m, load in loads.items()}
-        for motor in self.motors.values():   # start where the load is (the plant may not be at 0)
-            state = getattr(motor.load, 'state', None)
+        self.motors = {m: MotorState(m, _pipelined(load), offsets.get(m, 0))
+                       for m, load in loads.items()}
+        for m, load in loads.items():   # start where the load is (the plant may not be at 0)
+            state = getattr(load, 'state', None)
             if state is not None:
-                motor.angle, motor.velocity = state.motor_angle, state.motor_velocity
+                self.motors[m].angle, self.motors[m].velocity = \
+                    state.motor_angle, state.motor_velocity
         self.time = 0.0
         self._pending: float | None = None   # the step (s) started and not yet collected
         self.epoch: float | None = None   # wall clock at time 0; None: stamps are time.time()
@@ -322,7 +338,7 @@ class GM6020Emulator:
     def _collect(self) -> None:
         dt, self._pending = self._pending, None    # a load that raises ends the step too
         for m in self.motors.values():
-            state = m.load.finish_step() if _pipelined(m.load) else m.next_load_state
+            state = m.load.finish_step()
             m.last_load_state = state
             m.angle, m.velocity = float(state.motor_angle), float(state.motor_velocity)
         self.time += dt
@@ -359,10 +375,7 @@ class GM6020Emulator:
             low = (-s.rated_voltage - back_emf) / s.winding_resistance
             target = max(low, min(high, reference))
         m.current += (target - m.current) * self.alpha
-        if _pipelined(m.load):
-            m.load.start_step(dt, s.torque_constant * m.current)
-        else:
-            m.next_load_state = m.load.step(dt, s.torque_constant * m.current)
+        m.load.start_step(dt, s.torque_constant * m.current)
         heating = m.current ** 2 * s.winding_resistance
         cooling = (m.temperature - s.ambient_temperature) / s.thermal_resistance
         m.temperature += dt * (heating - cooling) / s.thermal_capacitance
