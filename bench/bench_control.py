@@ -13,8 +13,10 @@ Part 2 (cross-process, this machine): the closure steps through the real nodes o
 path (sim_rig, driver + controller in one process, kinematics; a fresh suite per step):
 true tip = FK of sim/joint_states at 200 Hz (stamped when the plant state was computed),
 reference = grasp/reference_tip at 200 Hz (stamped with its motor sample), interpolated at
-the truth's stamps; the same metrics beside the in-process ones. (The loop's rate beside the
-bare-rclpy floor is bench_loop.py.)
+the truth's stamps; the same metrics beside the in-process ones, and the world's lag the rig
+lost during the step (its /diagnostics: a rig behind real time by more than MAX_LAG jumps
+its clock, the plant does not move meanwhile, so the reference runs ahead of it). (The
+loop's rate beside the bare-rclpy floor is bench_loop.py.)
 
     python bench/bench_control.py [--skip-steps] [--skip-nodes]
 """
@@ -111,15 +113,21 @@ def delay_table() -> None:
 
 # --- part 2: the same steps through the real nodes on the fast path ------------------------
 def _truth_and_reference(node, executor, design, closure: float, settle: float,
-                         seconds: float) -> tuple[np.ndarray, np.ndarray]:
+                         seconds: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Command ``closure`` from rest at straight and record ``seconds`` of the world's time
     (its clock lags the wall's when the rig is late); (truth rows t, x, y from
-    sim/joint_states FK, reference rows t, x, y from grasp/reference_tip)."""
+    sim/joint_states FK, reference rows t, x, y from grasp/reference_tip, the world's lag
+    lost meanwhile (s), from the rig's /diagnostics: its stamps jumped, the plant did not)."""
+    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, String
     from logspiral_ros.ros.msgs import stamp_seconds
-    truth, refs, status = [], [], {}
+    truth, refs, status, lost = [], [], {}, []
+
+    def on_diagnostics(msg) -> None:
+        lost.extend(float(next(v.value for v in s.values if v.key == 'lag_lost_ms')) * 1e-3
+                    for s in msg.status if s.name == 'sim_rig: simulated world')
     subs = [node.create_subscription(JointState, '/demo/sim/joint_states', lambda m: truth.append(
                 (stamp_seconds(m.header.stamp), *m.position)), 2000),   # FK after the run: a cheap
                                                             # callback keeps up at 200 Hz
@@ -131,15 +139,18 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
             # the kinematics process starts last (niced) and its start-up takes a core for
             # seconds: a step measured during it lost its truth samples (a rig starved)
             node.create_subscription(JointState, '/demo/joint_states',
-                                     lambda m: status.update(estimating=True), 10)]
+                                     lambda m: status.update(estimating=True), 10),
+            node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)]
     pub = node.create_publisher(Float64, '/demo/grasp/closure', 10)
     try:
         _spin(executor, 60.0, lambda: status.get('running') and status.get('estimating')
               and pub.get_subscription_count())
         _spin(executor, settle)                  # at rest at straight
-        truth.clear(), refs.clear()
+        truth.clear(), refs.clear(), lost.clear()
         pub.publish(Float64(data=closure))
         _spin(executor, 4 * seconds, lambda: truth and truth[-1][0] - truth[0][0] >= seconds)
+        during = len(lost)          # the 1 s windows so far, and the one that ends the step
+        _spin(executor, 1.5, lambda: len(lost) > during)
     finally:
         for sub in subs:
             node.destroy_subscription(sub)
@@ -147,7 +158,7 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
     if not truth or truth[-1][0] - truth[0][0] < seconds:
         raise RuntimeError(f'sim/joint_states covered less than {seconds:.1f} s of the world')
     q = np.array(truth)
-    return np.column_stack([q[:, 0], batch_tip(design, q[:, 1:])]), np.array(refs)
+    return np.column_stack([q[:, 0], batch_tip(design, q[:, 1:])]), np.array(refs), sum(lost)
 
 
 def _spin(executor, seconds: float, until=lambda: False) -> None:
@@ -165,7 +176,7 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
                              ['-p', 'telemetry_rate_hz:=200.0'], 'local')
     try:
         # 0.5 s to spare: the reference may start a few tenths after the first truth sample
-        truth, refs = _truth_and_reference(node, executor, path.design, closure, 1.0,
+        truth, refs, lost = _truth_and_reference(node, executor, path.design, closure, 1.0,
                                            end + 2.0)
     finally:
         for proc in reversed(suite):
@@ -179,6 +190,7 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
     ref = np.column_stack([np.interp(t, refs[:, 0] - t0, refs[:, k]) for k in (1, 2)])
     m = metrics(path, closure, end, t, tips, ref)
     m['start_mm'] = float(np.linalg.norm(tips[0] - ref[0])) * 1e3   # true tip off at rest
+    m['lost_ms'] = lost * 1e3
     return m
 
 
@@ -210,15 +222,16 @@ def node_table() -> None:
           'kinematics; truth = FK of sim/joint_states)\n')
     print('| step | RMS tracking, nodes (mm) | in-process (mm) | difference (mm) | settling '
           'nodes / in-process (s) | steady-state nodes (mm) | true tip off the reference at '
-          'the command (mm) |')
-    print('|---|---|---|---|---|---|---|')
+          'the command (mm) | world lag lost (ms) |')
+    print('|---|---|---|---|---|---|---|---|')
     try:
         for name, closure in _cases(path)[:4]:
             n = node_step(node, executor, path, closure)
             m = step_response(path, closure)
             print(f"| {name} | {n['rms_mm']:.2f} | {m['rms_mm']:.2f} | "
                   f"{n['rms_mm'] - m['rms_mm']:+.2f} | {n['settle_s']:.2f} / {m['settle_s']:.2f} "
-                  f"| {n['steady_mm']:.3f} | {n['start_mm']:.2f} |", flush=True)
+                  f"| {n['steady_mm']:.3f} | {n['start_mm']:.2f} | {n['lost_ms']:.0f} |",
+                  flush=True)
     finally:
         rclpy.try_shutdown()
 

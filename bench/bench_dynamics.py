@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from logspiral_ros.model.design import load_design  # noqa: E402
 from logspiral_ros.model.dynamics import Dynamics  # noqa: E402
 from logspiral_ros.model.statics import QuasiStatic  # noqa: E402
+from logspiral_ros.sim.grasp import level_pitch, place_on_top  # noqa: E402
 from logspiral_ros.sim.plant import Cylinder, GripperPlant  # noqa: E402
 
 
@@ -113,7 +114,10 @@ def main() -> None:
     cases = [('plant RTF, 1 kHz, partial curl (3 N)', plant, 3.0 * 0.025),
              ('plant RTF, 1 kHz, full curl (1.2 N*m)', plant, 1.2),
              ('plant RTF, 1 kHz, 40 mm cylinder', GripperPlant(
-                 design, obstacle=Cylinder((0.17, 0.045), 0.04)), 0.4)]
+                 design, obstacle=Cylinder((0.17, 0.045), 0.04)), 0.4),
+             ('plant RTF, 1 kHz, movable 40 mm scooped', GripperPlant(
+                 design, obstacle=place_on_top(design, 0.04, mass=0.05),
+                 pitch=level_pitch(design)), 0.4)]
     print(f'# {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}, '
           f'{args.seconds:g} s simulated per plant case')
     print(f"{'quantity':<42} {'value':>12}")

@@ -10,7 +10,8 @@ import pytest
 
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.emulator import (
-    CATCH_UP, MAX_LAG, FaultInjector, GM6020Emulator, RotorLoad, catch_up, sim_bus_pair)
+    CATCH_UP, MAX_LAG, FaultInjector, GM6020Emulator, RotorLoad, catch_up, real_time,
+    sim_bus_pair)
 from logspiral_ros.hardware.gm6020 import Mode
 from logspiral_ros.model.motor import GM6020
 
@@ -297,13 +298,19 @@ def test_a_lag_beyond_max_lag_is_lost_in_one_shorter_gap(rig):
     build, sniffer = rig
     load = _StallingLoad(stall=0.15)
     emu, _ = build({1: load})
+    before = emu.world_clock()
     _run_until(emu, load, 400)
+    window = real_time(before, emu.world_clock())
     steps = np.diff(_stamps(sniffer))
     jumps = steps[steps > CATCH_UP * emu.period + 1e-6] - emu.period
     assert emu.slipped == pytest.approx(0.15 - MAX_LAG, abs=0.02)
     assert jumps.sum() == pytest.approx(emu.slipped, abs=1e-3)   # lost only in the gaps
     assert jumps.max() >= 0.15 - MAX_LAG - 0.01                  # one for the stall itself
     assert time.time() - emu.clock() < MAX_LAG
+    # what the rig's diagnostics report: the lost lag, a world slower than the wall
+    assert window.slipped == pytest.approx(jumps.sum(), abs=1e-3)
+    assert window.factor < 1.0 - 0.5 * window.slipped / (load.walls[-1] - load.walls[0])
+    assert 0.0 <= window.lag < MAX_LAG
 
 
 class _PipelinedLoad(RotorLoad):

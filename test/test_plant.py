@@ -1,4 +1,5 @@
 """Simulated plant: statics, release, damping, slack cable, motor limits, obstacle."""
+import dataclasses
 import math
 
 import numpy as np
@@ -218,3 +219,83 @@ def test_nothing_but_the_segments_holds_a_free_object():
     plant.object_velocity = np.array([-1.0, 0.0, 0.0])
     state = _run(plant, 0.1, 0.0)
     assert state.obstacle_center[0] == pytest.approx(0.03 - 0.1)
+
+
+def _brute_contacts(design, cylinder, q):
+    """Depth, normal and closest point of every segment outline against the circle, edge
+    by edge in plain Python on kinematics.segment_outlines (the plant works in each
+    segment's frame instead)."""
+    from logspiral_ros.model.kinematics import segment_outlines
+    center, radius = np.asarray(cylinder.center), 0.5 * cylinder.diameter
+    out = []
+    for poly in segment_outlines(design, q):
+        best = None
+        for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+            t = min(1.0, max(0.0, float((center - a) @ (b - a) / ((b - a) @ (b - a)))))
+            point = a + t * (b - a)
+            if best is None or np.linalg.norm(center - point) < np.linalg.norm(center - best):
+                best = point
+        edges = np.roll(poly, -1, axis=0) - poly
+        inside = all(e[0] * (center[1] - a[1]) - e[1] * (center[0] - a[0]) > 0
+                     for e, a in zip(edges, poly))
+        dist = np.linalg.norm(center - best)
+        normal = (best - center) / dist if inside else (center - best) / dist
+        out.append((radius + dist if inside else radius - dist, normal, best))
+    return [np.array(x) for x in zip(*out)]
+
+
+@pytest.mark.parametrize('center', [(0.17, 0.045), (0.05, 0.0), (0.12, 0.03)])
+def test_segment_contacts_match_an_edge_by_edge_computation(center):
+    # curled, straight with the circle over segments, and a centre inside a segment
+    cylinder = Cylinder(center=center, diameter=0.04)
+    for q in (np.zeros(DESIGN.n), 0.6 * np.asarray(DESIGN.upper)):
+        depth, normal, point = segment_contacts(DESIGN, cylinder, q)
+        want_depth, want_normal, want_point = _brute_contacts(DESIGN, cylinder, q)
+        assert depth == pytest.approx(want_depth, abs=1e-12)
+        assert point == pytest.approx(want_point, abs=1e-12)
+        away = np.abs(depth - 0.02) > 1e-9         # (a centre on the outline has no normal)
+        assert normal[away] == pytest.approx(want_normal[away], abs=1e-9)
+
+
+@pytest.mark.parametrize('object_dof', [0, 3])
+def test_obstacle_rows_are_the_derivatives_of_depth_and_slip(object_dof):
+    # J = d depth / dz and T = d(tangential displacement)/dz by central differences: joints
+    # (the contact point is fixed on the segment) and, for a free object, its x, y, phi
+    from logspiral_ros.sim.plant import _obstacle_rows
+    from logspiral_ros.sim.grasp import level_pitch, place_on_top
+    cylinder, eps = place_on_top(DESIGN, 0.04), 1e-7
+    state = _run(GripperPlant(DESIGN, obstacle=dataclasses.replace(cylinder, mass=0.05),
+                              pitch=level_pitch(DESIGN)), 1.5, 0.4)   # scooped and held
+    q, center, radius = state.q, state.obstacle_center, 0.02
+    cylinder = Cylinder(tuple(center), 2 * radius)
+    rows = _obstacle_rows(DESIGN, center, radius, q, PlantOptions(), object_dof)
+    assert np.count_nonzero(rows.p0 > 0.0) >= 5
+    touching = np.flatnonzero(rows.p0 > -5e-3)      # every row the narrow phase computed
+    _, normal, point = segment_contacts(DESIGN, cylinder, q)
+    tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=-1)
+    frames = np.cumsum(q)
+
+    def body_point(z):   # each contact point carried with its segment / the object's surface
+        from logspiral_ros.model.kinematics import geometric_fk
+        origins, angles = geometric_fk(DESIGN, z[:DESIGN.n])[:-1], np.cumsum(z[:DESIGN.n])
+        turn = angles - frames
+        rel = point - geometric_fk(DESIGN, q)[:-1]
+        c, s = np.cos(turn)[:, None], np.sin(turn)[:, None]
+        on_segment = origins + np.concatenate([c * rel[:, :1] - s * rel[:, 1:],
+                                               s * rel[:, :1] + c * rel[:, 1:]], axis=1)
+        shift = z[DESIGN.n + 1:DESIGN.n + 3] if object_dof else np.zeros(2)
+        phi = z[DESIGN.n + 3] if object_dof == 3 else 0.0
+        surface = center + shift - radius * normal @ np.array(
+            [[math.cos(phi), math.sin(phi)], [-math.sin(phi), math.cos(phi)]])
+        depth = radius - np.einsum('ji,ji->j', center + shift - on_segment, normal)
+        return depth, np.einsum('ji,ji->j', on_segment - surface, tangent)
+
+    z = np.concatenate([q, [0.0], np.zeros(object_dof)])
+    for col in range(z.size):
+        dz = np.zeros(z.size)
+        dz[col] = eps
+        (dp, dt), (mp, mt) = body_point(z + dz), body_point(z - dz)
+        assert rows.jac[touching, col] == pytest.approx(((dp - mp) / (2 * eps))[touching],
+                                                        abs=1e-7)
+        assert rows.tjac[touching, col] == pytest.approx(((dt - mt) / (2 * eps))[touching],
+                                                         abs=1e-7)

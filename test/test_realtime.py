@@ -69,3 +69,19 @@ def test_the_can_thread_and_the_emulator_run_fifo_at_their_priority():
         assert os.sched_getscheduler(0) != os.SCHED_FIFO          # only those threads
     finally:
         canbus.close(), emu.stop(), emu.bus.shutdown()
+
+
+def test_the_emulated_motors_wake_on_their_tick_not_a_timer_slack_later():
+    """Its thread's timed waits keep the 1 ms grid: slack 1 ns (the default, 50 us, lets
+    a normal-priority thread oversleep each wait that much); the caller's is untouched."""
+    import ctypes
+    if not hasattr(ctypes.CDLL(None), 'prctl'):
+        pytest.skip('no prctl (not Linux)')
+    own = ctypes.CDLL(None).prctl(realtime.PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    emu = GM6020Emulator(can.Bus(interface='virtual', channel='rt-slack'), {1: RotorLoad()})
+    emu.start()
+    try:
+        assert emu.timer_slack_ns == 1
+    finally:
+        emu.stop(), emu.bus.shutdown()
+    assert ctypes.CDLL(None).prctl(realtime.PR_GET_TIMERSLACK, 0, 0, 0, 0) == own

@@ -7,7 +7,11 @@ import subprocess
 import time
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
+
+from logspiral_ros.hardware.emulator import RealTime
+from logspiral_ros.ros.rig import clock_status
 
 from ros_helpers import ROOT, Recorder, fifo_allowed, kill_after, start_node
 
@@ -48,6 +52,9 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
     probe = Recorder('rig_probe')
     probe.record(JointState, f'{NS}/sim/joint_states', key='truth')
     probe.record(JointState, f'{NS}/motor/joint_states', lambda m: m.position[0], key='motor')
+    probe.record(DiagnosticArray, '/diagnostics', lambda m: {
+        s.name: (s.hardware_id, {v.key: v.value for v in s.values}) for s in m.status},
+        key='diagnostics')
     driver = _driver()                     # first: it waits for the rig (one line)
     first, line = '', ''
     while 'waiting for it' not in line:    # before the rig exists
@@ -73,6 +80,13 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
         procs[1] = driver
         assert probe.wait(lambda: len(probe.rows['motor']) > seen + 50, 60), \
             'the new driver got no feedback'
+        world = 'sim_rig: simulated world'
+        assert probe.wait(lambda: any(d.get(world, ('',))[0].endswith(f'{NS}/rig-test')
+                                      for _, d in probe.rows['diagnostics']), 30), \
+            "no simulated world's status on /diagnostics"
+        values = next(d[world][1] for _, d in probe.snapshot('diagnostics') if world in d)
+        assert set(values) == {'real_time_factor', 'lag_ms', 'lag_lost_ms', 'overruns'}
+        assert float(values['real_time_factor']) > 0.0
     finally:
         probe.close()
         for proc in procs[1:] + procs[:1]:   # the driver first: its zeros reach the rig
@@ -84,6 +98,24 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
     assert 'zero frames sent on 0x1FE' in errs[1] and 'NOT sent' not in errs[1], errs[1]
     assert 'Traceback' not in errs[0] + errs[1]
     assert _gone(plant, 10.0), 'the plant process outlived the rig'
+
+
+def test_the_worlds_status_says_when_it_is_not_real_time():
+    ok = clock_status('sim_rig', 'ch', RealTime(factor=0.998, lag=0.002, slipped=0.0,
+                                                overruns=0))
+    slow = clock_status('sim_rig', 'ch', RealTime(factor=0.85, lag=0.05, slipped=0.0,
+                                                  overruns=40))
+    lost = clock_status('sim_rig', 'ch', RealTime(factor=0.95, lag=0.05, slipped=0.012,
+                                                  overruns=3))
+    assert (ok.level, ok.message) == (DiagnosticStatus.OK, 'real time')
+    assert (slow.level, slow.message) == (DiagnosticStatus.WARN,
+                                          '0.85x real time, 0 ms of lag lost')
+    assert (lost.level, lost.message) == (DiagnosticStatus.WARN,
+                                          '0.95x real time, 12 ms of lag lost')
+    assert {v.key: v.value for v in lost.values} == {
+        'real_time_factor': '0.9500', 'lag_ms': '50.00', 'lag_lost_ms': '12.00',
+        'overruns': '3'}
+    assert ok.name == 'sim_rig: simulated world' and ok.hardware_id == 'ch'
 
 
 def test_a_second_rig_on_the_same_channel_is_one_line():

@@ -54,7 +54,7 @@ from typing import Protocol
 import can
 
 from logspiral_ros.hardware import gm6020
-from logspiral_ros.hardware.realtime import fifo
+from logspiral_ros.hardware.realtime import exact_timers, fifo
 from logspiral_ros.hardware.bus import (
     CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE, CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_RESTARTED,
     command_filters, kernel_match)
@@ -250,6 +250,35 @@ CATCH_UP = 1.25      # longest step, in periods, while the world catches up with
 MAX_LAG = 0.05       # s the world may lag the wall clock before the rest is lost
 
 
+@dataclasses.dataclass(frozen=True)
+class WorldClock:
+    """The emulated world's time keeping at one instant (a snapshot under the lock)."""
+
+    wall: float          # s, the wall clock (time.time()) at the snapshot
+    time: float          # s of world time stepped so far
+    clock: float         # s, the world's clock: what the frames are stamped with
+    slipped: float       # s of lag lost so far (the stamps jumped)
+    overruns: int        # steps taken over two periods behind the wall so far
+
+
+@dataclasses.dataclass(frozen=True)
+class RealTime:
+    """How the world kept time between two snapshots."""
+
+    factor: float        # world time stepped per wall-clock second (1: real time)
+    lag: float           # s the stamps are behind the wall clock at the later snapshot
+    slipped: float       # s of lag lost in between
+    overruns: int        # steps over two periods behind in between
+
+
+def real_time(before: WorldClock, after: WorldClock) -> RealTime:
+    """The window between two snapshots; a factor of 1 for an empty window."""
+    span = after.wall - before.wall
+    return RealTime(factor=(after.time - before.time) / span if span > 0.0 else 1.0,
+                    lag=after.wall - after.clock, slipped=after.slipped - before.slipped,
+                    overruns=after.overruns - before.overruns)
+
+
 def catch_up(behind: float, period: float, headroom: bool = True) -> tuple[float, float]:
     """(the next step, s; the lag to drop, s) for a world ``behind`` the wall clock (s,
     measured when a step is due, so one period on time): one period up to two periods
@@ -299,6 +328,7 @@ class GM6020Emulator:
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self.native_id: int | None = None
+        self.timer_slack_ns: int | None = None   # the real-time thread's (exact_timers)
         self.priority = priority    # SCHED_FIFO of the real-time thread: the motor keeps
         self.priority_error: str | None = None   # its 1 kHz on a busy machine, as hardware
         self.priority_name = priority_name       # the caller's name for it, in that line
@@ -312,6 +342,12 @@ class GM6020Emulator:
     def clock(self) -> float:
         """The world's time (s, wall-clock epoch): what the frames are stamped with."""
         return time.time() if self.epoch is None else self.epoch + self.time
+
+    def world_clock(self) -> WorldClock:
+        """Its time keeping now, consistent (the thread changes it under the lock)."""
+        with self._lock:
+            return WorldClock(wall=time.time(), time=self.time, clock=self.clock(),
+                              slipped=self.slipped, overruns=self.overruns)
 
     def _step(self, dt: float) -> None:
         self._begin(dt)
@@ -439,6 +475,7 @@ class GM6020Emulator:
     def _run(self, started: threading.Event) -> None:
         self.native_id = threading.get_native_id()
         self.priority_error = fifo(self.priority, self.priority_name)
+        self.timer_slack_ns = exact_timers()   # its ticks on time (50 us late otherwise)
         now, wall = _clocks()
         start = now - self.time                     # the monotonic clock at the world's 0
         self.epoch = wall - self.time
@@ -464,13 +501,13 @@ class GM6020Emulator:
             # the next step ends at the next tick: on time, that is one period ahead
             behind = time.monotonic() - start - self.time + self.period
             dt, drop = catch_up(behind, self.period, headroom)
-            if behind > 2 * self.period:
-                self.overruns += 1
-            if drop:                        # lost: the world's clock (and stamps) jump
-                start += drop
-                self.epoch += drop
-                self.slipped += drop
+            start += drop
             with self._lock:
+                if behind > 2 * self.period:
+                    self.overruns += 1
+                if drop:                    # lost: the world's clock (and stamps) jump
+                    self.epoch += drop
+                    self.slipped += drop
                 self._begin(dt)
 
     def stop(self) -> None:

@@ -10,6 +10,7 @@ so it cannot starve the machine (the kernel also keeps 5 % for others:
 """
 from __future__ import annotations
 
+import ctypes
 import os
 
 PRIORITY_RANGE = (0, 99)      # 0: normal scheduling (SCHED_OTHER)
@@ -29,3 +30,20 @@ def fifo(priority: int, name: str = 'thread_priority') -> str | None:
                 '"@realtime - rtprio 99" in /etc/security/limits.conf and the user in group '
                 f'realtime) or set {name} 0')
     return None
+
+
+PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30     # linux/prctl.h
+
+
+def exact_timers() -> int | None:
+    """Let the calling thread's timed waits end on time: Linux lets a normal-priority
+    thread oversleep each by its timer slack (50 us by default, 0 under SCHED_FIFO) to
+    batch wake-ups; a thread that keeps a 1 ms grid by sleeping (the emulated motors)
+    wants 1 ns (0 would mean the default). The thread's slack after the call (ns), None
+    where prctl is not available (not Linux)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)
+        return int(libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0))
+    except (OSError, AttributeError):
+        return None

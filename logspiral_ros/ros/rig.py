@@ -1,7 +1,8 @@
 """The simulated rig's ROS side, shared by the ``sim_rig`` node and the driver's in-process
 rig (``interface: sim``): the rig's parameters, the bus parameters it shares with the
 driver, the plant's ground truth on ``sim/joint_states`` and, with an object,
-``sim/grasp``, the TEST-ONLY faults routed to it. The rig itself is
+``sim/grasp``, how the world keeps time on ``/diagnostics``, the TEST-ONLY faults routed
+to it. The rig itself is
 :class:`~logspiral_ros.sim.rig.SimRig` (no rclpy).
 """
 from __future__ import annotations
@@ -10,11 +11,13 @@ import dataclasses
 import json
 import os
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from logspiral_ros.hardware.driver_core import ConfigError
+from logspiral_ros.hardware.emulator import RealTime, real_time
 from logspiral_ros.hardware.realtime import PRIORITY_RANGE
 from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.params import Param, ParamError, design_from
@@ -115,6 +118,42 @@ def rig_config(p: dict, channel: str, motor_ids: tuple[int, ...],
         priority_name='sim.thread_priority')
 
 
+# below this real-time factor (or with any lag lost) the world's status is a WARN
+REAL_TIME_WARN = 0.9
+
+
+def clock_status(name: str, channel: str, window: RealTime) -> DiagnosticStatus:
+    """The world's time keeping over the last window: slower than real time or with lag
+    lost (its stamps jumped, MAX_LAG) it warns: on this machine the simulation is not the
+    motor a real one would be."""
+    late = window.factor < REAL_TIME_WARN or window.slipped > 0.0
+    message = (f'{window.factor:.2f}x real time, {window.slipped * 1e3:.0f} ms of lag lost'
+               if late else 'real time')
+    values = {'real_time_factor': f'{window.factor:.4f}', 'lag_ms': f'{window.lag * 1e3:.2f}',
+              'lag_lost_ms': f'{window.slipped * 1e3:.2f}', 'overruns': str(window.overruns)}
+    return DiagnosticStatus(level=DiagnosticStatus.WARN if late else DiagnosticStatus.OK,
+                            name=f'{name}: simulated world', message=message,
+                            hardware_id=channel,
+                            values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+
+def _publish_clock(node: Node, rig: SimRig) -> None:
+    """Every second on /diagnostics: the window since the last one (the first from the
+    timer's first tick: the rig starts after it is opened)."""
+    pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+    last = []
+
+    def publish() -> None:
+        now = rig.emulator.world_clock()
+        if last and node.context.ok():
+            array = DiagnosticArray(status=[clock_status(
+                node.get_name(), rig.config.channel, real_time(last[0], now))])
+            array.header.stamp = node.get_clock().now().to_msg()
+            pub.publish(array)
+        last[:] = [now]
+    node.create_timer(1.0, publish)
+
+
 def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
     """Build the rig (ConfigError on a bad object or plant option), publish its ground
     truth from ``node`` and route the sim_fault.* parameters to it."""
@@ -126,6 +165,7 @@ def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
         if err.part == 'channel':
             name = 'channel'
         raise ConfigError(f'{name}: {err}') from None
+    _publish_clock(node, rig)
     if rig.plant is not None and p['sim.joint_states_rate_hz'] > 0.0:
         names = rig.plant.design.joint_names()
         truth = node.create_publisher(JointState, 'sim/joint_states', 10)

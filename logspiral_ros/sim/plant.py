@@ -164,15 +164,15 @@ class _Elements:
 
 @dataclasses.dataclass(frozen=True)
 class _Rows:
-    """Penalty elements of one kind: penetration p0 (> 0 = touching), J = dp/dz, k, c;
-    tjac = d(tangential displacement)/dz of the contact points (friction), if any."""
+    """The obstacle's penalty rows: penetration p0 (> 0 = touching), J = dp/dz, the
+    stiffness k and damping c of every row; tjac = d(tangential displacement)/dz of the
+    contact points (friction)."""
 
-    name: str
     p0: np.ndarray
     jac: np.ndarray
-    k: np.ndarray
-    c: np.ndarray
-    tjac: np.ndarray | None = None
+    k: float
+    c: float
+    tjac: np.ndarray
 
 
 class GripperPlant:
@@ -405,7 +405,8 @@ class GripperPlant:
             force_jac = self._capstan(q, qd, arms, slopes, tension, jac, stiffness, damping)
         obstacle = None
         if self.obstacle is not None:
-            obstacle = _obstacle_rows(self.design, self.current_obstacle, q, self.options,
+            obstacle = _obstacle_rows(self.design, self.obstacle_center,
+                                      0.5 * self.obstacle.diameter, q, self.options,
                                       self._object_dof)
         return _Elements(limit_p0=np.maximum(over, under), limit_side=side,
                          cable_p0=stretch, cable_jac=jac, cable_force=force_jac,
@@ -501,58 +502,55 @@ class GripperPlant:
         return float(total + 0.5 * np.dot(self.limit_stiffness * over, over))
 
 
-def _point_jacobians(origins: np.ndarray, points: np.ndarray,
-                     segments: np.ndarray) -> np.ndarray:
-    """d point / d q_k for one point on each listed segment j (M, 2, N):
-    e_z x (p - o_k) for k <= j, else 0."""
-    n = origins.shape[0] - 1
-    rel = points[:, None, :] - origins[None, :n, :]            # (m, k, 2)
-    jac = np.stack([-rel[..., 1], rel[..., 0]], axis=1)        # (m, 2, k)
-    return jac * (np.arange(n)[None, :] <= segments[:, None])[:, None, :]
-
-
 @functools.lru_cache(maxsize=8)
-def _local_outlines(params: DesignParams) -> np.ndarray:
+def _local_edges(params: DesignParams) -> tuple[np.ndarray, ...]:
+    """Each segment outline in its own frame as complex numbers x + iy: (5, N, V) of the
+    vertices a, edges e = b - a, conj(e), 1/|e|^2 and unit outward edge normals (one array:
+    one index per step); the outline's reach from its origin (broad phase); and the (N, N)
+    mask k <= j of the joints that move segment j. Constant: the narrow phase brings the
+    circle into each segment's frame instead of placing every outline in the base frame."""
     design = derive(params)
-    return np.array([outline(design, i) for i in range(design.n)])
+    vertices = np.array([outline(design, i) for i in range(design.n)]) @ np.array([1.0, 1j])
+    edges = np.roll(vertices, -1, axis=1) - vertices
+    table = np.stack([vertices, edges, edges.conj(), 1.0 / np.abs(edges) ** 2,
+                      -1j * edges / np.abs(edges)])
+    return table, np.abs(vertices).max(axis=1), np.tril(np.ones((design.n, design.n)))
 
 
-@functools.lru_cache(maxsize=8)
-def _outline_reach(params: DesignParams) -> np.ndarray:
-    """Largest distance of each outline from its segment origin (broad phase)."""
-    return np.max(np.linalg.norm(_local_outlines(params), axis=-1), axis=1)
+def _segment_frames(design: Design, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Origin and orientation e^(i angle) of every segment frame, complex (N,)
+    (kinematics.segment_frames in the complex plane: a rotation is a product)."""
+    turn = np.exp(1j * np.cumsum(q))
+    origins = np.zeros(design.n, dtype=complex)
+    np.cumsum(design.length[:-1] * turn[:-1], out=origins[1:])
+    return origins, turn
 
 
-def _placed_outlines(design: Design, q: np.ndarray,
-                     origins: np.ndarray | None = None) -> np.ndarray:
-    """Vectorised kinematics.segment_outlines: (N, V, 2) in the base frame."""
-    origins = geometric_fk(design, q)[:-1] if origins is None else origins[:-1]
-    angles = np.cumsum(q)
-    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
-    local = _local_outlines(design.params)
-    x, y = local[..., 0], local[..., 1]
-    return np.stack([c * x - s * y, s * x + c * y], axis=-1) + origins[:, None, :]
+def _xy(z: np.ndarray) -> np.ndarray:
+    """Complex (M,) as (M, 2) real x, y."""
+    return np.ascontiguousarray(z).view(np.float64).reshape(-1, 2)
 
 
-def _polygon_contacts(polys: np.ndarray, center: np.ndarray, radius: float
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Depth, normal and closest point of a circle against convex CCW polygons (M, V, 2)."""
-    a, b = polys, np.roll(polys, -1, axis=1)
-    edge = b - a
-    t = np.clip(np.einsum('nvi,nvi->nv', center - a, edge)
-                / np.einsum('nvi,nvi->nv', edge, edge), 0.0, 1.0)
-    closest = a + t[..., None] * edge
-    dist = np.linalg.norm(center - closest, axis=-1)
-    inside = np.all(edge[..., 0] * (center[1] - a[..., 1])
-                    - edge[..., 1] * (center[0] - a[..., 0]) > 0.0, axis=1)
-    k = np.argmin(dist, axis=1)
-    rows = np.arange(polys.shape[0])
-    point, d = closest[rows, k], dist[rows, k]
-    outward = np.stack([edge[rows, k, 1], -edge[rows, k, 0]], axis=-1)
-    outward /= np.linalg.norm(outward, axis=-1, keepdims=True)
-    away = (center - point) / np.maximum(d, 1e-15)[:, None]
-    normal = np.where(inside[:, None], outward, away)
-    return radius - np.where(inside, -d, d), normal, point
+def _circle_contacts(design: Design, segments: np.ndarray, origins: np.ndarray,
+                     turn: np.ndarray, center: complex, radius: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depth (> 0 = overlapping), unit normal (from the segment's closest boundary point
+    towards the circle's center, base frame) and that point, complex, for the listed
+    segments (their origins and orientations). With complex points a.b = Re(conj(a) b) and
+    a x b = Im(conj(a) b)."""
+    vertices, edges, conj, inverse, outward = _local_edges(design.params)[0][:, segments]
+    local = (center - origins) * turn.conj()
+    to_center = local[:, None] - vertices                             # (M, V)
+    product = conj * to_center                                        # e.(c - a), e x (c - a)
+    along = np.minimum(np.maximum(product.real * inverse.real, 0.0), 1.0)
+    offset = to_center - along * edges                                # closest point -> center
+    dist = np.abs(offset)
+    inside = (product.imag > 0.0).all(axis=1)
+    rows = np.arange(segments.size)
+    k = dist.argmin(axis=1)
+    d, offset = dist[rows, k], offset[rows, k]
+    normal = np.where(inside, outward[rows, k], offset / np.maximum(d, 1e-15))
+    return radius - np.where(inside, -d, d), normal * turn, origins + (local - offset) * turn
 
 
 def segment_contacts(design: Design, obstacle: Cylinder, q: np.ndarray
@@ -560,43 +558,44 @@ def segment_contacts(design: Design, obstacle: Cylinder, q: np.ndarray
     """Penetration depth (m, > 0 = overlapping), unit normal n (towards the cylinder's
     center from the segment's closest boundary point; the segment is pushed along -n) and
     contact point of the cylinder against every segment outline."""
-    return _polygon_contacts(_placed_outlines(design, q), np.asarray(obstacle.center, float),
-                             0.5 * obstacle.diameter)
+    origins, turn = _segment_frames(design, np.asarray(q, dtype=float))
+    depth, normal, point = _circle_contacts(design, np.arange(design.n), origins, turn,
+                                            complex(*obstacle.center), 0.5 * obstacle.diameter)
+    return depth, _xy(normal), _xy(point)
 
 
-def _obstacle_rows(design: Design, obstacle: Cylinder, q: np.ndarray,
+def _obstacle_rows(design: Design, center: np.ndarray, radius: float, q: np.ndarray,
                    options: PlantOptions, object_dof: int = 0, margin: float = 5e-3) -> _Rows:
-    """Penalty rows of the obstacle; the narrow phase only for segments within reach.
+    """Penalty rows of the obstacle (a circle of this radius at center); the narrow phase
+    only for segments within reach.
 
+    A point p on segment j moves with d p / d q_k = e_z x (p - o_k) for k <= j, so the rows
+    are J_jk = (p_j - o_k) x n_j and, tangentially, T_jk = n_j . (p_j - o_k).
     With object_dof = 2 or 3 the rows also get the object's columns (x, y[, phi]): moving the
     center along n opens the contact (-n); the object's surface point c - r n moves
     tangentially with t.v_c - r omega (t = n turned +90 deg), so the relative slip rate
     gets -t and +r. The same rows transposed push the object equally and oppositely.
     """
-    ones = np.ones(design.n)
-    cols = design.n + 1 + object_dof
-    jac = np.zeros((design.n, cols))
-    tjac = np.zeros((design.n, cols))
-    origins = geometric_fk(design, q)
-    center = np.asarray(obstacle.center, dtype=float)
-    depth = -(np.linalg.norm(origins[:-1] - center, axis=1)
-              - _outline_reach(design.params) - 0.5 * obstacle.diameter)
+    n = design.n
+    jac = np.zeros((n, n + 1 + object_dof))
+    tjac = np.zeros_like(jac)
+    _, reach, moves = _local_edges(design.params)
+    origins, turn = _segment_frames(design, q)
+    center = complex(center[0], center[1])
+    depth = radius + reach - np.abs(origins - center)
     near = np.flatnonzero(depth > -margin)
     if near.size:
-        polys = _placed_outlines(design, q, origins)[near]
-        depth[near], normal, point = _polygon_contacts(polys, center, 0.5 * obstacle.diameter)
-        points = _point_jacobians(origins, point, near)
-        jac[near, :design.n] = np.einsum('ji,jik->jk', normal, points)
-        # tangent = normal turned +90 deg: one sign convention for the bristle scalar
-        tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=-1)
-        tjac[near, :design.n] = np.einsum('ji,jik->jk', tangent, points)
+        depth[near], normal, point = _circle_contacts(
+            design, near, origins[near], turn[near], center, radius)
+        arms = (point[:, None] - origins).conj() * normal[:, None] * moves[near]   # (M, N)
+        jac[near, :n], tjac[near, :n] = arms.imag, arms.real
         if object_dof:
-            jac[near, design.n + 1:design.n + 3] = -normal
-            tjac[near, design.n + 1:design.n + 3] = -tangent
+            # tangent = normal turned +90 deg: one sign convention for the bristle scalar
+            jac[near, n + 1], jac[near, n + 2] = -normal.real, -normal.imag
+            tjac[near, n + 1], tjac[near, n + 2] = normal.imag, -normal.real
             if object_dof == 3:
-                tjac[near, design.n + 3] = 0.5 * obstacle.diameter
-    return _Rows('obstacle', depth, jac, options.obstacle_stiffness * ones,
-                 options.obstacle_damping * ones, tjac)
+                tjac[near, n + 3] = radius
+    return _Rows(depth, jac, options.obstacle_stiffness, options.obstacle_damping, tjac)
 
 
 def _solve(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -611,8 +610,8 @@ def _add_rows(lhs: np.ndarray, right: np.ndarray, rows: _Rows, on: np.ndarray,
               h: float) -> None:
     """Add the active penalty rows to the implicit system."""
     jac = rows.jac[on]
-    lhs += h * (jac.T * (h * rows.k[on] + rows.c[on])) @ jac
-    right -= h * jac.T @ (rows.k[on] * rows.p0[on])
+    lhs += (h * (h * rows.k + rows.c)) * (jac.T @ jac)
+    right -= (h * rows.k) * (rows.p0[on] @ jac)
 
 
 def _add_friction(lhs: np.ndarray, right: np.ndarray, rows: _Rows, on: np.ndarray,
@@ -623,15 +622,16 @@ def _add_friction(lhs: np.ndarray, right: np.ndarray, rows: _Rows, on: np.ndarra
     if mu <= 0.0:
         return
     stick, sliding = on & (slip == 0.0), on & (slip != 0.0)
+    gain = h * (h * rows.k + rows.c)
     if stick.any():
         jt = rows.tjac[stick]
-        lhs += h * (jt.T * (h * rows.k[stick] + rows.c[stick])) @ jt
-        right -= h * jt.T @ (rows.k[stick] * bristle[stick])
+        lhs += gain * (jt.T @ jt)
+        right -= (h * rows.k) * (bristle[stick] @ jt)
     if sliding.any():
         scale = mu * slip[sliding]
-        jt, jn = rows.tjac[sliding], rows.jac[sliding]
-        lhs += h * (jt.T * (scale * (h * rows.k[sliding] + rows.c[sliding]))) @ jn
-        right -= h * jt.T @ (scale * rows.k[sliding] * rows.p0[sliding])
+        jt = rows.tjac[sliding] * scale[:, None]
+        lhs += gain * (jt.T @ rows.jac[sliding])
+        right -= (h * rows.k) * (rows.p0[sliding] @ jt)
 
 
 def _friction_update(rows: _Rows, velocity: np.ndarray, bristle: np.ndarray,
