@@ -10,7 +10,9 @@ along the path, RMS tracking error during the reference, steady-state error (mea
 queue between the motor and the loop does to it.
 
 Part 2 (cross-process, this machine): the closure steps through the real nodes on the fast
-path (sim_rig, driver + controller in one process, kinematics; a fresh suite per step):
+path (sim_rig, driver + controller in one process, kinematics; a fresh suite per step; the
+rig's world under SCHED_FIFO 50 where allowed, as a real motor keeps its rate; the nodes at
+normal priority; commanded once the world reports real time):
 true tip = FK of sim/joint_states at 200 Hz (stamped when the plant state was computed),
 reference = grasp/reference_tip at 200 Hz (stamped with its motor sample), interpolated at
 the truth's stamps; the same metrics beside the in-process ones, and the world's lag the rig
@@ -112,13 +114,18 @@ def delay_table() -> None:
 
 
 # --- part 2: the same steps through the real nodes on the fast path ------------------------
+# The simulated world (emulated motor + plant) under SCHED_FIFO, as a motor keeps its 1 kHz
+# whatever the host does; the nodes measured (driver, controller, kinematics) at normal
+# priority, their default. Without the rtprio to allow it the rig warns and runs at normal
+# priority: the table's "world lag lost" column says what that cost.
+WORLD_PRIORITY = ['-p', 'sim.thread_priority:=50']
 def _truth_and_reference(node, executor, design, closure: float, settle: float,
                          seconds: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Command ``closure`` from rest at straight and record ``seconds`` of the world's time
     (its clock lags the wall's when the rig is late); (truth rows t, x, y from
     sim/joint_states FK, reference rows t, x, y from grasp/reference_tip, the world's lag
     lost meanwhile (s), from the rig's /diagnostics: its stamps jumped, the plant did not)."""
-    from diagnostic_msgs.msg import DiagnosticArray
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, String
@@ -126,8 +133,10 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
     truth, refs, status, lost = [], [], {}, []
 
     def on_diagnostics(msg) -> None:
-        lost.extend(float(next(v.value for v in s.values if v.key == 'lag_lost_ms')) * 1e-3
-                    for s in msg.status if s.name == 'sim_rig: simulated world')
+        for world in (s for s in msg.status if s.name == 'sim_rig: simulated world'):
+            lost.append(float(next(v.value for v in world.values if v.key == 'lag_lost_ms'))
+                        * 1e-3)
+            status['real_time'] = world.level == DiagnosticStatus.OK
     subs = [node.create_subscription(JointState, '/demo/sim/joint_states', lambda m: truth.append(
                 (stamp_seconds(m.header.stamp), *m.position)), 2000),   # FK after the run: a cheap
                                                             # callback keeps up at 200 Hz
@@ -143,8 +152,10 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
             node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)]
     pub = node.create_publisher(Float64, '/demo/grasp/closure', 10)
     try:
+        # and the world in real time: a suite starting on 2 cores holds the rig below it
+        # for a while (lag lost: the reference would run ahead of a plant that did not move)
         _spin(executor, 60.0, lambda: status.get('running') and status.get('estimating')
-              and pub.get_subscription_count())
+              and status.get('real_time') and pub.get_subscription_count())
         _spin(executor, settle)                  # at rest at straight
         truth.clear(), refs.clear(), lost.clear()
         pub.publish(Float64(data=closure))
@@ -172,7 +183,7 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
     a fresh suite (the in-process step starts from the plant's initial rest too)."""
     from logspiral_ros.tools import demo
     end, _ = closed_loop.step_response(path, closure, h=H)
-    suite = demo.spawn_suite(['-p', 'sim.joint_states_rate_hz:=200.0'],
+    suite = demo.spawn_suite(['-p', 'sim.joint_states_rate_hz:=200.0', *WORLD_PRIORITY],
                              ['-p', 'telemetry_rate_hz:=200.0'], 'local')
     try:
         # 0.5 s to spare: the reference may start a few tenths after the first truth sample
