@@ -119,12 +119,15 @@ def delay_table() -> None:
 # priority, their default. Without the rtprio to allow it the rig warns and runs at normal
 # priority: the table's "world lag lost" column says what that cost.
 WORLD_PRIORITY = ['-p', 'sim.thread_priority:=50']
+
+
 def _truth_and_reference(node, executor, design, closure: float, settle: float,
                          seconds: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Command ``closure`` from rest at straight and record ``seconds`` of the world's time
     (its clock lags the wall's when the rig is late); (truth rows t, x, y from
     sim/joint_states FK, reference rows t, x, y from grasp/reference_tip, the world's lag
-    lost meanwhile (s), from the rig's /diagnostics: its stamps jumped, the plant did not)."""
+    lost meanwhile (s), from the rig's /diagnostics: its stamps jumped, the plant did not;
+    the 1 s windows that end after the command, so up to 1 s before it counts too)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import JointState
@@ -133,7 +136,8 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
     truth, refs, status, lost = [], [], {}, []
 
     def on_diagnostics(msg) -> None:
-        for world in (s for s in msg.status if s.name == 'sim_rig: simulated world'):
+        for world in (s for s in msg.status if s.name.endswith(': simulated world')
+                      and '/demo/' in s.hardware_id):     # this suite's rig only
             lost.append(float(next(v.value for v in world.values if v.key == 'lag_lost_ms'))
                         * 1e-3)
             status['real_time'] = world.level == DiagnosticStatus.OK

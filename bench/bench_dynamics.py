@@ -1,5 +1,6 @@
-"""Benchmark: dynamics terms, one quasi-static solve, the plant's real-time factor, and
-MuJoCo's on the exported model (`model mjcf`, if mujoco is installed).
+"""Benchmark: dynamics terms, one quasi-static solve, the plant's real-time factor, its
+step's cost after the CPU idled (as in real time), and MuJoCo's real-time factor on the
+exported model (`model mjcf`, if mujoco is installed).
 
     .venv/bin/python bench/bench_dynamics.py [--seconds 5]
 
@@ -47,6 +48,21 @@ def solve_times(solver: QuasiStatic, warm: bool, count: int = 300
         wall.append(time.perf_counter() - start)
         cpu.append(time.thread_time() - start_cpu)
     return float(np.median(wall)), float(np.max(wall)), float(np.max(cpu))
+
+
+def paced_cost(plant: GripperPlant, steps: int, torque: float) -> tuple[float, float]:
+    """Median wall seconds of one 1 ms plant step, back to back and each after a 1 ms
+    sleep (as the plant's process steps in real time: the CPU idles between steps), run
+    alternately in blocks of 100 so both see the same machine."""
+    back, paced = [], []
+    for block in range(2 * (steps // 100)):
+        for _ in range(100):
+            start = time.perf_counter()
+            plant.step(1e-3, torque)
+            (paced if block % 2 else back).append(time.perf_counter() - start)
+            if block % 2:
+                time.sleep(1e-3)
+    return float(np.median(back)), float(np.median(paced))
 
 
 def real_time_factor(plant: GripperPlant, seconds: float, torque: float
@@ -127,6 +143,9 @@ def main() -> None:
         rtf, rtf_cpu, solves = real_time_factor(sim, args.seconds, torque)
         print(f'{name:<42} {rtf:>11.1f}x   (per CPU second {rtf_cpu:.1f}x, '
               f'{solves:.2f} solves/step)')
+    back, paced = paced_cost(cases[-1][1], round(args.seconds / 1e-3), cases[-1][2])
+    print(f"{'plant step held, back to back / after 1 ms idle':<42} {back * 1e6:>9.1f} us"
+          f" / {paced * 1e6:.1f} us ({paced / back:.2f}x)")
     for name, drum in [('MuJoCo RTF, drum + cable spring (3 N)', True),
                        ('MuJoCo RTF, tension source (3 N)', False)]:
         result = mujoco_real_time_factor(design, args.seconds, drum, 3.0)

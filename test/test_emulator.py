@@ -310,7 +310,7 @@ def test_a_lag_beyond_max_lag_is_lost_in_one_shorter_gap(rig):
     # what the rig's diagnostics report: the lost lag, a world slower than the wall
     assert window.slipped == pytest.approx(jumps.sum(), abs=1e-3)
     assert window.factor < 1.0 - 0.5 * window.slipped / (load.walls[-1] - load.walls[0])
-    assert 0.0 <= window.lag < MAX_LAG
+    assert -emu.period <= window.lag < MAX_LAG   # (the step in flight may end ahead)
 
 
 class _PipelinedLoad(RotorLoad):
@@ -384,3 +384,26 @@ def test_catch_up_steps(behind, dt, drop):
     assert catch_up(behind, 1e-3) == pytest.approx((dt, drop))
     # an overloaded thread (it did not wait for this step) does not lengthen its steps
     assert catch_up(behind, 1e-3, headroom=False) == pytest.approx((1e-3, drop))
+
+
+def test_the_worlds_status_says_when_it_is_not_real_time():
+    """What the rig's node publishes (ros/rig.py) from a window of the world's clock."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from logspiral_ros.hardware.emulator import RealTime
+    from logspiral_ros.ros.rig import clock_status
+    ok = clock_status('sim_rig', 'ch', RealTime(factor=0.998, lag=0.002, slipped=0.0,
+                                                overruns=0))
+    slow = clock_status('sim_rig', 'ch', RealTime(factor=0.85, lag=0.05, slipped=0.0,
+                                                  overruns=40))
+    lost = clock_status('sim_rig', 'ch', RealTime(factor=0.95, lag=0.05, slipped=0.012,
+                                                  overruns=3))
+    assert (ok.level, ok.message) == (DiagnosticStatus.OK, 'real time')
+    assert (slow.level, slow.message) == (DiagnosticStatus.WARN,
+                                          '0.85x real time, 0 ms of lag lost')
+    assert (lost.level, lost.message) == (DiagnosticStatus.WARN,
+                                          '0.95x real time, 12 ms of lag lost')
+    assert {v.key: v.value for v in lost.values} == {
+        'real_time_factor': '0.9500', 'lag_ms': '50.00', 'lag_lost_ms': '12.00',
+        'overruns': '3'}
+    assert ok.name == 'sim_rig: simulated world' and ok.hardware_id == 'ch'

@@ -246,7 +246,7 @@ def _brute_contacts(design, cylinder, q):
 
 @pytest.mark.parametrize('center', [(0.17, 0.045), (0.05, 0.0), (0.12, 0.03)])
 def test_segment_contacts_match_an_edge_by_edge_computation(center):
-    # curled, straight with the circle over segments, and a centre inside a segment
+    # beside the curled tip; the centre inside segment 1 (straight); over the middle
     cylinder = Cylinder(center=center, diameter=0.04)
     for q in (np.zeros(DESIGN.n), 0.6 * np.asarray(DESIGN.upper)):
         depth, normal, point = segment_contacts(DESIGN, cylinder, q)
@@ -271,7 +271,8 @@ def test_obstacle_rows_are_the_derivatives_of_depth_and_slip(object_dof):
     rows = _obstacle_rows(DESIGN, center, radius, q, PlantOptions(), object_dof)
     assert np.count_nonzero(rows.p0 > 0.0) >= 5
     touching = np.flatnonzero(rows.p0 > -5e-3)      # every row the narrow phase computed
-    _, normal, point = segment_contacts(DESIGN, cylinder, q)
+    depth, normal, point = segment_contacts(DESIGN, cylinder, q)
+    assert rows.p0[touching] == pytest.approx(depth[touching], abs=1e-12)
     tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=-1)
     frames = np.cumsum(q)
 

@@ -7,11 +7,9 @@ import subprocess
 import time
 
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
-from logspiral_ros.hardware.emulator import RealTime
-from logspiral_ros.ros.rig import clock_status
 
 from ros_helpers import ROOT, Recorder, fifo_allowed, kill_after, start_node
 
@@ -98,24 +96,6 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
     assert 'zero frames sent on 0x1FE' in errs[1] and 'NOT sent' not in errs[1], errs[1]
     assert 'Traceback' not in errs[0] + errs[1]
     assert _gone(plant, 10.0), 'the plant process outlived the rig'
-
-
-def test_the_worlds_status_says_when_it_is_not_real_time():
-    ok = clock_status('sim_rig', 'ch', RealTime(factor=0.998, lag=0.002, slipped=0.0,
-                                                overruns=0))
-    slow = clock_status('sim_rig', 'ch', RealTime(factor=0.85, lag=0.05, slipped=0.0,
-                                                  overruns=40))
-    lost = clock_status('sim_rig', 'ch', RealTime(factor=0.95, lag=0.05, slipped=0.012,
-                                                  overruns=3))
-    assert (ok.level, ok.message) == (DiagnosticStatus.OK, 'real time')
-    assert (slow.level, slow.message) == (DiagnosticStatus.WARN,
-                                          '0.85x real time, 0 ms of lag lost')
-    assert (lost.level, lost.message) == (DiagnosticStatus.WARN,
-                                          '0.95x real time, 12 ms of lag lost')
-    assert {v.key: v.value for v in lost.values} == {
-        'real_time_factor': '0.9500', 'lag_ms': '50.00', 'lag_lost_ms': '12.00',
-        'overruns': '3'}
-    assert ok.name == 'sim_rig: simulated world' and ok.hardware_id == 'ch'
 
 
 def test_a_second_rig_on_the_same_channel_is_one_line():

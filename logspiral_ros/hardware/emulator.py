@@ -258,7 +258,7 @@ class WorldClock:
     time: float          # s of world time stepped so far
     clock: float         # s, the world's clock: what the frames are stamped with
     slipped: float       # s of lag lost so far (the stamps jumped)
-    overruns: int        # steps taken over two periods behind the wall so far
+    overruns: int        # steps begun more than a period late, so far
 
 
 @dataclasses.dataclass(frozen=True)
@@ -268,7 +268,7 @@ class RealTime:
     factor: float        # world time stepped per wall-clock second (1: real time)
     lag: float           # s the stamps are behind the wall clock at the later snapshot
     slipped: float       # s of lag lost in between
-    overruns: int        # steps over two periods behind in between
+    overruns: int        # steps begun more than a period late, in between
 
 
 def real_time(before: WorldClock, after: WorldClock) -> RealTime:
@@ -319,7 +319,7 @@ class GM6020Emulator:
         self._pending: float | None = None   # the step (s) started and not yet collected
         self.epoch: float | None = None   # wall clock at time 0; None: stamps are time.time()
         self.feedback_sent = 0
-        self.overruns = 0                 # steps taken over two periods behind the wall
+        self.overruns = 0                 # steps begun more than a period late
         self.slipped = 0.0                # s of lag dropped: the world's clock behind the wall
         self._bus_off_reported = False
         self._stall_reported = False

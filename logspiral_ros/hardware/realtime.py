@@ -37,13 +37,18 @@ PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30     # linux/prctl.h
 
 def exact_timers() -> int | None:
     """Let the calling thread's timed waits end on time: Linux lets a normal-priority
-    thread oversleep each by its timer slack (50 us by default, 0 under SCHED_FIFO) to
-    batch wake-ups; a thread that keeps a 1 ms grid by sleeping (the emulated motors)
-    wants 1 ns (0 would mean the default). The thread's slack after the call (ns), None
-    where prctl is not available (not Linux)."""
+    thread oversleep each by its timer slack (50 us by default; a SCHED_FIFO thread has
+    none, and recent kernels report 0 for it) to batch wake-ups; a thread that keeps a 1 ms
+    grid by sleeping (the emulated motors) wants 1 ns (0 would mean the default). The
+    thread's slack after the call (ns), None where prctl is not available (not Linux) or
+    refused."""
     try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)
-        return int(libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0))
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
         return None
+    prctl.argtypes = [ctypes.c_int] + [ctypes.c_ulong] * 4
+    prctl.restype = ctypes.c_int
+    if prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) != 0:
+        return None
+    slack = prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    return slack if slack >= 0 else None
