@@ -15,8 +15,8 @@ rig's world under SCHED_FIFO 50 where allowed, as a real motor keeps its rate; t
 normal priority; commanded once the world reports real time):
 true tip = FK of sim/joint_states at 200 Hz (stamped when the plant state was computed),
 reference = grasp/reference_tip at 200 Hz (stamped with its motor sample), interpolated at
-the truth's stamps; the same metrics beside the in-process ones, and the world's lag the rig
-lost during the step (its /diagnostics: a rig behind real time by more than MAX_LAG jumps
+the truth's stamps; the same metrics beside the in-process ones, the controller's longest
+update period, and the world's lag the rig lost during the step (its /diagnostics: a rig behind real time by more than MAX_LAG jumps
 its clock, the plant does not move meanwhile, so the reference runs ahead of it). (The
 loop's rate beside the bare-rclpy floor is bench_loop.py.)
 
@@ -25,6 +25,7 @@ loop's rate beside the bare-rclpy floor is bench_loop.py.)
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -122,12 +123,13 @@ WORLD_PRIORITY = ['-p', 'sim.thread_priority:=50']
 
 
 def _truth_and_reference(node, executor, design, closure: float, settle: float,
-                         seconds: float) -> tuple[np.ndarray, np.ndarray, float]:
+                         seconds: float) -> tuple[np.ndarray, np.ndarray, dict]:
     """Command ``closure`` from rest at straight and record ``seconds`` of the world's time
     (its clock lags the wall's when the rig is late); (truth rows t, x, y from
     sim/joint_states FK, reference rows t, x, y from grasp/reference_tip, the world's lag
     lost meanwhile (s), from the rig's /diagnostics: its stamps jumped, the plant did not;
-    the 1 s windows that end after the command, so up to 1 s before it counts too)."""
+    the 1 s windows that end after the command, so up to 1 s before it counts too; and the
+    controller's longest update period (ms) over its last 4000 updates after the step)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import JointState
@@ -141,6 +143,9 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
             lost.append(float(next(v.value for v in world.values if v.key == 'lag_lost_ms'))
                         * 1e-3)
             status['real_time'] = world.level == DiagnosticStatus.OK
+        for loop in (s for s in msg.status if s.name == 'smc_controller: loop'):
+            values = {v.key: v.value for v in loop.values}
+            status['period_max_ms'] = float(values.get('period_max_ms', 'nan'))
     subs = [node.create_subscription(JointState, '/demo/sim/joint_states', lambda m: truth.append(
                 (stamp_seconds(m.header.stamp), *m.position)), 2000),   # FK after the run: a cheap
                                                             # callback keeps up at 200 Hz
@@ -165,7 +170,8 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
         pub.publish(Float64(data=closure))
         _spin(executor, 4 * seconds, lambda: truth and truth[-1][0] - truth[0][0] >= seconds)
         during = len(lost)          # the 1 s windows so far, and the one that ends the step
-        _spin(executor, 1.5, lambda: len(lost) > during)
+        status.pop('period_max_ms', None)
+        _spin(executor, 1.5, lambda: len(lost) > during and 'period_max_ms' in status)
     finally:
         for sub in subs:
             node.destroy_subscription(sub)
@@ -173,7 +179,8 @@ def _truth_and_reference(node, executor, design, closure: float, settle: float,
     if not truth or truth[-1][0] - truth[0][0] < seconds:
         raise RuntimeError(f'sim/joint_states covered less than {seconds:.1f} s of the world')
     q = np.array(truth)
-    return np.column_stack([q[:, 0], batch_tip(design, q[:, 1:])]), np.array(refs), sum(lost)
+    return np.column_stack([q[:, 0], batch_tip(design, q[:, 1:])]), np.array(refs), \
+        {'lost_ms': sum(lost) * 1e3, 'period_max_ms': status.get('period_max_ms', math.nan)}
 
 
 def _spin(executor, seconds: float, until=lambda: False) -> None:
@@ -191,7 +198,7 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
                              ['-p', 'telemetry_rate_hz:=200.0'], 'local')
     try:
         # 0.5 s to spare: the reference may start a few tenths after the first truth sample
-        truth, refs, lost = _truth_and_reference(node, executor, path.design, closure, 1.0,
+        truth, refs, extra = _truth_and_reference(node, executor, path.design, closure, 1.0,
                                            end + 2.0)
     finally:
         for proc in reversed(suite):
@@ -205,7 +212,7 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
     ref = np.column_stack([np.interp(t, refs[:, 0] - t0, refs[:, k]) for k in (1, 2)])
     m = metrics(path, closure, end, t, tips, ref)
     m['start_mm'] = float(np.linalg.norm(tips[0] - ref[0])) * 1e3   # true tip off at rest
-    m['lost_ms'] = lost * 1e3
+    m.update(extra)
     return m
 
 
@@ -237,15 +244,16 @@ def node_table() -> None:
           'kinematics; truth = FK of sim/joint_states)\n')
     print('| step | RMS tracking, nodes (mm) | in-process (mm) | difference (mm) | settling '
           'nodes / in-process (s) | steady-state nodes (mm) | true tip off the reference at '
-          'the command (mm) | world lag lost (ms) |')
-    print('|---|---|---|---|---|---|---|---|')
+          'the command (mm) | world lag lost (ms) | longest update period (ms) |')
+    print('|---|---|---|---|---|---|---|---|---|')
     try:
         for name, closure in _cases(path)[:4]:
             n = node_step(node, executor, path, closure)
             m = step_response(path, closure)
             print(f"| {name} | {n['rms_mm']:.2f} | {m['rms_mm']:.2f} | "
                   f"{n['rms_mm'] - m['rms_mm']:+.2f} | {n['settle_s']:.2f} / {m['settle_s']:.2f} "
-                  f"| {n['steady_mm']:.3f} | {n['start_mm']:.2f} | {n['lost_ms']:.0f} |",
+                  f"| {n['steady_mm']:.3f} | {n['start_mm']:.2f} | {n['lost_ms']:.0f} "
+                  f"| {n['period_max_ms']:.1f} |",
                   flush=True)
     finally:
         rclpy.try_shutdown()
