@@ -16,9 +16,10 @@ normal priority; commanded once the world reports real time):
 true tip = FK of sim/joint_states at 200 Hz (stamped when the plant state was computed),
 reference = grasp/reference_tip at 200 Hz (stamped with its motor sample), interpolated at
 the truth's stamps; the same metrics beside the in-process ones, the controller's longest
-update period, and the world's lag the rig lost during the step (its /diagnostics: a rig behind real time by more than MAX_LAG jumps
-its clock, the plant does not move meanwhile, so the reference runs ahead of it). (The
-loop's rate beside the bare-rclpy floor is bench_loop.py.)
+update period, and the world's lag the rig lost during the step (its /diagnostics: a rig
+behind real time by more than MAX_LAG jumps its clock, the plant does not move meanwhile,
+so the reference runs ahead of it). (The loop's rate beside the bare-rclpy floor is
+bench_loop.py.)
 
     python bench/bench_control.py [--skip-steps] [--skip-nodes]
 """
@@ -199,7 +200,7 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
     try:
         # 0.5 s to spare: the reference may start a few tenths after the first truth sample
         truth, refs, extra = _truth_and_reference(node, executor, path.design, closure, 1.0,
-                                           end + 2.0)
+                                                  end + 2.0)
     finally:
         for proc in reversed(suite):
             demo._stop(proc)
