@@ -6,12 +6,13 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 - floor: two bare rclpy processes, a 1 kHz JointState timer and an echo that publishes a
   command per sample (what any loop that crosses processes is bounded by);
 - fast path: ``sim_rig`` + ``bringup --rig --nodes driver controller`` (simulated gripper,
-  no object; as the launch file and the demo start it): the controller's update runs in the
-  driver's CAN thread on each feedback frame (normal scheduling, the default);
+  no object; as the launch file and the demo start it, with their defaults): the
+  controller's update runs in the driver's CAN thread on each feedback frame (normal
+  scheduling, the simulated suite's default);
 - object: the same with the movable 40 mm object laid on the level-mounted gripper;
-- fifo: the fast path with the driver's CAN thread under SCHED_FIFO 50 (``thread_priority``;
-  what the README advises on hardware), the rig at normal priority;
-- rigfifo: the same with the rig's threads under SCHED_FIFO 50 too (``sim.thread_priority``);
+- fifo: the fast path with the CAN thread under SCHED_FIFO 50 (``thread_priority``, the
+  default with a real motor) and the rig's motors at 49 (``sim.thread_priority``), where
+  the OS allows it;
 - inproc: the fast path with the rig inside the driver's process (``bringup --sim``);
 - topics: driver and controller as two processes (motor/joint_states -> motor/command).
 
@@ -23,7 +24,7 @@ stamp, i.e. the world's lag plus the time the frame waited in the socket), the d
 feedback frames per second, and the share of frames that got an update (frames that queued
 more than the driver's ``LOOP_WINDOW`` behind a newer one get none).
 
-    python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo rigfifo inproc topics]
+    python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo inproc topics]
 """
 from __future__ import annotations
 
@@ -105,7 +106,8 @@ def measure_floor(node, executor, seconds: float) -> dict:
     return {'rate': (len(a) - 1) / (a[-1, 0] - a[0, 0]), 'frames': 1000.0,
             'p50': np.percentile(periods, 50), 'p99': np.percentile(periods, 99),
             'max': periods.max(), 'lat50': 1e3 * np.percentile(a[:, 1], 50),
-            'lat99': 1e3 * np.percentile(a[:, 1], 99), 'age50': math.nan, 'age99': math.nan}
+            'lat99': 1e3 * np.percentile(a[:, 1], 99), 'age50': math.nan, 'age99': math.nan,
+            'threads': 'normal'}
 
 
 # --- the suite ------------------------------------------------------------------------------
@@ -123,12 +125,12 @@ def _suite(row: str, channel: str) -> list[subprocess.Popen]:
                        '-p', f'channel:={channel}', '-p', 'sim.load:=gripper')]
     rig = [_spawn(*mod, 'sim_rig', '--ros-args', '-p', f'channel:={channel}',
                   *(_object_args() if row == 'object' else []),
-                  *(['-p', 'sim.thread_priority:=50'] if row == 'rigfifo' else []))]
+                  *(['-p', 'sim.thread_priority:=49'] if row == 'fifo' else []))]
     if row == 'topics':
         return rig + [_spawn(*mod, 'driver', '--ros-args', '-p', 'interface:=rig',
                              '-p', f'channel:={channel}'),
                       _spawn(*mod, 'controller')]
-    fifo = ['-p', 'thread_priority:=50'] if row in ('fifo', 'rigfifo') else []
+    fifo = ['-p', 'thread_priority:=50'] if row == 'fifo' else []
     return rig + [_spawn(*mod, 'bringup', '--nodes', 'driver', 'controller', '--rig',
                          '--can-channel', channel, '--ros-args', *fifo)]
 
@@ -157,6 +159,9 @@ def measure_suite(node, executor, row: str, seconds: float) -> dict:
                 _spin_for(executor, min(3.0, max(0.0, end - time.monotonic())))
         loop = dict(diags.get('smc_controller: loop', {}))
         motor = dict(diags.get('gm6020_driver: gm6020', {}))
+        world = next((v for k, v in diags.items() if k.endswith(': simulated world')), {})
+        threads = (f"{diags.get('gm6020_driver: bus', {}).get('can_thread', '?')} / "
+                   f"{world.get('motors_thread', '?')}")
     finally:
         node.destroy_subscription(sub)
         node.destroy_publisher(closure)
@@ -168,7 +173,7 @@ def measure_suite(node, executor, row: str, seconds: float) -> dict:
             'p50': value(loop, 'period_p50_ms'), 'p99': value(loop, 'period_p99_ms'),
             'max': value(loop, 'period_max_ms'), 'lat50': value(loop, 'latency_p50_ms'),
             'lat99': value(loop, 'latency_p99_ms'), 'age50': value(loop, 'feedback_age_p50_ms'),
-            'age99': value(loop, 'feedback_age_p99_ms')}
+            'age99': value(loop, 'feedback_age_p99_ms'), 'threads': threads}
 
 
 def _spin_for(executor, seconds: float) -> None:
@@ -188,8 +193,7 @@ def _spin_until(executor, done, timeout: float) -> None:
 NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
          'fast': 'fast path: driver + controller in one process, the rig in its own',
          'object': 'fast path, movable 40 mm object held',
-         'fifo': 'fast path, the CAN thread under SCHED_FIFO 50 (thread_priority)',
-         'rigfifo': 'the same, the rig under SCHED_FIFO 50 too (sim.thread_priority)',
+         'fifo': 'fast path, CAN thread SCHED_FIFO 50, rig 49 (thread_priority, sim.)',
          'inproc': 'fast path, the rig inside the driver process',
          'topics': 'topics: driver and controller as 2 processes'}
 
@@ -222,13 +226,15 @@ def main() -> None:
     floor = results.get('floor', {}).get('rate', float('nan'))
     print(f'\n## Control loop, {args.seconds:g} s each, one run\n')
     print('| wiring | updates/s | vs floor | feedback frames/s | frames updated | period p50 / '
-          'p99 / max (ms) | latency p50 / p99 (ms) | sample age p50 / p99 (ms) |')
-    print('|---|---|---|---|---|---|---|---|')
+          'p99 / max (ms) | latency p50 / p99 (ms) | sample age p50 / p99 (ms) | CAN thread / '
+          'motors thread |')
+    print('|---|---|---|---|---|---|---|---|---|')
     for row, m in results.items():
         share = m['rate'] / m['frames'] if m['frames'] > 0 else float('nan')
         print(f"| {NAMES[row]} | {m['rate']:.0f} | {m['rate'] / floor:.2f}x | {m['frames']:.0f} "
               f"| {100 * share:.1f} % | {m['p50']:.2f} / {m['p99']:.2f} / {m['max']:.1f} | "
-              f"{m['lat50']:.3f} / {m['lat99']:.3f} | {m['age50']:.1f} / {m['age99']:.1f} |")
+              f"{m['lat50']:.3f} / {m['lat99']:.3f} | {m['age50']:.1f} / {m['age99']:.1f} | "
+              f"{m['threads']} |")
 
 
 if __name__ == '__main__':

@@ -354,7 +354,77 @@ def test_a_computed_elsewhere_step_overlaps_the_wait_and_its_frame_goes_out_on_t
     # stepped at the tick and sent at once); late it is by the thread's wake-up, on a
     # loaded machine most of a period
     ahead = [stamp - wall for stamp, (_, wall) in zip(stamps, load.collected)]
-    assert np.median(ahead) < 0.3 * emu.period
+    # (a late wake-up lets the world run ahead by up to a period for a while: the test
+    # above; the median of a sent-at-once bug would be a whole period)
+    assert np.median(ahead) < 0.75 * emu.period
+
+
+class _FakeClock:
+    """The emulator thread's clocks and its stop event's wait, under the test's control:
+    each wait lasts its timeout plus the lateness ``late`` gives for that wake-up (an
+    injected scheduler); after ``wakes`` wake-ups the thread is told to stop."""
+
+    WALL = 5000.0                   # the wall clock less the monotonic one
+
+    def __init__(self, late: dict[int, float], wakes: int) -> None:
+        self.t, self.late, self.wakes, self.n = 1000.0, late, wakes, 0
+
+    def monotonic(self) -> float:
+        return self.t
+
+    def time(self) -> float:
+        return self.t + self.WALL
+
+    def wait(self, timeout: float) -> bool:
+        self.n += 1
+        self.t += timeout + self.late.get(self.n, 0.0)
+        return self.n > self.wakes
+
+
+class _SentAt(RotorLoad):
+    """A rotor that notes the (fake) wall clock at which each of its steps is collected:
+    the moment the step's frame goes out."""
+
+    def __init__(self, clock: _FakeClock) -> None:
+        super().__init__()
+        self.clock, self.sent, self._next = clock, [], None
+
+    def start_step(self, dt, motor_torque):
+        self._next = (dt, motor_torque)
+
+    def finish_step(self):
+        self.sent.append(self.clock.time())
+        return self.step(*self._next)
+
+
+def test_late_wake_ups_neither_burst_nor_jump_and_stay_within_a_period(rig, monkeypatch):
+    """Injected time (the thread's clocks and waits). A wake-up 1.5 periods late is taken
+    as lag: the next step is longer, so the world runs ahead of its grid until the next
+    frames, by at most a period (they go out up to that much before their stamps' time; a
+    motor's frames never do, a known limit of the emulator, in the README). A wake-up 5
+    periods late starts a new grid: no burst of the missed frames, no jump in the stamps,
+    steps of at most CATCH_UP periods until the world is back within a period."""
+    from logspiral_ros.hardware import emulator as module
+    build, sniffer = rig
+    clock = _FakeClock({100: 1.5e-3, 101: 0.2e-3, 300: 5e-3}, wakes=600)
+    load = _SentAt(clock)
+    emu, _ = build({1: load})
+    monkeypatch.setattr(module, 'time', clock)
+    emu._stop = clock
+    emu._run(__import__('threading').Event())
+    stamps = np.array(_stamps(sniffer))
+    sent = np.array(load.sent)
+    assert len(stamps) == len(sent) == 601                  # one frame per step, no burst
+    steps = np.diff(stamps)
+    assert np.allclose(steps[:99], emu.period, atol=1e-9)   # on time: even steps
+    assert np.all(steps >= emu.period - 1e-9)               # no step back, no jump
+    assert np.all(steps <= CATCH_UP * emu.period + 1e-9)
+    assert np.all(sent >= stamps - emu.period - 1e-9)       # at most a period early
+    # a late wake-up sends its frame and, the next tick being due already, the next one
+    # right after (two such pairs after the 1.5-period one, one after the 5-period one);
+    # the four frames the 5-period wake-up missed are not sent in a burst
+    assert np.sum(np.diff(sent) < 0.5 * emu.period) == 3
+    assert abs(clock.time() - stamps[-1]) <= emu.period + 1e-9
 
 
 def test_the_state_a_snapshot_shows_is_the_one_its_stamp_says(rig):
@@ -377,7 +447,7 @@ def test_the_state_a_snapshot_shows_is_the_one_its_stamp_says(rig):
 
 
 @pytest.mark.parametrize('behind, dt, drop', [
-    (1e-3, 1e-3, 0.0), (0.2e-3, 1e-3, 0.0), (1.9e-3, 1e-3, 0.0),   # on the grid's jitter
+    (1e-3, 1e-3, 0.0), (0.2e-3, 1e-3, 0.0), (1.9e-3, 1e-3, 0.0),   # a period of lag left
     (2.1e-3, 1.1e-3, 0.0), (5e-3, 1.25e-3, 0.0),         # late: longer steps, at most 1.25
     (0.08, 1.25e-3, 0.03)])                              # beyond MAX_LAG: the excess dropped
 def test_catch_up_steps(behind, dt, drop):
@@ -397,7 +467,7 @@ def test_the_worlds_status_says_when_it_is_not_real_time():
     slow = clock_status('sim_rig', 'ch', RealTime(factor=0.85, lag=0.05, slipped=0.0,
                                                   overruns=40))
     lost = clock_status('sim_rig', 'ch', RealTime(factor=0.95, lag=0.05, slipped=0.012,
-                                                  overruns=3))
+                                                  overruns=3), 'SCHED_FIFO 49')
     assert (ok.level, ok.message) == (DiagnosticStatus.OK, 'real time')
     assert (slow.level, slow.message) == (DiagnosticStatus.WARN,
                                           '0.85x real time, 0 ms of lag lost')
@@ -405,5 +475,5 @@ def test_the_worlds_status_says_when_it_is_not_real_time():
                                           '0.95x real time, 12 ms of lag lost')
     assert {v.key: v.value for v in lost.values} == {
         'real_time_factor': '0.9500', 'lag_ms': '50.00', 'lag_lost_ms': '12.00',
-        'overruns': '3'}
+        'overruns': '3', 'motors_thread': 'SCHED_FIFO 49'}
     assert ok.name == 'sim_rig: simulated world' and ok.hardware_id == 'ch'

@@ -28,6 +28,25 @@ def test_refused_is_one_line_naming_the_parameter_and_the_fix(monkeypatch):
     assert rig.startswith('sim.thread_priority 50:') and rig.endswith('set sim.thread_priority 0')
 
 
+def test_diagnostics_say_how_the_thread_runs():
+    assert realtime.scheduling(0, None) == 'normal'
+    assert realtime.scheduling(50, None) == 'SCHED_FIFO 50'
+    assert realtime.scheduling(49, realtime.fifo(0) or 'refused') == \
+        'normal (SCHED_FIFO 49 refused)'
+
+
+def test_the_can_thread_is_fifo_by_default_on_hardware_only():
+    """controller_manager's 50 with a real motor; normal with the simulated rig, which
+    shares the CPUs with the loop (and, under test, with the test's own processes)."""
+    from logspiral_ros.nodes.driver import DriverNode
+
+    def default(interface: str) -> int:
+        (param,) = [p for p in DriverNode.parameter_table(interface)
+                    if p.name == 'thread_priority']
+        return param.default
+    assert (default('socketcan'), default('rig'), default('sim')) == (50, 0, 0)
+
+
 def test_a_refused_rig_names_its_own_parameter(monkeypatch):
     """The simulated rig's line names sim.thread_priority (what a user sets for it), which
     the rig's ROS side hands down; the emulator itself knows no ROS parameter."""

@@ -83,8 +83,16 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
                                       for _, d in probe.rows['diagnostics']), 30), \
             "no simulated world's status on /diagnostics"
         values = next(d[world][1] for _, d in probe.snapshot('diagnostics') if world in d)
-        assert set(values) == {'real_time_factor', 'lag_ms', 'lag_lost_ms', 'overruns'}
+        assert set(values) == {'real_time_factor', 'lag_ms', 'lag_lost_ms', 'overruns',
+                               'motors_thread'}
         assert float(values['real_time_factor']) > 0.0
+        # with the simulated rig both run at normal priority by default, and say so
+        bus = 'gm6020_driver: bus'
+        assert probe.wait(lambda: any(bus in d for _, d in probe.rows['diagnostics']), 30)
+        can_thread = next(d[bus][1] for _, d in probe.snapshot('diagnostics')
+                          if bus in d)['can_thread']
+        assert (values['motors_thread'], can_thread) == ('normal', 'normal')
+        assert _fifo_threads(rig.pid) == _fifo_threads(plant) == _fifo_threads(driver.pid) == []
     finally:
         probe.close()
         for proc in procs[1:] + procs[:1]:   # the driver first: its zeros reach the rig

@@ -25,7 +25,10 @@ while, every stamp step at most that long); an overloaded thread steps one perio
 time, and a lag beyond ``MAX_LAG`` s is lost: the world's clock jumps by it, so the
 stamps never fall further behind the wall clock than that (ROS consumers compare them
 with their own clock), and only a stall longer than ``MAX_LAG`` leaves a gap, that much
-shorter (``slipped`` counts the seconds lost).
+shorter (``slipped`` counts the seconds lost). The lag is taken when the thread wakes: a
+wake-up one to two periods late lengthens the next step although the world was on time,
+so the world can run up to a period ahead of its grid and those frames go out before
+their stamps' time (a known limit; measured on the grid the world kept real time worse).
 
 In real time a step runs between two ticks: at a tick the thread sends the frames of the
 step that ends there (stamped with that time, sent at it), takes the commands received so

@@ -2,7 +2,10 @@
 
 ros2_control's controller_manager runs its read -> update -> write thread under SCHED_FIFO
 at ``thread_priority`` 50 when the user may (an ``rtprio`` limit), else at normal priority
-with a warning; the driver's CAN receive thread (the fast path) does the same here. On a
+with a warning; the driver's CAN receive thread (the fast path) does the same here, by
+default with a real motor. With the simulated rig the default is normal scheduling (the
+simulator shares the CPUs); there the motors' thread and the plant's process at 49, one
+below the loop, keep the world in real time while the loop still comes first. On a
 busy 2-core machine a normal-priority loop waits behind whatever else runs (tens of ms);
 a FIFO thread runs as soon as its frame arrives, and it blocks in ``recv`` between frames,
 so it cannot starve the machine (the kernel also keeps 5 % for others:
@@ -14,6 +17,7 @@ import ctypes
 import os
 
 PRIORITY_RANGE = (0, 99)      # 0: normal scheduling (SCHED_OTHER)
+DEFAULT_PRIORITY = 50         # controller_manager's thread_priority default
 
 
 def fifo(priority: int, name: str = 'thread_priority') -> str | None:
@@ -30,6 +34,14 @@ def fifo(priority: int, name: str = 'thread_priority') -> str | None:
                 '"@realtime - rtprio 99" in /etc/security/limits.conf and the user in group '
                 f'realtime) or set {name} 0')
     return None
+
+
+def scheduling(priority: int, error: str | None) -> str:
+    """How a thread asked to run at ``priority`` runs, for diagnostics: ``SCHED_FIFO 50``,
+    ``normal`` (asked for 0) or ``normal (SCHED_FIFO 50 refused)``."""
+    if priority <= 0:
+        return 'normal'
+    return f'normal (SCHED_FIFO {priority} refused)' if error else f'SCHED_FIFO {priority}'
 
 
 PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30     # linux/prctl.h

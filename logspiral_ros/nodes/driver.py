@@ -15,6 +15,7 @@ that queued behind newer ones: ``Driver.LOOP_WINDOW``).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -31,7 +32,7 @@ from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from logspiral_ros.hardware import gm6020
-from logspiral_ros.hardware.realtime import PRIORITY_RANGE
+from logspiral_ros.hardware.realtime import DEFAULT_PRIORITY, PRIORITY_RANGE, scheduling
 from logspiral_ros.hardware.driver_core import (
     LEVEL_NAMES, ConfigError, Driver, DriverConfig, JointSample, MotorConfig)
 from logspiral_ros.ros.local import register_driver, unregister_driver
@@ -85,11 +86,18 @@ PARAMS = (
     Param('output_rate_hz', 500.0, 'command frame refresh rate (commands are also sent at '
           'once)', range=(10.0, 1000.0)),
     Param('start_enabled', False, 'hardware: start with output enabled'),
-    Param('thread_priority', 0, 'SCHED_FIFO priority of the CAN receive thread, where the '
-          "fast path's read -> update -> write runs (50: controller_manager's; the README "
-          'says when to set it); 0 = normal scheduling; refused by the OS: one warning, '
-          'normal priority', range=PRIORITY_RANGE),
 )
+# The CAN receive thread's scheduling: on hardware controller_manager's default; with the
+# simulated rig (interface rig or sim) normal, as the simulator shares the CPUs (README,
+# "Real-time priority").
+THREAD_PRIORITY = Param(
+    'thread_priority', DEFAULT_PRIORITY, "SCHED_FIFO priority of the CAN receive thread, "
+    "where the fast path's read -> update -> write runs (socketcan: 50, controller_manager's; "
+    'rig, sim: 0); 0 = normal scheduling; refused by the OS (no rtprio limit): one warning, '
+    'normal priority', range=PRIORITY_RANGE)
+SIM_THREAD_PRIORITY = dataclasses.replace(THREAD_PRIORITY, default=0)
+
+
 class DriverNode(Node):
     """Thin adapter: parameters -> :class:`Driver`, ROS messages <-> driver calls."""
 
@@ -98,9 +106,11 @@ class DriverNode(Node):
         """Every parameter; the TEST-ONLY fault injection exists only in sim; with rig
         the simulated world's parameters are the sim_rig node's."""
         if interface == 'rig':
-            return PARAMS + (SIM_START_ENABLED,) + tuple(gripper_table())
-        base = PARAMS + SIM_PARAMS + tuple(gripper_table())
-        return base + SIM_FAULT_PARAMS if interface == 'sim' else base
+            return PARAMS + (SIM_THREAD_PRIORITY, SIM_START_ENABLED) + tuple(gripper_table())
+        if interface == 'sim':
+            return PARAMS + (SIM_THREAD_PRIORITY,) + SIM_PARAMS + tuple(gripper_table()) \
+                + SIM_FAULT_PARAMS
+        return PARAMS + (THREAD_PRIORITY,) + SIM_PARAMS + tuple(gripper_table())
 
     def __init__(self, **kwargs) -> None:
         super().__init__('gm6020_driver',
@@ -326,6 +336,8 @@ class DriverNode(Node):
                       **{f'rejected_{k}': n for k, n in self.driver.core.rejections.items()},
                       invalid_frames=self.driver.core.invalid_frames, bus_faults=','.join(faults),
                       driver_stalls=self.driver.stalls,
+                      can_thread=scheduling(self.driver.canbus.priority,
+                                            self.driver.canbus.priority_error),
                       history_frames=self.driver.history_frames)
         return DiagnosticStatus(
             level=bytes([level]), name='gm6020_driver: bus',
@@ -381,8 +393,13 @@ def _driver_config(p: dict) -> DriverConfig:
         reserved_can_ids=tuple(p['reserved_can_ids']))
 
 
+# --help: the default interface's table (socketcan: its thread_priority default), with
+# every simulation parameter, the test-only faults too
+_HELP_TABLE = DriverNode.parameter_table('socketcan') + SIM_FAULT_PARAMS
+
+
 def main(args: list[str] | None = None) -> int:
-    args = node_args('driver', __doc__.split('\n\n')[0], (DriverNode.parameter_table(),), args)
+    args = node_args('driver', __doc__.split('\n\n')[0], (_HELP_TABLE,), args)
     return run_nodes(lambda: [DriverNode()], 'gm6020_driver', args,
                      on_exit=DriverNode.stop_output, config_errors=(ConfigError,))
 

@@ -18,7 +18,7 @@ from std_msgs.msg import String
 
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.hardware.emulator import RealTime, real_time
-from logspiral_ros.hardware.realtime import PRIORITY_RANGE
+from logspiral_ros.hardware.realtime import PRIORITY_RANGE, scheduling
 from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.params import Param, ParamError, design_from
 from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions, plant_options_from_dict
@@ -56,8 +56,9 @@ RIG_PARAMS = (
           "its own (its CPU time then does not hold this process's GIL, which the CAN "
           "thread and the controller's fast path need); false: in the emulator's thread"),
     Param('sim.thread_priority', 0, "sim: SCHED_FIFO priority of the emulated motors' thread "
-          'and the plant process; 0 (default) = normal scheduling: the simulator yields the '
-          "CPU to the loop's FIFO thread (the driver's thread_priority)", range=PRIORITY_RANGE),
+          'and the plant process; 0 (default) = normal scheduling; with the driver\'s '
+          'thread_priority 50, 49 keeps the world in real time below the loop; refused by '
+          'the OS: one warning, normal priority', range=PRIORITY_RANGE),
     Param('sim.joint_states_rate_hz', 100.0, "sim, load gripper: rate of sim/joint_states "
           "(the plant's true joints, URDF names); 0 = off", range=(0.0, 1000.0)),
 ) + tuple(
@@ -122,15 +123,18 @@ def rig_config(p: dict, channel: str, motor_ids: tuple[int, ...],
 REAL_TIME_WARN = 0.9
 
 
-def clock_status(name: str, channel: str, window: RealTime) -> DiagnosticStatus:
+def clock_status(name: str, channel: str, window: RealTime,
+                 motors_thread: str = 'normal') -> DiagnosticStatus:
     """The world's time keeping over the last window: slower than real time or with lag
     lost (its stamps jumped, MAX_LAG) it warns: on this machine the simulation is not the
-    motor a real one would be."""
+    motor a real one would be. ``motors_thread``: how its thread is scheduled
+    (``realtime.scheduling``), the first thing to check when it warns."""
     late = window.factor < REAL_TIME_WARN or window.slipped > 0.0
     message = (f'{window.factor:.2f}x real time, {window.slipped * 1e3:.0f} ms of lag lost'
                if late else 'real time')
     values = {'real_time_factor': f'{window.factor:.4f}', 'lag_ms': f'{window.lag * 1e3:.2f}',
-              'lag_lost_ms': f'{window.slipped * 1e3:.2f}', 'overruns': str(window.overruns)}
+              'lag_lost_ms': f'{window.slipped * 1e3:.2f}', 'overruns': str(window.overruns),
+              'motors_thread': motors_thread}
     return DiagnosticStatus(level=DiagnosticStatus.WARN if late else DiagnosticStatus.OK,
                             name=f'{name}: simulated world', message=message,
                             hardware_id=channel,
@@ -146,8 +150,10 @@ def _publish_clock(node: Node, rig: SimRig) -> None:
     def publish() -> None:
         now = rig.emulator.world_clock()
         if last and node.context.ok():
+            emulator = rig.emulator
             array = DiagnosticArray(status=[clock_status(
-                node.get_name(), rig.config.channel, real_time(last[0], now))])
+                node.get_name(), rig.config.channel, real_time(last[0], now),
+                scheduling(emulator.priority, emulator.priority_error))])
             array.header.stamp = node.get_clock().now().to_msg()
             pub.publish(array)
         last[:] = [now]
