@@ -193,7 +193,7 @@ def _spin_until(executor, done, timeout: float) -> None:
 NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
          'fast': 'fast path: driver + controller in one process, the rig in its own',
          'object': 'fast path, movable 40 mm object held',
-         'fifo': 'fast path, CAN thread SCHED_FIFO 50, rig 49 (thread_priority, sim.)',
+         'fifo': 'fast path, CAN thread SCHED_FIFO 50, rig 49 (thread_priority)',
          'inproc': 'fast path, the rig inside the driver process',
          'topics': 'topics: driver and controller as 2 processes'}
 

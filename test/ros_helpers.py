@@ -141,6 +141,9 @@ class Recorder:
 
     def close(self) -> None:
         self.executor.shutdown()
+        # the spin thread may be inside a wait set still: destroying the node under it
+        # raised InvalidHandle there ("destruction was requested") in a full run
+        self.thread.join(timeout=10.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 

@@ -39,7 +39,11 @@ def test_every_entry_is_a_known_allowed_non_default_value(name, section, values)
         table = {p.name: p for p in gripper_table()}
         assert set(values) == set(table), name
         return
-    table = {p.name: p for p in TABLES[section.rsplit('/', 1)[-1]]}
+    node = section.rsplit('/', 1)[-1]
+    # the driver's defaults depend on its interface (thread_priority): the file's, else
+    # the node's default one
+    table = {p.name: p for p in (DriverNode.parameter_table(values.get('interface', 'socketcan'))
+                                 if node == 'gm6020_driver' else TABLES[node])}
     for key, value in values.items():
         assert key in table, f'{name}: {key} is not a parameter of {section}'
         assert check(table[key], value) == value, f'{name}: {key}'

@@ -2,6 +2,7 @@
 closed-form motor equations, faults against what a SocketCAN socket would do."""
 import dataclasses
 import math
+import threading
 import time
 
 import can
@@ -354,8 +355,8 @@ def test_a_computed_elsewhere_step_overlaps_the_wait_and_its_frame_goes_out_on_t
     # stepped at the tick and sent at once); late it is by the thread's wake-up, on a
     # loaded machine most of a period
     ahead = [stamp - wall for stamp, (_, wall) in zip(stamps, load.collected)]
-    # (a late wake-up lets the world run ahead by up to a period for a while: the test
-    # above; the median of a sent-at-once bug would be a whole period)
+    # (a late wake-up lets the world run ahead by up to (CATCH_UP - 1) periods for a
+    # while: the injected-time test below; a sent-at-once bug's median is a whole period)
     assert np.median(ahead) < 0.75 * emu.period
 
 
@@ -399,9 +400,10 @@ class _SentAt(RotorLoad):
 
 def test_late_wake_ups_neither_burst_nor_jump_and_stay_within_a_period(rig, monkeypatch):
     """Injected time (the thread's clocks and waits). A wake-up 1.5 periods late is taken
-    as lag: the next step is longer, so the world runs ahead of its grid until the next
-    frames, by at most a period (they go out up to that much before their stamps' time; a
-    motor's frames never do, a known limit of the emulator, in the README). A wake-up 5
+    as lag: the next step is longer, so the world runs ahead of its grid by what one longer
+    step adds, (CATCH_UP - 1) periods (late wake-ups in a row: up to a period), and its
+    frames go out that much before their stamps' time (a motor's never do: a known limit
+    of the emulator, in the README). A wake-up 5
     periods late starts a new grid: no burst of the missed frames, no jump in the stamps,
     steps of at most CATCH_UP periods until the world is back within a period."""
     from logspiral_ros.hardware import emulator as module
@@ -411,7 +413,7 @@ def test_late_wake_ups_neither_burst_nor_jump_and_stay_within_a_period(rig, monk
     emu, _ = build({1: load})
     monkeypatch.setattr(module, 'time', clock)
     emu._stop = clock
-    emu._run(__import__('threading').Event())
+    emu._run(threading.Event())
     stamps = np.array(_stamps(sniffer))
     sent = np.array(load.sent)
     assert len(stamps) == len(sent) == 601                  # one frame per step, no burst
@@ -419,7 +421,8 @@ def test_late_wake_ups_neither_burst_nor_jump_and_stay_within_a_period(rig, monk
     assert np.allclose(steps[:99], emu.period, atol=1e-9)   # on time: even steps
     assert np.all(steps >= emu.period - 1e-9)               # no step back, no jump
     assert np.all(steps <= CATCH_UP * emu.period + 1e-9)
-    assert np.all(sent >= stamps - emu.period - 1e-9)       # at most a period early
+    # ahead of the grid by at most what one longer step adds
+    assert np.all(sent >= stamps - (CATCH_UP - 1.0) * emu.period - 1e-9)
     # a late wake-up sends its frame and, the next tick being due already, the next one
     # right after (two such pairs after the 1.5-period one, one after the 5-period one);
     # the four frames the 5-period wake-up missed are not sent in a burst
@@ -463,9 +466,9 @@ def test_the_worlds_status_says_when_it_is_not_real_time():
     from logspiral_ros.hardware.emulator import RealTime
     from logspiral_ros.ros.rig import clock_status
     ok = clock_status('sim_rig', 'ch', RealTime(factor=0.998, lag=0.002, slipped=0.0,
-                                                overruns=0))
+                                                overruns=0), 'normal')
     slow = clock_status('sim_rig', 'ch', RealTime(factor=0.85, lag=0.05, slipped=0.0,
-                                                  overruns=40))
+                                                  overruns=40), 'normal')
     lost = clock_status('sim_rig', 'ch', RealTime(factor=0.95, lag=0.05, slipped=0.012,
                                                   overruns=3), 'SCHED_FIFO 49')
     assert (ok.level, ok.message) == (DiagnosticStatus.OK, 'real time')

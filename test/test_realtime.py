@@ -31,8 +31,7 @@ def test_refused_is_one_line_naming_the_parameter_and_the_fix(monkeypatch):
 def test_diagnostics_say_how_the_thread_runs():
     assert realtime.scheduling(0, None) == 'normal'
     assert realtime.scheduling(50, None) == 'SCHED_FIFO 50'
-    assert realtime.scheduling(49, realtime.fifo(0) or 'refused') == \
-        'normal (SCHED_FIFO 49 refused)'
+    assert realtime.scheduling(49, 'refused') == 'normal (SCHED_FIFO 49 refused)'
 
 
 def test_the_can_thread_is_fifo_by_default_on_hardware_only():

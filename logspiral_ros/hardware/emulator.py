@@ -28,7 +28,7 @@ with their own clock), and only a stall longer than ``MAX_LAG`` leaves a gap, th
 shorter (``slipped`` counts the seconds lost). The lag is taken when the thread wakes: a
 wake-up one to two periods late lengthens the next step although the world was on time,
 so the world can run up to a period ahead of its grid and those frames go out before
-their stamps' time (a known limit; measured on the grid the world kept real time worse).
+their stamps' time (a known limit; the README says why it stays).
 
 In real time a step runs between two ticks: at a tick the thread sends the frames of the
 step that ends there (stamped with that time, sent at it), takes the commands received so

@@ -4,8 +4,7 @@ ros2_control's controller_manager runs its read -> update -> write thread under 
 at ``thread_priority`` 50 when the user may (an ``rtprio`` limit), else at normal priority
 with a warning; the driver's CAN receive thread (the fast path) does the same here, by
 default with a real motor. With the simulated rig the default is normal scheduling (the
-simulator shares the CPUs); there the motors' thread and the plant's process at 49, one
-below the loop, keep the world in real time while the loop still comes first. On a
+simulator shares the CPUs; the README has what each setting measured). On a
 busy 2-core machine a normal-priority loop waits behind whatever else runs (tens of ms);
 a FIFO thread runs as soon as its frame arrives, and it blocks in ``recv`` between frames,
 so it cannot starve the machine (the kernel also keeps 5 % for others:

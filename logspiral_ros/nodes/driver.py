@@ -92,9 +92,9 @@ PARAMS = (
 # "Real-time priority").
 THREAD_PRIORITY = Param(
     'thread_priority', DEFAULT_PRIORITY, "SCHED_FIFO priority of the CAN receive thread, "
-    "where the fast path's read -> update -> write runs (socketcan: 50, controller_manager's; "
-    'rig, sim: 0); 0 = normal scheduling; refused by the OS (no rtprio limit): one warning, '
-    'normal priority', range=PRIORITY_RANGE)
+    "where the fast path's read -> update -> write runs (default: controller_manager's on "
+    'socketcan, normal scheduling with the simulated rig); 0 = normal scheduling; refused '
+    'by the OS (no rtprio limit): one warning, normal priority', range=PRIORITY_RANGE)
 SIM_THREAD_PRIORITY = dataclasses.replace(THREAD_PRIORITY, default=0)
 
 
@@ -104,7 +104,8 @@ class DriverNode(Node):
     @staticmethod
     def parameter_table(interface: str = 'sim') -> tuple[Param, ...]:
         """Every parameter; the TEST-ONLY fault injection exists only in sim; with rig
-        the simulated world's parameters are the sim_rig node's."""
+        the simulated world's parameters are the sim_rig node's; thread_priority's
+        default is the interface's (SCHED_FIFO on hardware, normal with the rig)."""
         if interface == 'rig':
             return PARAMS + (SIM_THREAD_PRIORITY, SIM_START_ENABLED) + tuple(gripper_table())
         if interface == 'sim':

@@ -56,9 +56,9 @@ RIG_PARAMS = (
           "its own (its CPU time then does not hold this process's GIL, which the CAN "
           "thread and the controller's fast path need); false: in the emulator's thread"),
     Param('sim.thread_priority', 0, "sim: SCHED_FIFO priority of the emulated motors' thread "
-          'and the plant process; 0 (default) = normal scheduling; with the driver\'s '
-          'thread_priority 50, 49 keeps the world in real time below the loop; refused by '
-          'the OS: one warning, normal priority', range=PRIORITY_RANGE),
+          'and the plant process; 0 (default) = normal scheduling; one below the driver\'s '
+          'thread_priority keeps the loop first (README); refused by the OS: one warning, '
+          'normal priority', range=PRIORITY_RANGE),
     Param('sim.joint_states_rate_hz', 100.0, "sim, load gripper: rate of sim/joint_states "
           "(the plant's true joints, URDF names); 0 = off", range=(0.0, 1000.0)),
 ) + tuple(
@@ -124,7 +124,7 @@ REAL_TIME_WARN = 0.9
 
 
 def clock_status(name: str, channel: str, window: RealTime,
-                 motors_thread: str = 'normal') -> DiagnosticStatus:
+                 motors_thread: str) -> DiagnosticStatus:
     """The world's time keeping over the last window: slower than real time or with lag
     lost (its stamps jumped, MAX_LAG) it warns: on this machine the simulation is not the
     motor a real one would be. ``motors_thread``: how its thread is scheduled
@@ -150,10 +150,9 @@ def _publish_clock(node: Node, rig: SimRig) -> None:
     def publish() -> None:
         now = rig.emulator.world_clock()
         if last and node.context.ok():
-            emulator = rig.emulator
             array = DiagnosticArray(status=[clock_status(
                 node.get_name(), rig.config.channel, real_time(last[0], now),
-                scheduling(emulator.priority, emulator.priority_error))])
+                scheduling(rig.emulator.priority, rig.emulator.priority_error))])
             array.header.stamp = node.get_clock().now().to_msg()
             pub.publish(array)
         last[:] = [now]
