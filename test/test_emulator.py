@@ -403,9 +403,9 @@ def test_late_wake_ups_neither_burst_nor_jump_and_stay_within_a_period(rig, monk
     as lag: the next step is longer, so the world runs ahead of its grid by what one longer
     step adds, (CATCH_UP - 1) periods (late wake-ups in a row: up to a period), and its
     frames go out that much before their stamps' time (a motor's never do: a known limit
-    of the emulator, in the README). A wake-up 5
-    periods late starts a new grid: no burst of the missed frames, no jump in the stamps,
-    steps of at most CATCH_UP periods until the world is back within a period."""
+    of the emulator, in the README). A wake-up 5 periods late starts a new grid: no burst
+    of the missed frames, no jump in the stamps, steps of at most CATCH_UP periods until
+    the world is back within a period."""
     from logspiral_ros.hardware import emulator as module
     build, sniffer = rig
     clock = _FakeClock({100: 1.5e-3, 101: 0.2e-3, 300: 5e-3}, wakes=600)
