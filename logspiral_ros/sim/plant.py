@@ -50,7 +50,6 @@ from scipy.linalg.lapack import dgesv as _gesv
 from logspiral_ros.model.cable import Cable
 from logspiral_ros.model.design import Design, DesignParams, derive
 from logspiral_ros.model.dynamics import Dynamics
-from logspiral_ros.model.kinematics import geometric_fk
 from logspiral_ros.model.motor import GM6020, MotorSpec
 from logspiral_ros.model.segment import outline
 
@@ -531,14 +530,14 @@ def _xy(z: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(z).view(np.float64).reshape(-1, 2)
 
 
-def _circle_contacts(design: Design, segments: np.ndarray, origins: np.ndarray,
+def _circle_contacts(table: np.ndarray, segments: np.ndarray, origins: np.ndarray,
                      turn: np.ndarray, center: complex, radius: float
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Depth (> 0 = overlapping), unit normal (from the segment's closest boundary point
     towards the circle's center, base frame) and that point, complex, for the listed
-    segments (their origins and orientations). With complex points a.b = Re(conj(a) b) and
-    a x b = Im(conj(a) b)."""
-    vertices, edges, conj, inverse, outward = _local_edges(design.params)[0][:, segments]
+    segments (their origins and orientations; ``table``: _local_edges' first). With complex
+    points a.b = Re(conj(a) b) and a x b = Im(conj(a) b)."""
+    vertices, edges, conj, inverse, outward = table[:, segments]
     local = (center - origins) * turn.conj()
     to_center = local[:, None] - vertices                             # (M, V)
     product = conj * to_center                                        # e.(c - a), e x (c - a)
@@ -559,7 +558,8 @@ def segment_contacts(design: Design, obstacle: Cylinder, q: np.ndarray
     center from the segment's closest boundary point; the segment is pushed along -n) and
     contact point of the cylinder against every segment outline."""
     origins, turn = _segment_frames(design, np.asarray(q, dtype=float))
-    depth, normal, point = _circle_contacts(design, np.arange(design.n), origins, turn,
+    depth, normal, point = _circle_contacts(_local_edges(design.params)[0],
+                                            np.arange(design.n), origins, turn,
                                             complex(*obstacle.center), 0.5 * obstacle.diameter)
     return depth, _xy(normal), _xy(point)
 
@@ -579,14 +579,14 @@ def _obstacle_rows(design: Design, center: np.ndarray, radius: float, q: np.ndar
     n = design.n
     jac = np.zeros((n, n + 1 + object_dof))
     tjac = np.zeros_like(jac)
-    _, reach, moves = _local_edges(design.params)
+    table, reach, moves = _local_edges(design.params)
     origins, turn = _segment_frames(design, q)
     center = complex(center[0], center[1])
     depth = radius + reach - np.abs(origins - center)
     near = np.flatnonzero(depth > -margin)
     if near.size:
         depth[near], normal, point = _circle_contacts(
-            design, near, origins[near], turn[near], center, radius)
+            table, near, origins[near], turn[near], center, radius)
         arms = (point[:, None] - origins).conj() * normal[:, None] * moves[near]   # (M, N)
         jac[near, :n], tjac[near, :n] = arms.imag, arms.real
         if object_dof:
