@@ -43,8 +43,9 @@ def main() -> None:
                 _, grasp, contact, _ = demo.grasp_sequence(size * 1e-3, args.hold, 'local',
                                                            None, lambda *a, **k: None)
                 held.append(bool(grasp and grasp['held']))
-                print(f'{size:g} mm: held {held[-1]}, contact felt {contact}', file=sys.stderr,
-                      flush=True)
+                why = '' if held[-1] else f', the sim\'s report: {grasp}'
+                print(f'{size:g} mm: held {held[-1]}, contact felt {contact}{why}',
+                      file=sys.stderr, flush=True)
             rows[size] = held
     finally:
         if burner:

@@ -355,9 +355,9 @@ def test_a_computed_elsewhere_step_overlaps_the_wait_and_its_frame_goes_out_on_t
     # stepped at the tick and sent at once); late it is by the thread's wake-up, on a
     # loaded machine most of a period
     ahead = [stamp - wall for stamp, (_, wall) in zip(stamps, load.collected)]
-    # (a late wake-up lets the world run ahead by up to (CATCH_UP - 1) periods for a
-    # while: the injected-time test below; a sent-at-once bug's median is a whole period)
-    assert np.median(ahead) < 0.75 * emu.period
+    # (a late wake-up lets one frame go out up to (CATCH_UP - 1) periods early: the
+    # injected-time test below; a sent-at-once bug's median is a whole period)
+    assert np.median(ahead) < 0.1 * emu.period
 
 
 class _FakeClock:
@@ -400,12 +400,11 @@ class _SentAt(RotorLoad):
 
 def test_late_wake_ups_neither_burst_nor_jump_and_stay_within_a_period(rig, monkeypatch):
     """Injected time (the thread's clocks and waits). A wake-up 1.5 periods late is taken
-    as lag: the next step is longer, so the world runs ahead of its grid by what one longer
-    step adds, (CATCH_UP - 1) periods (late wake-ups in a row: up to a period), and its
-    frames go out that much before their stamps' time (a motor's never do: a known limit
-    of the emulator, in the README). A wake-up 5 periods late starts a new grid: no burst
-    of the missed frames, no jump in the stamps, steps of at most CATCH_UP periods until
-    the world is back within a period."""
+    as lag: the next step is longer, so the world runs ahead of the wall clock by what one
+    longer step adds, (CATCH_UP - 1) periods, and the step after is that much shorter: one
+    frame goes out before its stamp's time, the rest on time again. A wake-up 5 periods
+    late starts a new grid: no burst of the missed frames, no jump in the stamps, steps of
+    at most CATCH_UP periods until the world is back within a period."""
     from logspiral_ros.hardware import emulator as module
     build, sniffer = rig
     clock = _FakeClock({100: 1.5e-3, 101: 0.2e-3, 300: 5e-3}, wakes=600)
@@ -419,10 +418,13 @@ def test_late_wake_ups_neither_burst_nor_jump_and_stay_within_a_period(rig, monk
     assert len(stamps) == len(sent) == 601                  # one frame per step, no burst
     steps = np.diff(stamps)
     assert np.allclose(steps[:99], emu.period, atol=1e-9)   # on time: even steps
-    assert np.all(steps >= emu.period - 1e-9)               # no step back, no jump
+    assert np.all(steps >= (2.0 - CATCH_UP) * emu.period - 1e-9)  # no step back, no jump
     assert np.all(steps <= CATCH_UP * emu.period + 1e-9)
-    # ahead of the grid by at most what one longer step adds
-    assert np.all(sent >= stamps - (CATCH_UP - 1.0) * emu.period - 1e-9)
+    # ahead of the wall clock by at most what one longer step adds, and only once (the
+    # 5-period wake-up's catch-up ends on its grid: never ahead)
+    early = stamps - sent
+    assert np.all(early <= (CATCH_UP - 1.0) * emu.period + 1e-9)
+    assert np.sum(early > 1e-9) == 1
     # a late wake-up sends its frame and, the next tick being due already, the next one
     # right after (two such pairs after the 1.5-period one, one after the 5-period one);
     # the four frames the 5-period wake-up missed are not sent in a burst
@@ -450,13 +452,21 @@ def test_the_state_a_snapshot_shows_is_the_one_its_stamp_says(rig):
 
 
 @pytest.mark.parametrize('behind, dt, drop', [
-    (1e-3, 1e-3, 0.0), (0.2e-3, 1e-3, 0.0), (1.9e-3, 1e-3, 0.0),   # a period of lag left
+    (1e-3, 1e-3, 0.0), (1.9e-3, 1e-3, 0.0),              # on time, up to a period of jitter
     (2.1e-3, 1.1e-3, 0.0), (5e-3, 1.25e-3, 0.0),         # late: longer steps, at most 1.25
     (0.08, 1.25e-3, 0.03)])                              # beyond MAX_LAG: the excess dropped
 def test_catch_up_steps(behind, dt, drop):
     assert catch_up(behind, 1e-3) == pytest.approx((dt, drop))
     # an overloaded thread (it did not wait for this step) does not lengthen its steps
     assert catch_up(behind, 1e-3, headroom=False) == pytest.approx((1e-3, drop))
+
+
+@pytest.mark.parametrize('behind, dt', [(0.9e-3, 0.9e-3), (0.8e-3, 0.8e-3), (0.2e-3, 0.75e-3)])
+@pytest.mark.parametrize('headroom', [True, False])
+def test_a_world_ahead_of_the_wall_clock_takes_a_shorter_step(behind, dt, headroom):
+    """Less than a period behind when a step is due: the last frame went out before its
+    stamp's time; the next step ends a period after now, at most 0.25 periods shorter."""
+    assert catch_up(behind, 1e-3, headroom) == pytest.approx((dt, 0.0))
 
 
 def test_the_worlds_status_says_when_it_is_not_real_time():

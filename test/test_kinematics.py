@@ -1,5 +1,6 @@
 """Forward kinematics: three methods agree, closed forms, and the log-spiral property."""
 import math
+import re
 
 import numpy as np
 import pinocchio as pin
@@ -81,9 +82,18 @@ def test_outlines_close_at_the_joint_limit(design):
         assert np.dot(face, other) > 0
 
 
+_NUMBER = re.compile(r'-?\d+(?:\.\d*)?(?:e[-+]?\d+)?')
+
+
 def test_checked_in_urdf_matches_the_design(design):
-    assert URDF_PATH.read_text() == generate_urdf(design), \
-        'urdf/logspiral_gripper.urdf is stale: run `./dev model urdf`'
+    """The same text and numbers; a number may differ in its last bits (numpy's SIMD
+    kernels round differently on another CPU), never by more than 1e-12 of itself."""
+    checked_in, generated = URDF_PATH.read_text(), generate_urdf(design)
+    stale = 'urdf/logspiral_gripper.urdf is stale: run `./dev model urdf`'
+    assert _NUMBER.split(checked_in) == _NUMBER.split(generated), stale
+    a = np.array(_NUMBER.findall(checked_in), dtype=float)
+    b = np.array(_NUMBER.findall(generated), dtype=float)
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=0.0, err_msg=stale)
 
 
 def test_pinocchio_loads_the_urdf_with_the_design_inertias(design):

@@ -27,8 +27,9 @@ stamps never fall further behind the wall clock than that (ROS consumers compare
 with their own clock), and only a stall longer than ``MAX_LAG`` leaves a gap, that much
 shorter (``slipped`` counts the seconds lost). The lag is taken when the thread wakes: a
 wake-up one to two periods late lengthens the next step although the world was on time,
-so the world can run up to a period ahead of its grid and those frames go out before
-their stamps' time (a known limit; the README says why it stays).
+so the world runs ahead of the wall clock by up to ``CATCH_UP - 1`` periods; the step
+after is then that much shorter, so that frame, and only that one, goes out before its
+stamp's time.
 
 In real time a step runs between two ticks: at a tick the thread sends the frames of the
 step that ends there (stamped with that time, sent at it), takes the commands received so
@@ -287,7 +288,12 @@ def catch_up(behind: float, period: float, headroom: bool = True) -> tuple[float
     measured when a step is due, so one period on time): one period up to two periods
     behind (the schedule's own jitter); beyond, up to ``CATCH_UP`` periods, but only with
     ``headroom`` (the thread waited before this step: a longer step costs more plant
-    substeps, which an overloaded thread cannot afford); what exceeds ``MAX_LAG`` dropped."""
+    substeps, which an overloaded thread cannot afford); what exceeds ``MAX_LAG`` dropped.
+    Less than a period behind, the world is ahead of the wall clock (a step lengthened
+    for a wake-up that was late, the world on time): the step ends a period after now,
+    so it is shorter, by at most ``CATCH_UP - 1`` periods."""
+    if behind < period:
+        return max(behind, (2.0 - CATCH_UP) * period), 0.0
     drop = max(0.0, behind - MAX_LAG)
     if not headroom:
         return period, drop
