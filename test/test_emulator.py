@@ -399,15 +399,14 @@ class _SentAt(RotorLoad):
 
 
 def test_late_wake_ups_neither_burst_nor_jump_and_stay_within_a_period(rig, monkeypatch):
-    """Injected time (the thread's clocks and waits). A wake-up 1.5 periods late is taken
-    as lag: the next step is longer, so the world runs ahead of the wall clock by what one
-    longer step adds, (CATCH_UP - 1) periods, and the step after is that much shorter: one
-    frame goes out before its stamp's time, the rest on time again. A wake-up 5 periods
-    late starts a new grid: no burst of the missed frames, no jump in the stamps, steps of
-    at most CATCH_UP periods until the world is back within a period."""
+    """Injected time (the thread's clocks and waits). A wake-up 1.5 or 2.1 periods late is
+    taken as lag: the next step is longer though the world was on time, and the one after
+    ends on the next tick again, so no frame goes out before its stamp's time. A wake-up 5
+    periods late starts a new grid: no burst of the missed frames, no jump in the stamps,
+    steps of at most CATCH_UP periods until the world is back within a period."""
     from logspiral_ros.hardware import emulator as module
     build, sniffer = rig
-    clock = _FakeClock({100: 1.5e-3, 101: 0.2e-3, 300: 5e-3}, wakes=600)
+    clock = _FakeClock({100: 1.5e-3, 101: 0.2e-3, 200: 2.1e-3, 300: 5e-3}, wakes=600)
     load = _SentAt(clock)
     emu, _ = build({1: load})
     monkeypatch.setattr(module, 'time', clock)
@@ -420,15 +419,13 @@ def test_late_wake_ups_neither_burst_nor_jump_and_stay_within_a_period(rig, monk
     assert np.allclose(steps[:99], emu.period, atol=1e-9)   # on time: even steps
     assert np.all(steps >= (2.0 - CATCH_UP) * emu.period - 1e-9)  # no step back, no jump
     assert np.all(steps <= CATCH_UP * emu.period + 1e-9)
-    # ahead of the wall clock by at most what one longer step adds, and only once (the
-    # 5-period wake-up's catch-up ends on its grid: never ahead)
-    early = stamps - sent
-    assert np.all(early <= (CATCH_UP - 1.0) * emu.period + 1e-9)
-    assert np.sum(early > 1e-9) == 1
+    assert np.all(sent >= stamps - 1e-9)                    # never before its stamp
+    assert np.sum(steps < emu.period - 1e-9) == 2           # back on the grid after each
     # a late wake-up sends its frame and, the next tick being due already, the next one
-    # right after (two such pairs after the 1.5-period one, one after the 5-period one);
+    # right after (two such pairs after the 1.5- and 2.1-period ones, one after the 5-period
+    # one);
     # the four frames the 5-period wake-up missed are not sent in a burst
-    assert np.sum(np.diff(sent) < 0.5 * emu.period) == 3
+    assert np.sum(np.diff(sent) < 0.5 * emu.period) == 5
     assert abs(clock.time() - stamps[-1]) <= emu.period + 1e-9
 
 
@@ -461,12 +458,15 @@ def test_catch_up_steps(behind, dt, drop):
     assert catch_up(behind, 1e-3, headroom=False) == pytest.approx((1e-3, drop))
 
 
-@pytest.mark.parametrize('behind, dt', [(0.9e-3, 0.9e-3), (0.8e-3, 0.8e-3), (0.2e-3, 0.75e-3)])
+@pytest.mark.parametrize('ahead, dt', [(0.1e-3, 0.9e-3), (0.25e-3, 0.75e-3), (0.6e-3, 0.75e-3)])
+@pytest.mark.parametrize('behind', [1e-3, 2.5e-3])
 @pytest.mark.parametrize('headroom', [True, False])
-def test_a_world_ahead_of_the_wall_clock_takes_a_shorter_step(behind, dt, headroom):
-    """Less than a period behind when a step is due: the last frame went out before its
-    stamp's time; the next step ends a period after now, at most 0.25 periods shorter."""
-    assert catch_up(behind, 1e-3, headroom) == pytest.approx((dt, 0.0))
+def test_a_world_ahead_of_its_tick_ends_the_next_step_on_the_next_tick(ahead, dt, behind,
+                                                                        headroom):
+    """Ahead of the tick it was due at (a step lengthened for a late wake-up), however late
+    this wake-up: the next step ends on the next tick, at most 0.25 periods shorter."""
+    assert catch_up(behind, 1e-3, headroom, ahead) == pytest.approx((dt, 0.0))
+    assert catch_up(behind, 1e-3, headroom, ahead=1e-12) == catch_up(behind, 1e-3, headroom)
 
 
 def test_the_worlds_status_says_when_it_is_not_real_time():

@@ -87,13 +87,14 @@ _NUMBER = re.compile(r'-?\d+(?:\.\d*)?(?:e[-+]?\d+)?')
 
 def test_checked_in_urdf_matches_the_design(design):
     """The same text and numbers; a number may differ in its last bits (numpy's SIMD
-    kernels round differently on another CPU), never by more than 1e-12 of itself."""
+    kernels round differently on another CPU), never by more than 1e-12 of itself (a
+    computed zero by 1e-18)."""
     checked_in, generated = URDF_PATH.read_text(), generate_urdf(design)
     stale = 'urdf/logspiral_gripper.urdf is stale: run `./dev model urdf`'
     assert _NUMBER.split(checked_in) == _NUMBER.split(generated), stale
     a = np.array(_NUMBER.findall(checked_in), dtype=float)
     b = np.array(_NUMBER.findall(generated), dtype=float)
-    np.testing.assert_allclose(a, b, rtol=1e-12, atol=0.0, err_msg=stale)
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-18, err_msg=stale)
 
 
 def test_pinocchio_loads_the_urdf_with_the_design_inertias(design):

@@ -26,9 +26,9 @@ time, and a lag beyond ``MAX_LAG`` s is lost: the world's clock jumps by it, so 
 stamps never fall further behind the wall clock than that (ROS consumers compare them
 with their own clock), and only a stall longer than ``MAX_LAG`` leaves a gap, that much
 shorter (``slipped`` counts the seconds lost). The lag is taken when the thread wakes: a
-wake-up one to two periods late lengthens the next step although the world was on time,
-so the world runs ahead of the wall clock by up to ``CATCH_UP - 1`` periods; the step
-after is then that much shorter, so that frame, and only that one, goes out before its
+wake-up one to two periods late lengthens the next step although the world was on time;
+that step's frame goes out late (its tick is due already) and the world, now ahead of its
+grid, ends the step after on the next tick again, so no frame goes out before its
 stamp's time.
 
 In real time a step runs between two ticks: at a tick the thread sends the frames of the
@@ -252,6 +252,7 @@ class MotorState:
 
 CATCH_UP = 1.25      # longest step, in periods, while the world catches up with the wall
 MAX_LAG = 0.05       # s the world may lag the wall clock before the rest is lost
+_ON_TIME = 1e-9      # s: on its tick, but for the round-off of the summed steps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -283,17 +284,18 @@ def real_time(before: WorldClock, after: WorldClock) -> RealTime:
                     overruns=after.overruns - before.overruns)
 
 
-def catch_up(behind: float, period: float, headroom: bool = True) -> tuple[float, float]:
+def catch_up(behind: float, period: float, headroom: bool = True,
+             ahead: float = 0.0) -> tuple[float, float]:
     """(the next step, s; the lag to drop, s) for a world ``behind`` the wall clock (s,
     measured when a step is due, so one period on time): one period up to two periods
     behind (the schedule's own jitter); beyond, up to ``CATCH_UP`` periods, but only with
     ``headroom`` (the thread waited before this step: a longer step costs more plant
     substeps, which an overloaded thread cannot afford); what exceeds ``MAX_LAG`` dropped.
-    Less than a period behind, the world is ahead of the wall clock (a step lengthened
-    for a wake-up that was late, the world on time): the step ends a period after now,
-    so it is shorter, by at most ``CATCH_UP - 1`` periods."""
-    if behind < period:
-        return max(behind, (2.0 - CATCH_UP) * period), 0.0
+    A world ``ahead`` of the tick it was due at (s; a step lengthened for a wake-up that
+    was late though the world was on time) ends its next step at the next tick: shorter,
+    by at most ``CATCH_UP - 1`` periods."""
+    if ahead > _ON_TIME:
+        return max(period - ahead, (2.0 - CATCH_UP) * period), 0.0
     drop = max(0.0, behind - MAX_LAG)
     if not headroom:
         return period, drop
@@ -509,7 +511,7 @@ class GM6020Emulator:
                 self._finish()
             # the next step ends at the next tick: on time, that is one period ahead
             behind = time.monotonic() - start - self.time + self.period
-            dt, drop = catch_up(behind, self.period, headroom)
+            dt, drop = catch_up(behind, self.period, headroom, start + self.time - tick)
             start += drop
             with self._lock:
                 if behind > 2 * self.period:

@@ -7,8 +7,8 @@ default with a real motor. With the simulated rig the default is normal scheduli
 simulator shares the CPUs; the README has what each setting measured). On a
 busy 2-core machine a normal-priority loop waits behind whatever else runs (tens of ms);
 a FIFO thread runs as soon as its frame arrives, and it blocks in ``recv`` between frames,
-so it cannot starve the machine (the kernel also keeps 5 % for others:
-``sched_rt_runtime_us``).
+so it cannot starve the machine (by default the kernel also keeps 5 % for others:
+``sched_rt_runtime_us``; a kernel set to 1000000 keeps none).
 """
 from __future__ import annotations
 
