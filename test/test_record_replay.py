@@ -260,7 +260,7 @@ def test_record_sigint_every_message_decodes_equal(ros, tmp_path):
         wait_for_count(lambda: snapshot_count(bag), total, 'messages flushed')
     finally:
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(20) == 0
+        assert proc.wait(20) == 0, proc.stderr.read()   # the one line that says why
     summary = bag_summary(bag, recover=False)
     assert not needs_recovery(bag)
     assert {t: s.count for t, s in summary.topics.items()} == {
@@ -295,7 +295,7 @@ def test_record_sqlite_sigterm(ros, tmp_path):
         wait_for_count(lambda: snapshot_count(bag), sum(map(len, sent.values())), 'flush')
     finally:
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(20) == 0
+        assert proc.wait(20) == 0, proc.stderr.read()   # the one line that says why
     assert next(bag.glob('*.db3'))
     assert decoded(bag, '/g2/motor/joint_states', JointState) == sent['/g2/motor/joint_states']
     assert {t: s.count for t, s in bag_summary(bag, recover=False).topics.items()} == {
