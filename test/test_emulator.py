@@ -355,8 +355,8 @@ def test_a_computed_elsewhere_step_overlaps_the_wait_and_its_frame_goes_out_on_t
     # stepped at the tick and sent at once); late it is by the thread's wake-up, on a
     # loaded machine most of a period
     ahead = [stamp - wall for stamp, (_, wall) in zip(stamps, load.collected)]
-    # (a late wake-up lets one frame go out up to (CATCH_UP - 1) periods early: the
-    # injected-time test below; a sent-at-once bug's median is a whole period)
+    # (no frame goes out early even after a late wake-up: the injected-time test below;
+    # a sent-at-once bug's median is a whole period)
     assert np.median(ahead) < 0.1 * emu.period
 
 
@@ -422,9 +422,8 @@ def test_late_wake_ups_neither_burst_nor_jump_and_stay_within_a_period(rig, monk
     assert np.all(sent >= stamps - 1e-9)                    # never before its stamp
     assert np.sum(steps < emu.period - 1e-9) == 2           # back on the grid after each
     # a late wake-up sends its frame and, the next tick being due already, the next one
-    # right after (two such pairs after the 1.5- and 2.1-period ones, one after the 5-period
-    # one);
-    # the four frames the 5-period wake-up missed are not sent in a burst
+    # right after (two such pairs after each of the 1.5- and 2.1-period ones, one after the
+    # 5-period one); the four frames the 5-period wake-up missed are not sent in a burst
     assert np.sum(np.diff(sent) < 0.5 * emu.period) == 5
     assert abs(clock.time() - stamps[-1]) <= emu.period + 1e-9
 
