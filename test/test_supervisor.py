@@ -188,7 +188,11 @@ def test_a_feedback_gap_during_a_hold_keeps_the_same_tension(path, design):
                for d in quiet[int(rig.sup.config.feedback_timeout / H) + 10:])   # kept sending
     back = rig.run(0.5)
     assert rig.sup.loop.in_contact and rig.sup.loop.hold_tension == held   # the same tension
-    assert back[0].torque == pytest.approx(held * rig.sup.loop.radius)
+    # the drum paid cable out while the output was zero (off the range: no position): the
+    # held tension plus the brake on the payout, then the held tension alone
+    r = rig.sup.loop.radius
+    assert back[0].sample is None and back[0].torque > 1.5 * held * r
+    assert back[100].sample is not None and back[100].torque == pytest.approx(held * r)
     assert rig.plant.state.tension == pytest.approx(held, abs=0.2)
     assert rig.plant.state.obstacle_forces.sum() > 0.05
 
@@ -198,13 +202,16 @@ def test_on_fault_release_opens_after_the_gap(path, design):
     rig = holding_rig(path, design, on_fault='release')
     quiet = rig.run(0.2, feeding=False)
     assert all(d.torque is None for d in quiet)
-    d = rig.run(0.05)[-1]
+    # the plant's frictionless drum spun off the range while the output was zero: the least
+    # tension (no position needed) with the brake on the payout stops it and winds it back
+    # into the range, where the loop tracks closure 0 (unbraked it spins on, -15 rad in 0.6 s)
+    angles = []
+    for _ in range(60):
+        rig.run(0.01)
+        angles.append(rig.plant.state.motor_angle)
     assert not rig.sup.loop.in_contact and rig.sup.goal == 0.0 and rig.sup.held is None
-    # opening: tracking closure 0, or (the frictionless drum of the plant spun off the
-    # range while the output was zero) the least tension, which needs no position
-    assert rig.sup.loop.reference.goal == pytest.approx(rig.sup.loop.p_taut, abs=1e-9) \
-        if rig.sup.mode == 'track' \
-        else d.torque == pytest.approx(rig.sup.loop.limits.t_min * rig.sup.loop.radius)
+    assert min(angles) > -1.5 and rig.sup.mode == 'track'
+    assert rig.sup.loop.reference.goal == pytest.approx(rig.sup.loop.p_taut, abs=1e-9)
 
 
 @pytest.mark.slow        # ~3 s of plant with an object
@@ -232,8 +239,17 @@ def test_position_uncertain_stops_position_commanding_but_keeps_the_tension(path
     rig.sup.command_closure(0.3)                              # needs a position: waits
     assert rig.run(0.01)[-1].torque == pytest.approx(held * rig.sup.loop.radius)
     rig.sup.open()                                            # open needs none: least tension
-    assert rig.run(0.01)[-1].torque == pytest.approx(rig.sup.loop.limits.t_min
-                                                     * rig.sup.loop.radius)
+    t_min_torque = rig.sup.loop.limits.t_min * rig.sup.loop.radius
+    # the held tension dropped: the chain straightens and drives the drum; braked, the drum
+    # stops at straight (unbraked: 12 turns past it at 25 rad/s, the cable slack)
+    states = []
+    for _ in range(300):
+        torque = rig.run(0.01)[-1].torque
+        states.append(rig.plant.state)
+    assert min(s.motor_angle for s in states) > -0.05
+    assert max(abs(s.motor_velocity) for s in states) < 10.0
+    assert all(abs(s.motor_velocity) < 0.1 for s in states[-30:])
+    assert torque == pytest.approx(t_min_torque)
     rig.offset = 0.0
     rig.sup.driver_state(DriverStatus())                      # re-established
     d = rig.run(0.01)[-1]

@@ -25,7 +25,10 @@ when commanding resumes; only a new grasp command, ``open`` or homing end it
 position is not valid (driver ``position_uncertain``, or a reading outside the physical
 range) the supervisor commands a tension only: the held one, else the quasi-static one of
 the last valid position (the measured one while the motor presses on an undetected object,
-:meth:`Supervisor._blind_tension`); an ``open`` then commands the minimum tension.
+:meth:`Supervisor._blind_tension`); an ``open`` then commands the minimum tension. Blind,
+the drum is braked whenever it pays cable out (:meth:`Supervisor._blind_torque`): the
+speed is still measured, and without the brake a hold's tension dropped to the minimum
+lets the straightening chain fling the drum on, many turns past straight, the cable slack.
 """
 from __future__ import annotations
 
@@ -50,6 +53,9 @@ _MESSAGE_CHARS = 200
 # Rotor speed below which a tension above the free model is pressing, not accelerating
 # (the closing's reference moves the drum at up to about 4 rad/s).
 PRESSING_SPEED_RAD_S = 1.0
+# Blind, cable paid out at v m/s adds v times this much tension: the drum's own effective
+# mass on the cable (J / r^2) stops in this time constant, far above the loop's 1 ms delay.
+PAYOUT_BRAKE_TIME_S = 0.02
 
 
 @dataclasses.dataclass(frozen=True)
@@ -310,8 +316,7 @@ class Supervisor:
             self._enter(want)
         if want == 'tension':
             self.counts['steps'] += 1
-            return Decision('step', self.tension_hold * self.loop.radius, gap=gap,
-                            events=self._take())
+            return Decision('step', self._blind_torque(), gap=gap, events=self._take())
         if self._goal_new:
             self.loop.command_closure(self.t, self.goal)
             self._goal_new, self.held = False, None
@@ -407,6 +412,14 @@ class Supervisor:
         self._event('homing', f'homing: {result.message}', warning=not result.success)
         self.status_changed = True
         return self._decide(h, gap)
+
+    def _blind_torque(self) -> float:
+        """The tension-mode command (N*m): the tension to hold plus a brake on payout
+        (one-sided: the cable can only pull, and winding is what the tension asks for)."""
+        r = self.loop.radius
+        damping = self.path.rotor_inertia / (r * r * PAYOUT_BRAKE_TIME_S)   # N s/m
+        payout = max(-_finite(self._meas[1]) * r, 0.0)                     # m/s
+        return self.loop.limits.clamp(self.tension_hold + damping * payout) * r
 
     def _open_by_tension(self) -> None:
         """Open without a position: the least tension lets the hinges straighten it."""
