@@ -1,6 +1,8 @@
 """Grasps over ROS per object size: the demo's sequence (the simulated suite as the demo
 starts it, fast path; no recorder), N runs per size, optionally with a CPU-bound process
-on the other core. Held = the simulator's ``sim/grasp`` at the end of the hold.
+on the other core. Held = the simulator's ``sim/grasp`` at the end of the hold; a miss
+prints the simulator's report and the controller's faults (stops, tension only) after the
+close.
 
     python bench/bench_sizes.py [--runs 10] [--sizes-mm 20 30 40 50 60] [--load]
 """
@@ -40,10 +42,14 @@ def main() -> None:
         for size in args.sizes_mm:
             held = []
             for _ in range(args.runs):
-                _, grasp, contact, _ = demo.grasp_sequence(size * 1e-3, args.hold, 'local',
-                                                           None, lambda *a, **k: None)
+                lines = []
+                _, grasp, contact, _ = demo.grasp_sequence(
+                    size * 1e-3, args.hold, 'local', None,
+                    lambda phase, detail='', final=False: lines.append((phase, detail)))
                 held.append(bool(grasp and grasp['held']))
-                why = '' if held[-1] else f', the sim\'s report: {grasp}'
+                faults = [d for p, d in lines if p == 'the controller'] or ['none']
+                why = '' if held[-1] else (f", the sim's report: {grasp}, the controller's "
+                                           f"faults: {'; '.join(faults)}")
                 print(f'{size:g} mm: held {held[-1]}, contact felt {contact}{why}',
                       file=sys.stderr, flush=True)
             rows[size] = held

@@ -25,6 +25,18 @@ SETTLE_TIME = 0.3        # s inside the band
 PHASE_TIMEOUT = 20.0     # s: longest close or open phase (a loaded machine restarts the loop)
 
 
+def fault_line(before: dict, after: dict) -> str | None:
+    """What a ``grasp/status`` change says went wrong: the controller stopped commanding
+    (and why), or it commands a tension only (no valid position); None otherwise."""
+    mode, reason = after.get('mode'), after.get('reason') or ''
+    if mode not in ('stopped', 'tension') or \
+            (mode, reason) == (before.get('mode'), before.get('reason') or ''):
+        return None
+    if mode == 'stopped':
+        return f'stopped commanding ({reason or "no reason given"})'
+    return 'tension only (position not valid)'
+
+
 class DemoCommander:
     """A node in its own context and executor thread; ``run_sequence`` blocks."""
 
@@ -45,6 +57,8 @@ class DemoCommander:
         self.hold_grasp: dict | None = None      # ... at the end of the hold
         self.contact = False                     # the controller felt the object closing
         self.estimated = False                   # the kinematics node published its joints
+        self.faults: list[str] = []              # the controller's stops after the close
+        self._closed_at: float | None = None     # monotonic time of the close command
         n = self.node
         n.create_subscription(String, 'grasp/status', self._on_status, _LATCHED)
         n.create_subscription(Float64, 'grasp/error', self._on_error, 10)
@@ -80,7 +94,11 @@ class DemoCommander:
             self.changed.notify_all()
 
     def _on_status(self, msg: String) -> None:
-        self.status = json.loads(msg.data)
+        before, self.status = self.status, json.loads(msg.data)
+        line = fault_line(before, self.status)
+        if self._closed_at is not None and line:
+            self.faults.append(f'{time.monotonic() - self._closed_at:.2f} s after the close: '
+                               + line)
         self._notify()
 
     def _on_error(self, msg: Float64) -> None:
@@ -158,6 +176,7 @@ class DemoCommander:
         self.initial_tip = self.tip.copy()
         phases = {'close': self.now()}
         self.inside_since, self.reference_moved = None, False
+        self._closed_at = time.monotonic()
         self.closure_pub.publish(Float64(data=1.0))
         # closed: the controller felt the object (and holds a tension) or the tip arrived
         self._wait(lambda: self.reference is not None and
@@ -186,6 +205,8 @@ class DemoCommander:
                    required=False)
         progress('open', '', True)
         phases['end'] = self.now()
+        for line in self.faults:
+            progress('the controller', line, True)
         return phases
 
     def _grasp_text(self) -> str:
