@@ -4,7 +4,7 @@ from logspiral_ros.tools.demo_commander import fault_line
 
 TRACK = {'running': True, 'mode': 'track', 'reason': ''}
 STOPPED = {'running': False, 'mode': 'stopped', 'reason': 'driver: feedback_timeout'}
-TENSION = {'running': True, 'mode': 'tension', 'reason': ''}
+TENSION = {'running': True, 'mode': 'tension', 'reason': '', 'position_valid': False}
 
 
 def test_a_stop_and_a_lost_position_are_reported_once_each():
@@ -14,6 +14,9 @@ def test_a_stop_and_a_lost_position_are_reported_once_each():
         'stopped commanding (driver disabled)'                   # a new reason is news
     assert fault_line(STOPPED, TENSION) == 'tension only (position not valid)'
     assert fault_line(TENSION, {**TENSION, 'contact': True}) is None
+    # the driver trusts its position but the angle is beyond the physical range
+    assert fault_line(TRACK, {**TENSION, 'position_valid': True}) == \
+        'tension only (angle out of range)'
 
 
 def test_commanding_and_homing_are_not_faults():

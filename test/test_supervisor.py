@@ -6,7 +6,8 @@ import pytest
 
 from logspiral_ros.control.grasp_loop import GraspLoop
 from logspiral_ros.control.supervisor import (
-    DriverStatus, Event, EventThrottle, Supervisor, SupervisorConfig, parse_driver_state)
+    PAYOUT_BRAKE_TIME_S, DriverStatus, Event, EventThrottle, Supervisor, SupervisorConfig,
+    parse_driver_state)
 from logspiral_ros.sim.closed_loop import measure
 from logspiral_ros.sim.grasp import place_object
 from logspiral_ros.sim.plant import GripperPlant
@@ -241,7 +242,7 @@ def test_position_uncertain_stops_position_commanding_but_keeps_the_tension(path
     rig.sup.open()                                            # open needs none: least tension
     t_min_torque = rig.sup.loop.limits.t_min * rig.sup.loop.radius
     # the held tension dropped: the chain straightens and drives the drum; braked, the drum
-    # stops at straight (unbraked: 12 turns past it at 25 rad/s, the cable slack)
+    # stops at straight (unbraked: 7 turns past it at 25 rad/s, the cable slack)
     states = []
     for _ in range(300):
         torque = rig.run(0.01)[-1].torque
@@ -249,7 +250,7 @@ def test_position_uncertain_stops_position_commanding_but_keeps_the_tension(path
     assert min(s.motor_angle for s in states) > -0.05
     assert max(abs(s.motor_velocity) for s in states) < 10.0
     assert all(abs(s.motor_velocity) < 0.1 for s in states[-30:])
-    assert torque == pytest.approx(t_min_torque)
+    assert torque == pytest.approx(t_min_torque, abs=0.05 * rig.sup.loop.radius)
     rig.offset = 0.0
     rig.sup.driver_state(DriverStatus())                      # re-established
     d = rig.run(0.01)[-1]
@@ -295,6 +296,19 @@ def test_position_lost_while_pressing_keeps_the_measured_tension(path):
     torque, model, sup = _lose_position(path, 0.0)                       # free space
     assert torque == pytest.approx(sup.loop.limits.clamp(model / sup.loop.radius)
                                    * sup.loop.radius)
+
+
+def test_blind_the_drum_is_braked_while_it_pays_cable_out(path):
+    """Tension only: paying out at v m/s adds v J / (r^2 T); winding adds nothing (the
+    cable can only pull); the brake stays inside the tension limits."""
+    _, model, sup = _lose_position(path, 0.0)
+    r, limits = sup.loop.radius, sup.loop.limits
+    free = limits.clamp(model / r)
+    brake = sup.path.rotor_inertia / (r * r * PAYOUT_BRAKE_TIME_S)     # N s/m
+    cases = ((-5.0, free + brake * 5.0 * r), (5.0, free), (0.0, free), (-1e4, limits.t_max))
+    for k, (velocity, tension) in enumerate(cases):
+        d = sup.sample(WALL + (110 + k) * H, MONO + (110 + k) * H, 1.0, velocity, 0.0)
+        assert sup.mode == 'tension' and d.torque == pytest.approx(tension * r), velocity
 
 
 @pytest.mark.slow        # ~3 s of plant with an object

@@ -25,7 +25,7 @@ when commanding resumes; only a new grasp command, ``open`` or homing end it
 position is not valid (driver ``position_uncertain``, or a reading outside the physical
 range) the supervisor commands a tension only: the held one, else the quasi-static one of
 the last valid position (the measured one while the motor presses on an undetected object,
-:meth:`Supervisor._blind_tension`); an ``open`` then commands the minimum tension. Blind,
+:meth:`Supervisor._blind_tension`); an ``open`` then commands the minimum tension, braked. Blind,
 the drum is braked whenever it pays cable out (:meth:`Supervisor._blind_torque`): the
 speed is still measured, and without the brake a hold's tension dropped to the minimum
 lets the straightening chain fling the drum on, many turns past straight, the cable slack.
@@ -53,8 +53,8 @@ _MESSAGE_CHARS = 200
 # Rotor speed below which a tension above the free model is pressing, not accelerating
 # (the closing's reference moves the drum at up to about 4 rad/s).
 PRESSING_SPEED_RAD_S = 1.0
-# Blind, cable paid out at v m/s adds v times this much tension: the drum's own effective
-# mass on the cable (J / r^2) stops in this time constant, far above the loop's 1 ms delay.
+# Blind, cable paid out at v m/s adds v J / (r^2 T) N, T this time: the drum's own effective
+# mass on the cable (J / r^2) would stop in T, far above the loop's 1 ms delay.
 PAYOUT_BRAKE_TIME_S = 0.02
 
 
@@ -422,7 +422,8 @@ class Supervisor:
         return self.loop.limits.clamp(self.tension_hold + damping * payout) * r
 
     def _open_by_tension(self) -> None:
-        """Open without a position: the least tension lets the hinges straighten it."""
+        """Open without a position: the least tension lets the hinges straighten it (the
+        drum braked on payout, :meth:`_blind_torque`)."""
         self.held, self.tension_hold = None, self.loop.limits.t_min
         if self.loop.contact is not None:
             self.loop.contact.reset()

@@ -18,7 +18,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
-_LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# grasp/status changes quickly after a fault (stopped, then tension only): keep them all
+_STATUS = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETTLE_BAND = 1e-3       # m
 OPEN_BAND = 5e-3         # m: open, the drum rings on the nearly slack cable by ~3 mm
 SETTLE_TIME = 0.3        # s inside the band
@@ -34,7 +35,9 @@ def fault_line(before: dict, after: dict) -> str | None:
         return None
     if mode == 'stopped':
         return f'stopped commanding ({reason or "no reason given"})'
-    return 'tension only (position not valid)'
+    why = 'position not valid' if after.get('position_valid') is False else \
+        'angle out of range'
+    return f'tension only ({why})'
 
 
 class DemoCommander:
@@ -60,7 +63,7 @@ class DemoCommander:
         self.faults: list[str] = []              # the controller's stops after the close
         self._closed_at: float | None = None     # monotonic time of the close command
         n = self.node
-        n.create_subscription(String, 'grasp/status', self._on_status, _LATCHED)
+        n.create_subscription(String, 'grasp/status', self._on_status, _STATUS)
         n.create_subscription(Float64, 'grasp/error', self._on_error, 10)
         n.create_subscription(PointStamped, 'grasp/tip', self._on_tip, 10)
         n.create_subscription(PointStamped, 'grasp/reference_tip', self._on_reference, 10)
@@ -97,8 +100,9 @@ class DemoCommander:
         before, self.status = self.status, json.loads(msg.data)
         line = fault_line(before, self.status)
         if self._closed_at is not None and line:
-            self.faults.append(f'{time.monotonic() - self._closed_at:.2f} s after the close: '
-                               + line)
+            with self.changed:
+                self.faults.append(f'{time.monotonic() - self._closed_at:.2f} s after the '
+                                   'close: ' + line)
         self._notify()
 
     def _on_error(self, msg: Float64) -> None:
@@ -177,6 +181,15 @@ class DemoCommander:
         phases = {'close': self.now()}
         self.inside_since, self.reference_moved = None, False
         self._closed_at = time.monotonic()
+        try:
+            return self._close_hold_open(hold, progress, alive, phases)
+        finally:            # also when the suite died: that is when the faults matter
+            with self.changed:
+                faults = list(self.faults)
+            for line in faults:
+                progress('the controller', line, True)
+
+    def _close_hold_open(self, hold: float, progress, alive, phases: dict) -> dict[str, float]:
         self.closure_pub.publish(Float64(data=1.0))
         # closed: the controller felt the object (and holds a tension) or the tip arrived
         self._wait(lambda: self.reference is not None and
@@ -205,8 +218,6 @@ class DemoCommander:
                    required=False)
         progress('open', '', True)
         phases['end'] = self.now()
-        for line in self.faults:
-            progress('the controller', line, True)
         return phases
 
     def _grasp_text(self) -> str:
