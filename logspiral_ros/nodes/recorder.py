@@ -18,15 +18,13 @@ import sys
 import time
 from collections.abc import Sequence
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from rosbags.rosbag2 import WriterError
 
-from logspiral_ros.ros.runtime import split_args
-from logspiral_ros.ros.params import Param, ParamError, declare
+from logspiral_ros.ros.runtime import run_nodes, split_args
+from logspiral_ros.ros.params import Param, declare
 from logspiral_ros.tools.cli import OneLineParser
 from logspiral_ros.tools.bag import BagWriter, reconcile_qos
 from logspiral_ros.tools.bag_ros import bag_qos, message_class, rclpy_qos
@@ -155,36 +153,24 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv[1:] if args is None else args
-    ros_args = split_args('record', argv)[0]
-    opts = _parse(ros_args)
-    rclpy.init(args=['record'] + argv)
-    recorder = None
-    try:
-        chosen = {'topics': opts.topics} if opts.topics else {}
-        recorder = BagRecorder(
-            output=opts.output, storage=opts.storage, **chosen, all=opts.all, rosout=opts.rosout, namespace=opts.namespace,
-            flush_period_s=opts.flush_period, rescan_period_s=opts.rescan_period,
-            queue_depth=opts.queue_depth)
-        executor = SingleThreadedExecutor()
-        executor.add_node(recorder)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ParamError, ValueError, OSError, WriterError) as err:
-        print(f'record: {_one_line(err)}', file=sys.stderr)
-        return 1
-    finally:
-        if recorder is not None:
-            recorder.close()
-            print(f'record: closed {recorder.bag_path}: {sum(recorder.counts.values())} '
-                  f'messages', flush=True)
-            recorder.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    opts = _parse(split_args('record', argv)[0])
+    chosen = {'topics': opts.topics} if opts.topics else {}
 
+    def create():
+        yield BagRecorder(
+            output=opts.output, storage=opts.storage, **chosen, all=opts.all, rosout=opts.rosout,
+            namespace=opts.namespace, flush_period_s=opts.flush_period,
+            rescan_period_s=opts.rescan_period, queue_depth=opts.queue_depth)
 
-def _one_line(err: Exception) -> str:
-    return ' '.join(str(err).split())
+    def close(recorder: BagRecorder) -> None:
+        recorder.close()
+        print(f'record: closed {recorder.bag_path}: {sum(recorder.counts.values())} '
+              'messages', flush=True)
+
+    # run_nodes: a signal that ends the context while the executor builds its wait set is
+    # a clean exit too (rclpy raises RCLError there, not ExternalShutdownException)
+    return run_nodes(create, 'record', ['record'] + argv, close,
+                     config_errors=(ValueError, OSError, WriterError))
 
 
 if __name__ == '__main__':

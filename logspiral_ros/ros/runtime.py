@@ -105,7 +105,7 @@ def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
         build_frozen(create, lambda node: (nodes.append(node), executor.add_node(node)))
         executor.spin()
     except (ParamError, *config_errors) as err:
-        print(f'{name}: {err}', file=sys.stderr)
+        print(f'{name}: {" ".join(str(err).split())}', file=sys.stderr)   # one line
         code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

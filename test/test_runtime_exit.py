@@ -1,0 +1,60 @@
+"""The executables' exit when a signal ends the context in the middle of the executor's
+wait: rclpy then raises RCLError (the wait set cannot be built on a shut-down context), not
+ExternalShutdownException; that must be exit code 0 with the clean-up done (the recorder
+closes its bag: a fresh-clone CI run saw it exit 1 on SIGTERM), while the same error on a
+live context is a real fault. The race is made deterministic: the executor's spin shuts
+the context down and raises as rclpy does."""
+import subprocess
+import sys
+
+import pytest
+from ros_helpers import ROOT
+
+pytestmark = pytest.mark.ros
+
+RACE = '''
+import sys
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+def spin(self):
+    if {shut_down}:
+        rclpy.shutdown()          # what rclpy's SIGTERM handler does
+    raise _rclpy.RCLError('failed to initialize wait set: the given context is not valid')
+
+SingleThreadedExecutor.spin = spin
+'''
+NODELESS = RACE + '''
+from logspiral_ros.ros import runtime
+def create():
+    yield from ()
+sys.exit(runtime.run_nodes(create, 'probe', ['probe'], lambda node: None))
+'''
+RECORDER = RACE + '''
+from logspiral_ros.nodes import recorder
+sys.exit(recorder.main(['-o', {bag!r}, '--topics', '/probe/none']))
+'''
+
+
+def _run(script: str, shut_down: bool, **fields) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-c', script.format(shut_down=shut_down, **fields)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+
+
+def test_a_signal_during_the_wait_is_a_clean_exit():
+    proc = _run(NODELESS, shut_down=True)
+    assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
+
+
+def test_the_same_error_on_a_live_context_is_a_fault():
+    proc = _run(NODELESS, shut_down=False)
+    assert proc.returncode == 1 and 'RCLError' in proc.stderr, proc.stderr
+
+
+def test_the_recorder_closes_its_bag_and_exits_0(tmp_path):
+    bag = tmp_path / 'run'
+    proc = _run(RECORDER, shut_down=True, bag=str(bag))
+    assert proc.returncode == 0, proc.stderr
+    assert f'record: closed {bag}: 0 messages' in proc.stdout
+    assert (bag / 'metadata.yaml').is_file()         # closed: rosbag2 can open it
