@@ -4,8 +4,11 @@ supervisor) with the controller's host stalling at random, as the fast path does
 loaded machine: for a stall of L s no sample reaches the controller and the motor keeps
 the last command (the driver and the controller stall together); then the queued samples
 arrive at once and the loop runs only on those within the driver's ``LOOP_WINDOW`` of the
-newest (``hardware.driver_core.Driver``). Stalls start at ``--rate`` per second, L uniform in [10 ms, max].
-Held = sim.grasp.evaluate_grasp at the end. Seeds are fixed: a table is reproducible.
+newest (``hardware.driver_core.Driver``). Stalls start at ``--rate`` per second, L
+uniform in [10 ms, max]. Held = sim.grasp.evaluate_grasp at the end. Seeds are fixed and the same in every cell (a
+column differs from its neighbour by the stalls' lengths only); without stalls every run
+is the same run. The controller's 10 ms watchdog is not modelled: for a stall over its
+feedback timeout (0.1 s) the first sample after it faults and restarts the loop instead.
 
     python bench/bench_stalls.py [--runs 30] [--sizes-mm 20 40 60] [--max-ms 0 20 40 80 160]
 """
@@ -52,15 +55,18 @@ def stalled_grasp(job: tuple[float, float, float, int]) -> bool:
         queue.append((t, measure(state)))
         if longest > 0.0 and t >= resume and rnd.random() < rate * H:
             resume = t + rnd.uniform(SHORTEST, longest)
+        pending = None
         if t >= resume:
             newest = queue[-1][0]
             for stamp, sample in queue:
                 if stamp >= newest - Driver.LOOP_WINDOW:
                     decision = sup.sample(stamp, t, *sample)
                     if decision.torque is not None:
-                        torque = decision.torque
+                        pending = decision.torque
             queue.clear()
-        state = plant.step(H, torque)
+        state = plant.step(H, torque)     # one period of command delay, as closed_loop.run
+        if pending is not None:
+            torque = pending
     return evaluate_grasp(design, cylinder, state).held
 
 

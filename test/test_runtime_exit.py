@@ -4,14 +4,17 @@ ExternalShutdownException; that must be exit code 0 with the clean-up done (the 
 closes its bag: a fresh-clone CI run saw it exit 1 on SIGTERM), while the same error on a
 live context is a real fault. The race is made deterministic: the executor's spin shuts
 the context down and raises as rclpy does."""
+import os
 import subprocess
 import sys
 
 import pytest
+from logspiral_ros.tools.bag import needs_recovery
 from ros_helpers import ROOT
 
 pytestmark = pytest.mark.ros
 
+# str.format templates: no braces in them but the fields
 RACE = '''
 import sys
 import rclpy
@@ -39,7 +42,8 @@ sys.exit(recorder.main(['-o', {bag!r}, '--topics', '/probe/none']))
 
 def _run(script: str, shut_down: bool, **fields) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, '-c', script.format(shut_down=shut_down, **fields)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+                          cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                          capture_output=True, text=True, timeout=60)
 
 
 def test_a_signal_during_the_wait_is_a_clean_exit():
@@ -57,4 +61,4 @@ def test_the_recorder_closes_its_bag_and_exits_0(tmp_path):
     proc = _run(RECORDER, shut_down=True, bag=str(bag))
     assert proc.returncode == 0, proc.stderr
     assert f'record: closed {bag}: 0 messages' in proc.stdout
-    assert (bag / 'metadata.yaml').is_file()         # closed: rosbag2 can open it
+    assert not needs_recovery(bag)                   # closed, not left "recording"
