@@ -5,10 +5,11 @@ loaded machine: for a stall of L s no sample reaches the controller and the moto
 the last command (the driver and the controller stall together); then the queued samples
 arrive at once and the loop runs only on those within the driver's ``LOOP_WINDOW`` of the
 newest (``hardware.driver_core.Driver``). Stalls start at ``--rate`` per second, L
-uniform in [10 ms, max]. Held = sim.grasp.evaluate_grasp at the end. Seeds are fixed and the same in every cell (a
-column differs from its neighbour by the stalls' lengths only); without stalls every run
-is the same run. The controller's 10 ms watchdog is not modelled: for a stall over its
-feedback timeout (0.1 s) the first sample after it faults and restarts the loop instead.
+uniform in [10 ms, max]. Held = sim.grasp.evaluate_grasp at the end. Seeds are fixed and
+the same in every cell (a column differs from its neighbour by the stalls' lengths only);
+without stalls every run is the same run. The controller's 10 ms watchdog is not
+modelled: for a stall over its feedback timeout (0.1 s) the first sample after it faults
+and restarts the loop instead.
 
     python bench/bench_stalls.py [--runs 30] [--sizes-mm 20 40 60] [--max-ms 0 20 40 80 160]
 """

@@ -25,7 +25,7 @@ when commanding resumes; only a new grasp command, ``open`` or homing end it
 position is not valid (driver ``position_uncertain``, or a reading outside the physical
 range) the supervisor commands a tension only: the held one, else the quasi-static one of
 the last valid position (the measured one while the motor presses on an undetected object,
-:meth:`Supervisor._blind_tension`); an ``open`` then commands the minimum tension, braked. Blind,
+:meth:`Supervisor._blind_tension`); an ``open`` then commands the minimum tension. Blind,
 the drum is braked whenever it pays cable out (:meth:`Supervisor._blind_torque`): the
 speed is still measured, and without the brake a hold's tension dropped to the minimum
 lets the straightening chain fling the drum on, many turns past straight, the cable slack.
