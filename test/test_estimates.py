@@ -245,3 +245,23 @@ def test_the_in_process_loop_gets_the_samples_as_late_as_the_feedback_delay(path
     rows = list(run(sup, GripperPlant(path.design), 10, H, feedback_delay=3))
     assert [sample is None for _, sample, _ in rows] == [True] * 3 + [False] * 7
     assert sup.clock.last == pytest.approx(6 * H) and sup.clock.lag == pytest.approx(3 * H)
+
+
+@pytest.mark.unit
+def test_the_hold_ramps_from_the_tension_the_cable_carries_not_the_last_command(path):
+    """After a host stall the law's first updates can fall to T_min while the motor still
+    holds the torque it had (the contact detector fires on that torque): the hold's ramp
+    starts from the measured tension. From the last command it took ~0.6 s to climb back,
+    and the object slipped out (bench_stalls, 40 mm, stalls up to 80 ms)."""
+    loop = GraspLoop(path)
+    p = 0.5 * path.p_max
+    pressing = path.tension_of_p(p) + 5.0                   # N, the object takes 5 N
+    loop.feedback(path.x_of_p(p) / loop.radius, 0.0, pressing * loop.radius)
+    loop.start(0.0)
+    loop.reference.hold(0.0, p + 0.005)                      # at rest, 5 mm ahead of the tip
+    loop.contact.elapsed = loop.contact.thresholds.dwell_s   # the dwell is over
+    loop.tension = loop.limits.t_min                         # the law's last command
+    sample = loop.step(H, H)
+    assert sample.estimate == CONTACT
+    assert loop.hold_tension == pytest.approx(pressing + loop.grip_tension)
+    assert sample.smc.tension == pytest.approx(pressing + 0.025, abs=1e-9)   # one ramp step

@@ -274,6 +274,10 @@ class GraspLoop:
             # the tension the cable really carries (motor current), plus the grip
             self.hold_tension = min(self._measured_tension + self.grip_tension,
                                     self.limits.t_max)
+            # The ramp to it starts from that tension, not from the last command: after a
+            # host stall the law's first updates can fall to T_min while the motor still
+            # holds its old torque, and a ramp from there let the object go (bench_stalls).
+            self.tension = self.limits.clamp(self._measured_tension)
             # The reference ran on to the unreachable goal: bring it back to where the
             # tip stopped, within the trajectory limits (no jump at the next command).
             self.reference.command(t, p)
