@@ -3,7 +3,8 @@ wait: rclpy then raises RCLError (the wait set cannot be built on a shut-down co
 ExternalShutdownException; that must be exit code 0 with the clean-up done (the recorder
 closes its bag: a fresh-clone CI run saw it exit 1 on SIGTERM), while the same error on a
 live context is a real fault. The race is made deterministic: the executor's spin shuts
-the context down and raises as rclpy does."""
+the context down and raises as rclpy does. And a clean-up that fails must not skip the
+other nodes' (the driver's zero frames)."""
 import os
 import subprocess
 import sys
@@ -38,6 +39,31 @@ RECORDER = RACE + '''
 from logspiral_ros.nodes import recorder
 sys.exit(recorder.main(['-o', {bag!r}, '--topics', '/probe/none']))
 '''
+# Ctrl-C while spinning; the second node's clean-up fails
+FAILING_CLEAN_UP = '''
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from logspiral_ros.ros import runtime
+
+def spin(self):
+    raise KeyboardInterrupt
+
+def create():
+    yield Node('first')
+    yield Node('second')
+
+def on_exit(node):
+    print('on_exit', node.get_name(), flush=True)
+    if node.get_name() == 'second':
+        raise RuntimeError('the second clean-up failed')
+
+SingleThreadedExecutor.spin = spin
+try:
+    runtime.run_nodes(create, 'probe', ['probe'], on_exit)
+finally:
+    print('context valid after:', rclpy.ok(), flush=True)
+'''
 
 
 def _run(script: str, shut_down: bool, **fields) -> subprocess.CompletedProcess:
@@ -62,3 +88,12 @@ def test_the_recorder_closes_its_bag_and_exits_0(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert f'record: closed {bag}: 0 messages' in proc.stdout
     assert not needs_recovery(bag)                   # closed, not left "recording"
+
+
+def test_a_failing_clean_up_does_not_skip_the_others():
+    """bringup builds the driver first, so it is cleaned up last: another node's failing
+    clean-up must not keep it from zeroing the motor, nor leave the context up."""
+    proc = _run(FAILING_CLEAN_UP, shut_down=False)
+    assert proc.stdout.split('\n')[:3] == ['on_exit second', 'on_exit first',
+                                            'context valid after: False'], proc.stdout
+    assert proc.returncode == 1 and 'the second clean-up failed' in proc.stderr, proc.stderr

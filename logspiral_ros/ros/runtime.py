@@ -5,6 +5,7 @@ SIGINT)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import re
 import signal
@@ -113,12 +114,22 @@ def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
         if rclpy.ok():                    # not the context a signal ended: a real fault
             raise
     finally:
-        for node in reversed(nodes):
-            on_exit(node)
-            node.destroy_node()
-        executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown()
+        _clean_up(nodes, on_exit, executor)
+    return code
+
+
+def _clean_up(nodes: list[Node], on_exit: Callable[[Node], object],
+              executor: SingleThreadedExecutor) -> None:
+    """``on_exit`` and destroy for every node, last built first, then the context. Every
+    step runs even if one before it raised (bringup builds the driver first: a failing
+    clean-up of another node must not keep it from zeroing the motor); an error is raised
+    after them all (an earlier one chained to it)."""
+    with contextlib.ExitStack() as steps:
         # The clean-up is done: a late second signal must not turn the exit code into
         # "killed by SIGINT" while the interpreter finalises (it restores SIG_DFL).
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    return code
+        steps.callback(signal.signal, signal.SIGINT, signal.SIG_IGN)
+        steps.callback(rclpy.try_shutdown)
+        steps.callback(executor.shutdown, timeout_sec=1.0)
+        for node in nodes:
+            steps.callback(node.destroy_node)
+            steps.callback(on_exit, node)
