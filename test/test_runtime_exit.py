@@ -65,6 +65,18 @@ finally:
     print('context valid after:', rclpy.ok(), flush=True)
 '''
 
+# Ctrl-C while the recorder is being built: its bag is open, run_nodes does not have it yet
+RECORDER_BUILT = '''
+import sys
+from logspiral_ros.nodes import recorder
+
+def scan(self):
+    raise KeyboardInterrupt
+
+recorder.BagRecorder._scan = scan
+sys.exit(recorder.main(['-o', {bag!r}, '--topics', '/probe/none']))
+'''
+
 
 def _run(script: str, shut_down: bool, **fields) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, '-c', script.format(shut_down=shut_down, **fields)],
@@ -97,3 +109,10 @@ def test_a_failing_clean_up_does_not_skip_the_others():
     assert proc.stdout.split('\n')[:3] == ['on_exit second', 'on_exit first',
                                             'context valid after: False'], proc.stdout
     assert proc.returncode == 1 and 'the second clean-up failed' in proc.stderr, proc.stderr
+
+
+def test_a_signal_while_the_recorder_is_built_closes_its_bag(tmp_path):
+    bag = tmp_path / 'run'
+    proc = _run(RECORDER_BUILT, shut_down=False, bag=str(bag))
+    assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
+    assert bag.exists() and not needs_recovery(bag)

@@ -81,12 +81,18 @@ class BagRecorder(Node):
                                  p['storage'])
         self.bag_path = self._writer.path
         self._subs = {}
-        self._clock = self.get_clock()
-        self._scan()
+        try:
+            self._clock = self.get_clock()
+            self._scan()
+            self.create_timer(p['rescan_period_s'], self._scan)
+            self.create_timer(p['flush_period_s'], self._writer.flush)
+        except BaseException:
+            # A signal (KeyboardInterrupt, or rclpy calls on the context it ended) before
+            # the node is handed to run_nodes, whose clean-up would close the bag.
+            self._writer.close()
+            raise
         print(f'record: ready, writing {self.bag_path} ({p["storage"]}), '
               f'{len(self._subs)} topic(s)', flush=True)
-        self.create_timer(p['rescan_period_s'], self._scan)
-        self.create_timer(p['flush_period_s'], self._writer.flush)
 
     @staticmethod
     def _absolute(topic: str, ns: str) -> str:
