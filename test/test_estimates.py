@@ -10,7 +10,7 @@ import pytest
 
 from logspiral_ros.control.grasp_loop import CONTACT, GraspLoop, PathObserver, taut_straight
 from logspiral_ros.control.smc import TensionLimits
-from logspiral_ros.control.trajectory import Limits, Reference
+from logspiral_ros.control.trajectory import Limits
 from logspiral_ros.model.kinematics import batch_tip, geometric_fk
 from logspiral_ros.sim.closed_loop import grasp, run, supervised
 from logspiral_ros.sim.grasp import level_pitch, place_on_top
@@ -165,16 +165,6 @@ def test_reference_never_exceeds_the_velocity_limit_over_a_cycle(path, case, req
 
 
 @pytest.mark.unit
-def test_follow_moves_the_reference_at_most_at_the_limit():
-    ref = Reference(Limits(max_velocity=0.3, max_acceleration=2.0), p=0.1)
-    ref.follow(0.0, 1e-3, 0.2)
-    assert ref.sample(0.0)[0] == pytest.approx(0.1003)
-    ref.follow(1e-3, 1e-3, 0.10031)
-    assert ref.sample(1e-3) == (pytest.approx(0.10031), 0.0, 0.0)
-    assert ref.done(1e-3)
-
-
-@pytest.mark.unit
 def test_opening_moves_at_the_opening_limit_and_closing_at_the_full_one(path):
     loop = GraspLoop(path)
     loop.reference.hold(0.0, path.p_max)
@@ -247,21 +237,41 @@ def test_the_in_process_loop_gets_the_samples_as_late_as_the_feedback_delay(path
     assert sup.clock.last == pytest.approx(6 * H) and sup.clock.lag == pytest.approx(3 * H)
 
 
+def _pressing_loop(path, excess: float) -> GraspLoop:
+    """A loop at half curl whose motor current says the cable carries ``excess`` N above
+    the free model, the reference at rest 5 mm ahead of the tip, the contact dwell over:
+    its next step detects the contact."""
+    loop = GraspLoop(path)
+    p = 0.5 * path.p_max
+    pressing = path.tension_of_p(p) + excess
+    loop.feedback(path.x_of_p(p) / loop.radius, 0.0, pressing * loop.radius)
+    loop.start(0.0)
+    loop.reference.hold(0.0, p + 0.005)
+    loop.contact.elapsed = loop.contact.thresholds.dwell_s
+    return loop
+
+
 @pytest.mark.unit
 def test_the_hold_ramps_from_the_tension_the_cable_carries_not_the_last_command(path):
     """After a host stall the law's first updates can fall to T_min while the motor still
     holds the torque it had (the contact detector fires on that torque): the hold's ramp
     starts from the measured tension. From the last command it took ~0.6 s to climb back,
     and the object slipped out (bench_stalls, 40 mm, stalls up to 80 ms)."""
-    loop = GraspLoop(path)
-    p = 0.5 * path.p_max
-    pressing = path.tension_of_p(p) + 5.0                   # N, the object takes 5 N
-    loop.feedback(path.x_of_p(p) / loop.radius, 0.0, pressing * loop.radius)
-    loop.start(0.0)
-    loop.reference.hold(0.0, p + 0.005)                      # at rest, 5 mm ahead of the tip
-    loop.contact.elapsed = loop.contact.thresholds.dwell_s   # the dwell is over
+    loop = _pressing_loop(path, 5.0)
+    pressing = path.tension_of_p(0.5 * path.p_max) + 5.0
     loop.tension = loop.limits.t_min                         # the law's last command
     sample = loop.step(H, H)
     assert sample.estimate == CONTACT
     assert loop.hold_tension == pytest.approx(pressing + loop.grip_tension)
     assert sample.smc.tension == pytest.approx(pressing + 0.025, abs=1e-9)   # one ramp step
+
+
+@pytest.mark.unit
+def test_a_command_above_the_measured_tension_is_not_dropped_at_contact(path):
+    """The usual case (no stall): the motor's current lags the command by a period, so the
+    last command can be above what it measures; the hold ramps on from the command."""
+    loop = _pressing_loop(path, 5.0)
+    last = path.tension_of_p(0.5 * path.p_max) + 6.0
+    loop.tension = last
+    sample = loop.step(H, H)
+    assert sample.estimate == CONTACT and sample.smc.tension == pytest.approx(last + 0.025)

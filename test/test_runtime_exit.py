@@ -39,15 +39,17 @@ RECORDER = RACE + '''
 from logspiral_ros.nodes import recorder
 sys.exit(recorder.main(['-o', {bag!r}, '--topics', '/probe/none']))
 '''
-# Ctrl-C while spinning; the second node's clean-up fails
+# spinning ends with {error}; the second node's clean-up fails
 FAILING_CLEAN_UP = '''
+import signal
 import rclpy
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from logspiral_ros.ros import runtime
 
 def spin(self):
-    raise KeyboardInterrupt
+    raise {error}
 
 def create():
     yield Node('first')
@@ -63,6 +65,7 @@ try:
     runtime.run_nodes(create, 'probe', ['probe'], on_exit)
 finally:
     print('context valid after:', rclpy.ok(), flush=True)
+    print('SIGINT ignored:', signal.getsignal(signal.SIGINT) is signal.SIG_IGN, flush=True)
 '''
 
 # Ctrl-C while the recorder is being built: its bag is open, run_nodes does not have it yet
@@ -102,16 +105,21 @@ def test_the_recorder_closes_its_bag_and_exits_0(tmp_path):
     assert not needs_recovery(bag)                   # closed, not left "recording"
 
 
-def test_a_failing_clean_up_does_not_skip_the_others():
+@pytest.mark.parametrize('error', ['KeyboardInterrupt', "_rclpy.RCLError('a real fault')"])
+def test_a_failing_clean_up_does_not_skip_the_others(error):
     """bringup builds the driver first, so it is cleaned up last: another node's failing
-    clean-up must not keep it from zeroing the motor, nor leave the context up."""
-    proc = _run(FAILING_CLEAN_UP, shut_down=False)
-    assert proc.stdout.split('\n')[:3] == ['on_exit second', 'on_exit first',
-                                            'context valid after: False'], proc.stdout
+    clean-up must not keep it from zeroing the motor, nor leave the context up; a fault
+    that ended the run is still reported with it."""
+    proc = _run(FAILING_CLEAN_UP, shut_down=False, error=error)
+    assert proc.stdout.split('\n')[:4] == ['on_exit second', 'on_exit first',
+                                            'context valid after: False',
+                                            'SIGINT ignored: True'], proc.stdout
     assert proc.returncode == 1 and 'the second clean-up failed' in proc.stderr, proc.stderr
+    assert ('a real fault' in proc.stderr) == ('RCLError' in error), proc.stderr
 
 
 def test_a_signal_while_the_recorder_is_built_closes_its_bag(tmp_path):
+    """Its bag is open before run_nodes holds the node (whose clean-up would close it)."""
     bag = tmp_path / 'run'
     proc = _run(RECORDER_BUILT, shut_down=False, bag=str(bag))
     assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr

@@ -266,23 +266,20 @@ class GraspLoop:
             return True                     # latched: needs no tension reading
         if not math.isfinite(self._measured_tension):
             return False
-        was = self.contact.in_contact
         now = self.contact.update(h, self._measured_tension, self.path.tension_of_p(p),
                                   p - p_ref, not self.reference.done(t))
-        if now and not was:
+        if now:
             self.smc.frozen = True          # anti-windup: no integral while pressing
             # the tension the cable really carries (motor current), plus the grip
             self.hold_tension = min(self._measured_tension + self.grip_tension,
                                     self.limits.t_max)
-            # The ramp to it starts from that tension, not from the last command: after a
-            # host stall the law's first updates can fall to T_min while the motor still
-            # holds its old torque, and a ramp from there let the object go (bench_stalls).
-            self.tension = self.limits.clamp(self._measured_tension)
+            # The ramp to it starts at least from that tension: after a host stall the
+            # law's first updates can fall to T_min while the motor still holds its old
+            # torque, and a ramp from there let the object go (bench_stalls).
+            self.tension = self.limits.clamp(max(self.tension, self._measured_tension))
             # The reference ran on to the unreachable goal: bring it back to where the
             # tip stopped, within the trajectory limits (no jump at the next command).
             self.reference.command(t, p)
-        elif now and self.reference.done(t):
-            self.reference.follow(t, h, p)  # the tip settles a little as the grip builds
         return now
 
     def _hold_output(self, p: float, v: float, p_ref: float, v_ref: float) -> Output:

@@ -116,7 +116,7 @@ class Reference:
 
     def command(self, t: float, goal: float, limits: Limits | None = None) -> Quintic:
         """Start moving towards goal from wherever the reference is at time t, within
-        ``limits`` (default: the reference's own; ``follow`` keeps using those)."""
+        ``limits`` (default: the reference's own)."""
         p, v, a = self.segment.sample(t)
         self.segment = plan(t, p, v, a, goal, limits or self.limits)
         return self.segment
@@ -124,13 +124,6 @@ class Reference:
     def hold(self, t: float, p: float) -> None:
         """Jump the reference to p at rest (used when (re)starting on the measured state)."""
         self.segment = quintic(t, 0.0, p, 0.0, 0.0, p)
-
-    def follow(self, t: float, h: float, target: float) -> None:
-        """Hold at target, moving there by at most max_velocity * h: a reference that
-        tracks a slowly drifting position (the tip held on an object) without a jump."""
-        p = self.segment.sample(t)[0]
-        reach = self.limits.max_velocity * h
-        self.hold(t, p + min(max(target - p, -reach), reach))
 
     def sample(self, t: float) -> tuple[float, float, float]:
         return self.segment.sample(t)

@@ -79,9 +79,9 @@ class BagRecorder(Node):
         self._depth = p['queue_depth']
         self._writer = BagWriter(p['output'] or time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S'),
                                  p['storage'])
-        self.bag_path = self._writer.path
-        self._subs = {}
         try:
+            self.bag_path = self._writer.path
+            self._subs = {}
             self._clock = self.get_clock()
             self._scan()
             self.create_timer(p['rescan_period_s'], self._scan)

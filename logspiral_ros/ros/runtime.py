@@ -100,36 +100,36 @@ def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     rclpy.init(args=args)
     executor = SingleThreadedExecutor()   # before the nodes: a signal may end the context
-    nodes: list[Node] = []
     code = 0
-    try:
-        build_frozen(create, lambda node: (nodes.append(node), executor.add_node(node)))
-        executor.spin()
-    except (ParamError, *config_errors) as err:
-        print(f'{name}: {" ".join(str(err).split())}', file=sys.stderr)   # one line
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except _rclpy.RCLError:
-        if rclpy.ok():                    # not the context a signal ended: a real fault
-            raise
-    finally:
-        _clean_up(nodes, on_exit, executor)
+    with _clean_up(executor) as clean_up:
+        def add(node: Node) -> None:
+            clean_up.callback(node.destroy_node)
+            clean_up.callback(on_exit, node)
+            executor.add_node(node)
+        try:
+            build_frozen(create, add)
+            executor.spin()
+        except (ParamError, *config_errors) as err:
+            print(f'{name}: {" ".join(str(err).split())}', file=sys.stderr)   # one line
+            code = 1
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except _rclpy.RCLError:
+            if rclpy.ok():                    # not the context a signal ended: a real fault
+                raise
     return code
 
 
-def _clean_up(nodes: list[Node], on_exit: Callable[[Node], object],
-              executor: SingleThreadedExecutor) -> None:
-    """``on_exit`` and destroy for every node, last built first, then the context. Every
-    step runs even if one before it raised (bringup builds the driver first: a failing
-    clean-up of another node must not keep it from zeroing the motor); an error is raised
-    after them all (an earlier one chained to it)."""
-    with contextlib.ExitStack() as steps:
-        # The clean-up is done: a late second signal must not turn the exit code into
-        # "killed by SIGINT" while the interpreter finalises (it restores SIG_DFL).
-        steps.callback(signal.signal, signal.SIGINT, signal.SIG_IGN)
-        steps.callback(rclpy.try_shutdown)
-        steps.callback(executor.shutdown, timeout_sec=1.0)
-        for node in nodes:
-            steps.callback(node.destroy_node)
-            steps.callback(on_exit, node)
+def _clean_up(executor: SingleThreadedExecutor) -> contextlib.ExitStack:
+    """The exit's steps; run_nodes adds each node's on_exit and destroy as it is built.
+    They run in reverse: the node built last first, then the executor and the context.
+    Every step runs even if one before it raised (bringup builds the driver first: a
+    failing clean-up of another node must not keep it from zeroing the motor); their
+    errors chain onto the one that ended the run, if any."""
+    steps = contextlib.ExitStack()
+    # The very last: a late second signal must not turn the exit code into "killed by
+    # SIGINT" while the interpreter finalises (it restores SIG_DFL).
+    steps.callback(signal.signal, signal.SIGINT, signal.SIG_IGN)
+    steps.callback(rclpy.try_shutdown)
+    steps.callback(executor.shutdown, timeout_sec=1.0)
+    return steps
