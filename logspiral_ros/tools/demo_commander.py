@@ -99,11 +99,11 @@ class DemoCommander:
     def _on_status(self, msg: String) -> None:
         before, self.status = self.status, json.loads(msg.data)
         line = fault_line(before, self.status)
-        if self._closed_at is not None and line:
-            with self.changed:
+        with self.changed:
+            if self._closed_at is not None and line:
                 self.faults.append(f'{time.monotonic() - self._closed_at:.2f} s after the '
                                    'close: ' + line)
-        self._notify()
+            self.changed.notify_all()
 
     def _on_error(self, msg: Float64) -> None:
         now = time.monotonic()
