@@ -237,10 +237,10 @@ def test_the_in_process_loop_gets_the_samples_as_late_as_the_feedback_delay(path
     assert sup.clock.last == pytest.approx(6 * H) and sup.clock.lag == pytest.approx(3 * H)
 
 
-def _pressing_loop(path, excess: float) -> GraspLoop:
+def _pressing_loop(path, excess: float) -> tuple[GraspLoop, float]:
     """A loop at half curl whose motor current says the cable carries ``excess`` N above
     the free model, the reference at rest 5 mm ahead of the tip, the contact dwell over:
-    its next step detects the contact."""
+    its next step detects the contact. And that tension (N)."""
     loop = GraspLoop(path)
     p = 0.5 * path.p_max
     pressing = path.tension_of_p(p) + excess
@@ -248,7 +248,7 @@ def _pressing_loop(path, excess: float) -> GraspLoop:
     loop.start(0.0)
     loop.reference.hold(0.0, p + 0.005)
     loop.contact.elapsed = loop.contact.thresholds.dwell_s
-    return loop
+    return loop, pressing
 
 
 @pytest.mark.unit
@@ -257,8 +257,7 @@ def test_the_hold_ramps_from_the_tension_the_cable_carries_not_the_last_command(
     holds the torque it had (the contact detector fires on that torque): the hold's ramp
     starts from the measured tension. From the last command it took ~0.6 s to climb back,
     and the object slipped out (bench_stalls, 40 mm, stalls up to 80 ms)."""
-    loop = _pressing_loop(path, 5.0)
-    pressing = path.tension_of_p(0.5 * path.p_max) + 5.0
+    loop, pressing = _pressing_loop(path, 5.0)
     loop.tension = loop.limits.t_min                         # the law's last command
     sample = loop.step(H, H)
     assert sample.estimate == CONTACT
@@ -270,8 +269,8 @@ def test_the_hold_ramps_from_the_tension_the_cable_carries_not_the_last_command(
 def test_a_command_above_the_measured_tension_is_not_dropped_at_contact(path):
     """The usual case (no stall): the motor's current lags the command by a period, so the
     last command can be above what it measures; the hold ramps on from the command."""
-    loop = _pressing_loop(path, 5.0)
-    last = path.tension_of_p(0.5 * path.p_max) + 6.0
+    loop, pressing = _pressing_loop(path, 5.0)
+    last = pressing + 1.0
     loop.tension = last
     sample = loop.step(H, H)
     assert sample.estimate == CONTACT and sample.smc.tension == pytest.approx(last + 0.025)
