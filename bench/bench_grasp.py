@@ -9,7 +9,10 @@ gains + GripperPlant, GM6020 quantisation, 1 kHz). Prints two Markdown tables:
 1. per diameter: held, segment contacts, final tension, contact detected at, held since
    (first time the grasp held for good, 10 ms resolution), largest penetration, wall time;
 2. robustness: per placement scoop_fraction + (-0.05 .. +0.05), grasps held of the masses
-   0.5 / 1 / 2 g per mm, with 25 mm (about the curled tip's pocket) added.
+   0.5 / 1 / 2 g per mm, with 25 mm (about the curled tip's pocket) added;
+3. the plant's cost over all the grasps of 2, in active-set passes (linear solves) per 1 ms
+   step, which a simulated rig must fit into real time: steps that spent every pass
+   (GripperPlant.max_active_set_iterations), the worst step, the worst 20 consecutive.
 
 Run: PYTHONPATH=. .venv/bin/python bench/bench_grasp.py [--no-map]
 """
@@ -19,11 +22,13 @@ import dataclasses
 import sys
 import time
 
+import numpy as np
+
 from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.model.design import load_design
 from logspiral_ros.sim.closed_loop import grasp
 from logspiral_ros.sim.grasp import evaluate_grasp, level_pitch, place_on_top, scoop_fraction
-from logspiral_ros.sim.plant import segment_contacts
+from logspiral_ros.sim.plant import GripperPlant, segment_contacts
 
 DIAMETERS = (0.02, 0.03, 0.04, 0.05, 0.06)
 WAIT, SECONDS = 0.5, 4.0
@@ -35,10 +40,13 @@ def grasp_run(path: CurlPath, diameter: float, fraction: float | None = None,
               mass: float | None = None, detail: bool = True) -> dict:
     design = path.design
     cylinder = place_on_top(design, diameter, fraction, mass)
-    loop, run = grasp(path, cylinder, SECONDS, wait=WAIT, pitch=level_pitch(design))
+    plant = GripperPlant(design, obstacle=cylinder, pitch=level_pitch(design))
+    loop, run = grasp(path, plant, SECONDS, wait=WAIT)
     contact = since = None
-    depth, start = 0.0, time.perf_counter()
+    depth, start, passes, before = 0.0, time.perf_counter(), [], plant.solves
     for k, (t, _, state) in enumerate(run):
+        passes.append(plant.solves - before)
+        before = plant.solves
         if contact is None and loop.in_contact:
             contact = t
         if detail and k % 10 == 0:
@@ -49,7 +57,7 @@ def grasp_run(path: CurlPath, diameter: float, fraction: float | None = None,
     report = evaluate_grasp(design, cylinder, state)
     contact, since = (None if v is None else v - WAIT for v in (contact, since))
     return dict(report=report, contact=contact, since=since if report.held else None,
-                depth=depth, wall=time.perf_counter() - start)
+                depth=depth, wall=time.perf_counter() - start, passes=np.array(passes[1:]))
 
 
 def _s(value: float | None) -> str:
@@ -75,11 +83,26 @@ def main(argv: list[str]) -> None:
           'per mm) per placement, scoop_fraction + offset:\n')
     print('| object (mm) | ' + ' | '.join(f'{o:+.3f}' for o in OFFSETS) + ' |')
     print('|---|' + '---|' * len(OFFSETS))
+    passes = []
     for d in sorted((*DIAMETERS, 0.025)):
-        cells = [sum(grasp_run(path, d, scoop_fraction(d) + off, m * d, detail=False)
-                     ['report'].held for m in MASS_PER_MM) for off in OFFSETS]
-        print(f"| {d * 1e3:.0f} | " + ' | '.join(f'{c}/{len(MASS_PER_MM)}' for c in cells)
-              + ' |')
+        runs = [[grasp_run(path, d, scoop_fraction(d) + off, m * d, detail=False)
+                 for m in MASS_PER_MM] for off in OFFSETS]
+        passes += [r['passes'] for cell in runs for r in cell]
+        print(f"| {d * 1e3:.0f} | " + ' | '.join(
+            f"{sum(r['report'].held for r in cell)}/{len(MASS_PER_MM)}" for cell in runs) + ' |')
+    print_passes(passes)
+
+
+def print_passes(passes: list[np.ndarray]) -> None:
+    """Table 3 (the first step, which lays the body on its stops, left out)."""
+    cap = GripperPlant.max_active_set_iterations
+    capped = [int((p >= cap).sum()) for p in passes]
+    window = max(np.convolve(p, np.ones(20, dtype=int), 'valid').max() for p in passes)
+    print(f'\nThe plant over these {len(passes)} grasps, active-set passes per 1 ms step:\n')
+    print('| grasps with a step at the cap | steps at the cap | mean per step | worst step | '
+          'worst 20 steps |\n|---|---|---|---|---|')
+    print(f'| {sum(c > 0 for c in capped)} | {sum(capped)} | '
+          f'{np.concatenate(passes).mean():.3f} | {max(p.max() for p in passes)} | {window} |')
 
 
 if __name__ == '__main__':

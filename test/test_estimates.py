@@ -26,7 +26,8 @@ def _cycle(path, obstacle):
     """Hold straight, close (closure 1.0) at CLOSE_AT, open at OPEN_AT, until END: per
     period (t, p_ref, v estimate, tip_ref x y, in-contact flag, tip estimate x y, v_ref)
     and the true joints."""
-    loop, run = grasp(path, obstacle, END, wait=CLOSE_AT, pitch=level_pitch(path.design))
+    plant = GripperPlant(path.design, obstacle=obstacle, pitch=level_pitch(path.design))
+    loop, run = grasp(path, plant, END, wait=CLOSE_AT)
     rows, q = [], []
     for t, sample, state in run:
         if abs(t - OPEN_AT) < 0.5 * H:

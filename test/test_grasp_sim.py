@@ -102,7 +102,7 @@ def _closed_loop(path, obstacle, closure, seconds):
     """sim.closed_loop.grasp from straight (command at t = 0): the loop, the final plant
     state and when contact was first felt."""
     from logspiral_ros.sim.closed_loop import grasp
-    loop, run = grasp(path, obstacle, seconds, closure)
+    loop, run = grasp(path, GripperPlant(path.design, obstacle=obstacle), seconds, closure)
     contact_time = None
     for t, _, state in run:
         if loop.in_contact and contact_time is None:
@@ -136,7 +136,8 @@ def _grasp(path, diameter, wait=0.5, seconds=4.0, **placement):
     and the final plant state."""
     from logspiral_ros.sim.closed_loop import grasp
     cylinder = place_on_top(path.design, diameter, **placement)
-    loop, run = grasp(path, cylinder, seconds, wait=wait, pitch=level_pitch(path.design))
+    plant = GripperPlant(path.design, obstacle=cylinder, pitch=level_pitch(path.design))
+    loop, run = grasp(path, plant, seconds, wait=wait)
     contact_time, drift = None, 0.0
     for t, _, state in run:
         if t <= wait:
@@ -161,6 +162,25 @@ def test_the_controller_scoops_and_holds_a_movable_object(design, path, diameter
     # judged at its initial place instead, the same state would not be a grasp
     assert not evaluate_grasp(design, cylinder, dataclasses.replace(
         state, obstacle_center=None)).held
+
+
+# Grasps in which a contact opened and closed inside one step until the plant's active-set
+# passes ran out (its normal force flipped sign with its state), found with the stick/slip
+# rule alone (test_plant): the stretches of such steps cost about 3x real time.
+@pytest.mark.parametrize('diameter, offset, grams_per_mm',
+                         [(0.04, 0.025, 0.5), (0.04, 0.025, 1.0), (0.05, -0.01, 0.5),
+                          (0.06, 0.025, 2.0)])
+def test_the_scoop_settles_every_step_of_the_plant(design, path, diameter, offset,
+                                                   grams_per_mm):
+    from logspiral_ros.sim.closed_loop import grasp
+    cylinder = place_on_top(design, diameter, scoop_fraction(diameter) + offset,
+                            grams_per_mm * diameter)
+    plant = GripperPlant(design, obstacle=cylinder, pitch=level_pitch(design))
+    passes, before = [], plant.solves
+    for _ in grasp(path, plant, 1.6, wait=0.5)[1]:
+        passes.append(plant.solves - before)
+        before = plant.solves
+    assert max(passes[1:]) <= plant.max_active_set_iterations // 3, max(passes[1:])
 
 
 def test_an_object_outside_its_window_is_pushed_off(design, path):

@@ -213,6 +213,26 @@ def test_movable_object_mass_validated():
         Cylinder((0.1, 0.05), 0.04, mass=0.0)
 
 
+def test_a_contact_between_stick_and_slip_settles_within_the_step():
+    """A 20 mm object laid on the level straight gripper: in its tenth step one contact's
+    spring cannot hold it (stick -> slip) and under the capped force its point moves back
+    (slip -> stick). Flipped back and forth, the active set never settled (all 60 passes,
+    ~10x a step's cost); kept slipping for that step it settles, within the cone."""
+    from logspiral_ros.sim.grasp import level_pitch, place_on_top
+    plant = GripperPlant(DESIGN, obstacle=place_on_top(DESIGN, 0.02), pitch=level_pitch(DESIGN))
+    passes, ratios = [], []
+    for _ in range(30):
+        before = plant.solves
+        state = plant.step(DT, 0.0)
+        passes.append(plant.solves - before)
+        on = state.obstacle_forces > 0.0
+        ratios.extend(np.abs(state.obstacle_friction[on]) / (
+            plant.options.obstacle_friction * state.obstacle_forces[on]))
+    assert max(passes[1:]) <= 10, passes    # the first step lays the body on its stops
+    assert max(ratios) <= 1.0 + 1e-9
+    assert np.linalg.norm(state.obstacle_velocity[:2]) < 0.05
+
+
 def test_nothing_but_the_segments_holds_a_free_object():
     """No palm or table: thrown towards the mount, the object flies on past x = 0."""
     plant = GripperPlant(DESIGN, obstacle=Cylinder((0.03, 0.3), 0.04, mass=0.04))

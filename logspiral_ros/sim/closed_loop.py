@@ -20,7 +20,7 @@ from logspiral_ros.control.grasp_loop import GraspLoop, LoopSample
 from logspiral_ros.control.supervisor import Supervisor, SupervisorConfig
 from logspiral_ros.hardware.gm6020 import CURRENT_FULL_SCALE, CURRENT_FULL_SCALE_A
 from logspiral_ros.model.motor import GM6020
-from logspiral_ros.sim.plant import Cylinder, GripperPlant, PlantState
+from logspiral_ros.sim.plant import GripperPlant, PlantState
 
 COUNTS = 8192 / (2 * math.pi)     # per rad
 RPM = 60 / (2 * math.pi)          # per rad/s
@@ -78,13 +78,11 @@ def step_response(path: CurlPath, closure: float, seconds: float | None = None,
     return end, itertools.chain([(0.0, sample, state)], itertools.islice(rest, steps))
 
 
-def grasp(path: CurlPath, obstacle: Cylinder | None, seconds: float = 4.0, closure: float = 1.0,
-          wait: float = 0.0, pitch: float = 0.0, h: float = 1e-3
-          ) -> tuple[GraspLoop, Iterator[Row]]:
-    """Hold straight for ``wait`` s, then close on the object (None: free space; one closure
-    command, contact detection on); the mount pitched by ``pitch`` rad. The loop (contact state, hold
-    tension) and the run per period."""
-    plant = GripperPlant(path.design, obstacle=obstacle, pitch=pitch)
+def grasp(path: CurlPath, plant: GripperPlant, seconds: float = 4.0, closure: float = 1.0,
+          wait: float = 0.0, h: float = 1e-3) -> tuple[GraspLoop, Iterator[Row]]:
+    """Hold straight for ``wait`` s, then close on the plant's object, if any (one closure
+    command, contact detection on). The loop (contact state, hold tension) and the run per
+    period; the caller keeps the plant (its counters)."""
     loop = GraspLoop(path)
     sup = supervised(loop, h)
 

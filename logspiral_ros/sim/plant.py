@@ -443,6 +443,14 @@ class GripperPlant:
         on_c = el.cable_p0 > 0.0 or self._active_cable
         on_o = el.obstacle.p0 > 0.0 if el.obstacle is not None else None
         slip = self._slip.copy()
+        # An object contact can cycle inside a step: flipped back and forth, the active set
+        # never settles (every pass spent, the last guess kept, ~20x a step's cost). Each
+        # cycle is settled at one end: a contact that began to slip in this step and then
+        # wants to stick (its point moves back under the capped force, though its spring
+        # could not hold it) is on the cone's edge and keeps slipping, at mu N; one that
+        # closed and opened (or opened and closed) and then changes again stays open.
+        escaped = np.zeros(slip.shape, dtype=bool)
+        changes = np.zeros(slip.shape, dtype=int)
         for _ in range(self.max_active_set_iterations):
             self.solves += 1
             lhs, right = system.copy(), rhs.copy()
@@ -466,11 +474,13 @@ class GripperPlant:
             if on_o is not None:
                 rate_o = el.obstacle.jac @ velocity
                 force_o = el.obstacle.k * (el.obstacle.p0 + h * rate_o) + el.obstacle.c * rate_o
-                new_o = force_o > 0.0
+                changes += (force_o > 0.0) != on_o
+                new_o = (force_o > 0.0) & (changes < 3)
                 friction, bristle, new_slip = _friction_update(
                     el.obstacle, velocity, self._bristle, slip, force_o,
-                    o.obstacle_friction, h)
+                    o.obstacle_friction, h, escaped)
                 new_slip = np.where(new_o, new_slip, 0.0)
+                escaped |= (slip == 0.0) & (new_slip != 0.0)
             same = new_c == on_c and np.array_equal(new_l, on_l) \
                 and (on_o is None or (np.array_equal(new_o, on_o)
                                       and np.array_equal(new_slip, slip)))
@@ -635,12 +645,13 @@ def _add_friction(lhs: np.ndarray, right: np.ndarray, rows: _Rows, on: np.ndarra
 
 
 def _friction_update(rows: _Rows, velocity: np.ndarray, bristle: np.ndarray,
-                     slip: np.ndarray, normal: np.ndarray, mu: float, h: float
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     slip: np.ndarray, normal: np.ndarray, mu: float, h: float,
+                     keep_slipping: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Tangential force, bristle displacement and stick/slip state at the end of the step.
 
     A sticking contact whose spring force exceeds mu N starts to slip (with that sign); a
-    slipping one sticks again once its point stops moving in the slip direction.
+    slipping one sticks again once its point stops moving in the slip direction, unless
+    ``keep_slipping`` (it began to slip in this step: on the cone's edge).
     """
     if mu <= 0.0:
         zero = np.zeros_like(bristle)
@@ -650,7 +661,7 @@ def _friction_update(rows: _Rows, velocity: np.ndarray, bristle: np.ndarray,
     trial = rows.k * stuck + rows.c * rate
     cap = mu * np.maximum(normal, 0.0)
     new_slip = np.where(slip == 0.0, np.where(np.abs(trial) > cap, np.sign(trial), 0.0),
-                        np.where(slip * rate > 0.0, slip, 0.0))
+                        np.where((slip * rate > 0.0) | keep_slipping, slip, 0.0))
     force = np.where(new_slip == 0.0, trial, new_slip * cap)
     # slipping: the anchor follows, the spring stays at the cap
     new_bristle = np.where(new_slip == 0.0, stuck, new_slip * cap / rows.k)
