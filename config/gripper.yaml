@@ -17,7 +17,7 @@
       cable_half_gap_ratio: 0.12  # cable hole axial distance from the joint / local width
       density_kg_m3: 1210.0       # TPU 95A
       youngs_modulus_pa: 26.0e+6  # TPU 95A
-      damping_ratio: 0.15         # Rayleigh damping ratio, applied per joint mode
+      damping_ratio: 0.15         # modal damping ratio of every linearised joint mode
       gravity_m_s2: 9.81          # along -y in the base frame
       pulley_radius_m: 0.025      # cable drum on the GM6020
       joint_velocity_limit_rad_s: 20.0

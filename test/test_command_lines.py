@@ -59,3 +59,44 @@ def test_help_is_usage_and_the_parameters_exit_0(exe):
 def test_bad_parameters_are_one_line_exit_1(exe, args, says):
     proc = run_exe(exe, '--ros-args', *args)
     assert proc.returncode == 1 and says in one_line_error(proc)
+
+
+@pytest.mark.parametrize('args, says', [
+    (['-p', 'smc.ks_n:=500.0'], 'smc.ks_n: allowed'),
+    (['-p', 'tension_min_n:=9.0'], 'tension_min_n: 9.0 N curls this design'),
+    (['-p', 'kinematics:source_topic:=1bad'], 'source_topic: allowed a valid ROS'),
+    (['-p', 'gripper.scale:=1.5'], 'gripper.scale'),
+    (['-p', 'motor.names:=[a, b]'], 'motor.names: need one entry per motor.ids'),
+])
+def test_bringup_refuses_a_bad_value_before_the_driver_opens_the_bus(args, says):
+    """The driver is built first and opens its bus: on a channel that does not exist it
+    would fail first ('channel: cannot open'), so the value's line shows nothing was."""
+    proc = run_exe('bringup', '--hardware', '--can-channel', 'nosuch0', '--ros-args', *args)
+    assert proc.returncode == 1 and says in one_line_error(proc)
+
+
+@pytest.mark.parametrize('exe, args, says', [
+    ('record', ['--queue-depth', '0'], '--queue-depth: allowed an integer in [1, 100000]'),
+    ('record', ['--namespace', '1bad'], 'a token that starts with a number'),
+    ('replay', ['bag', '--namespace', '1bad'], 'a token that starts with a number'),
+    ('bringup', ['--namespace', '1bad'], 'a token that starts with a number'),
+])
+def test_a_bad_flag_value_is_one_line_exit_2_and_creates_nothing(tmp_path, exe, args, says):
+    out = ['-o', str(tmp_path / 'bag')] if exe == 'record' else []
+    proc = run_exe(exe, *out, *args)
+    line = one_line_error(proc)
+    assert proc.returncode == 2 and says in line and not line.endswith(':')
+    assert not (tmp_path / 'bag').exists()
+
+
+def test_record_refuses_an_output_that_exists(tmp_path):
+    proc = run_exe('record', '-o', str(tmp_path))
+    assert proc.returncode == 2 and 'exists' in one_line_error(proc)
+
+
+@pytest.mark.unit
+def test_the_entry_point_answers_help_and_names_an_unknown_executable(capsys):
+    from logspiral_ros.__main__ import main
+    assert main(['--help']) == 0 and 'executables: bringup' in capsys.readouterr().out
+    assert main(['nosuch']) == 2
+    assert "unknown executable 'nosuch'; allowed: bringup" in capsys.readouterr().err

@@ -78,6 +78,18 @@ def test_runner_stops_and_zeroes_the_command_when_the_guard_trips():
     assert np.all(np.abs(record.angle[:-1]) <= 1.0)
 
 
+def test_a_truth_file_names_only_what_differs_from_the_design(tmp_path):
+    """As the sim driver's sim.gripper_params_file: its gripper: values over the design's."""
+    import dataclasses
+    partial = tmp_path / 'truth.yaml'
+    partial.write_text(yaml.safe_dump({
+        '/**': {'ros__parameters': {'gripper': {'damping_ratio': 0.25}}},
+        '/**/sim_rig': {'ros__parameters': {'plant': {'motor_coulomb_nm': 0.02}}}}))
+    design, options = load_truth(partial)
+    assert design.params == dataclasses.replace(load_params(), damping_ratio=0.25)
+    assert options['motor_coulomb'] == 0.02
+
+
 @pytest.fixture(scope='module')
 def perturbed_bag(tmp_path_factory):
     """A simulated printed gripper: E x1.3, zeta 0.25, mu 0.1, k_c x0.6, tau_c 0.02 N m."""

@@ -1,6 +1,5 @@
 """Forward kinematics: three methods agree, closed forms, and the log-spiral property."""
 import math
-import re
 
 import numpy as np
 import pinocchio as pin
@@ -9,7 +8,7 @@ from scipy.optimize import least_squares
 
 from logspiral_ros.model.kinematics import (
     PinocchioFK, batch_fk, batch_tip, dh_fk, fk, geometric_fk, pinocchio_model, segment_outlines)
-from logspiral_ros.model.urdf import URDF_PATH, generate_urdf
+from logspiral_ros.model.urdf import URDF_PATH, generate_urdf, same_urdf
 
 
 def test_three_methods_agree_on_random_configurations(design):
@@ -82,19 +81,16 @@ def test_outlines_close_at_the_joint_limit(design):
         assert np.dot(face, other) > 0
 
 
-_NUMBER = re.compile(r'-?\d+(?:\.\d*)?(?:e[-+]?\d+)?')
-
-
 def test_checked_in_urdf_matches_the_design(design):
-    """The same text and numbers; a number may differ in its last bits (numpy's SIMD
-    kernels round differently on another CPU), never by more than 1e-12 of itself (a
-    computed zero by 1e-18)."""
-    checked_in, generated = URDF_PATH.read_text(), generate_urdf(design)
-    stale = 'urdf/logspiral_gripper.urdf is stale: run `./dev model urdf`'
-    assert _NUMBER.split(checked_in) == _NUMBER.split(generated), stale
-    a = np.array(_NUMBER.findall(checked_in), dtype=float)
-    b = np.array(_NUMBER.findall(generated), dtype=float)
-    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-18, err_msg=stale)
+    assert same_urdf(URDF_PATH.read_text(), generate_urdf(design)), \
+        'urdf/logspiral_gripper.urdf is stale: run `./dev model urdf`'
+
+
+def test_same_urdf_allows_last_bits_only():
+    text = '<a x="0.013340006417316792 -0.002470991076263438" n="3"/>'
+    assert same_urdf(text, text.replace('438', '4375'))          # another CPU's rounding
+    assert not same_urdf(text, text.replace('0.0133400064', '0.0133400065'))
+    assert not same_urdf(text, text.replace('n="3"', 'm="3"'))
 
 
 def test_pinocchio_loads_the_urdf_with_the_design_inertias(design):

@@ -361,11 +361,12 @@ def test_in_process_recorder_captures_latched(ros, tmp_path):
         String(data='urdf')]
 
 
-def test_bad_parameter_is_one_line(tmp_path):
+def test_bad_flag_value_is_one_line_exit_2(tmp_path):
+    """Checked against the node's table before the node (and its bag) exists."""
     proc = start('record', '-o', str(tmp_path / 'b'), '--flush-period', '0')
     out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 1
-    assert len(err.strip().splitlines()) == 1 and 'flush_period_s' in err
+    assert proc.returncode == 2 and not (tmp_path / 'b').exists()
+    assert len(err.strip().splitlines()) == 1 and '--flush-period: allowed' in err
 
 
 # --- replay --------------------------------------------------------------------------

@@ -108,6 +108,16 @@ def _range_text(low: float, high: float, low_open: bool, high_open: bool) -> str
     return f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
 
 
+def yaml_range(key: str) -> str:
+    """The range a ``gripper:`` key allows, in the file's units, as _validate checks it."""
+    field, factor = _YAML_FIELDS[key]
+    if field not in _RANGES:
+        return 'in [2, 200]'
+    low, high, low_open, high_open = _RANGES[field]
+    return 'in ' + _range_text(round(low / factor, 9), round(high / factor, 9), low_open,
+                               high_open)
+
+
 def _validate(p: DesignParams) -> None:
     if isinstance(p.n_segments, bool) or not isinstance(p.n_segments, (int, np.integer)) \
             or not 2 <= p.n_segments <= 200:

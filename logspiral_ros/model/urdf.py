@@ -1,8 +1,11 @@
 """URDF of the gripper, generated from the design (``model urdf`` writes the checked-in file)."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
+
+import numpy as np
 
 from logspiral_ros.model.design import PACKAGE_ROOT, Design
 
@@ -77,6 +80,19 @@ def generate_urdf(design: Design, name: str = 'logspiral_gripper') -> str:
   <link name="tip"/>
 </robot>
 """
+
+
+_NUMBER = re.compile(r'-?\d+(?:\.\d*)?(?:e[-+]?\d+)?')
+
+
+def same_urdf(a: str, b: str) -> bool:
+    """The same text and numbers, a number allowed to differ in its last bits (numpy's SIMD
+    kernels round differently on another CPU), never by more than 1e-12 of itself (a
+    computed zero by 1e-18)."""
+    if _NUMBER.split(a) != _NUMBER.split(b):
+        return False
+    x, y = (np.array(_NUMBER.findall(t), dtype=float) for t in (a, b))
+    return bool(np.allclose(x, y, rtol=1e-12, atol=1e-18))
 
 
 def write_urdf(design: Design, path: str | Path = URDF_PATH) -> Path:

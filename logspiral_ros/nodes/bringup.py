@@ -26,8 +26,6 @@ from logspiral_ros.ros.params import ParamError, unknown_error
 from logspiral_ros.ros.runtime import run_nodes, split_args
 from logspiral_ros.tools.cli import OneLineParser
 
-_NAMESPACE = re.compile(r'^(/?[A-Za-z][A-Za-z0-9_]*)*/?$')
-
 
 def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     split_args('bringup', argv)          # a malformed --ros-args part: one line, exit 2
@@ -50,8 +48,7 @@ def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
                         help='which nodes this process runs (default all three); the '
                         'controller next to the driver runs on the fast path')
     args = parser.parse_args(own)
-    if not _NAMESPACE.match(args.namespace):
-        parser.error(f'--namespace: not a valid ROS namespace: {args.namespace!r}')
+    parser.check_namespace(args.namespace)
     return args, ros_args
 
 
@@ -98,7 +95,8 @@ def route_overrides(overrides: dict[str, object], nodes: list[str]
         candidates = [node_names[node]] if node else list(tables)
         owners = [exe for exe in candidates if name in tables[exe]]
         if not owners:
-            raise unknown_error(name, sorted(set().union(*tables.values())), 'any node')
+            raise unknown_error(name, sorted(set().union(*tables.values())), 'any node',
+                                ', '.join(f'{exe} --help' for exe in tables))
         for exe in owners:
             routed[exe].append(Parameter(name, value=value))
     return routed
@@ -129,10 +127,10 @@ def node_class(target: str) -> type[Node]:
     return getattr(importlib.import_module(module_name), class_name)
 
 
-def create_nodes(args: argparse.Namespace, routed: dict[str, list[Parameter]]
-                 ) -> Iterator[Node]:
-    """Instantiate the nodes of BRINGUP in order, each with the user's overrides it has;
-    the driver's interface follows --sim/--rig/--hardware unless the user set it."""
+def node_overrides(args: argparse.Namespace, routed: dict[str, list[Parameter]]
+                   ) -> Iterator[tuple[type[Node], list[Parameter]]]:
+    """The node classes of BRINGUP in order, each with the user's overrides it has; the
+    driver's interface follows --sim/--rig/--hardware unless the user set it."""
     for executable, _, target, _ in BRINGUP:
         if executable not in args.nodes:
             continue
@@ -140,7 +138,21 @@ def create_nodes(args: argparse.Namespace, routed: dict[str, list[Parameter]]
         if executable == 'driver':
             given = {p.name for p in overrides}
             overrides = [p for p in driver_overrides(args) if p.name not in given] + overrides
-        yield node_class(target)(parameter_overrides=overrides)
+        yield node_class(target), overrides
+
+
+def check_overrides(args: argparse.Namespace, routed: dict[str, list[Parameter]]) -> None:
+    """Every node's checks of the user's values before any node is built: the driver, built
+    first, opens the bus (ParamError or ConfigError). A params file's values are checked
+    as each node is built."""
+    for cls, overrides in node_overrides(args, routed):
+        cls.check_parameters({p.name: p.value for p in overrides})
+
+
+def create_nodes(args: argparse.Namespace, routed: dict[str, list[Parameter]]
+                 ) -> Iterator[Node]:
+    for cls, overrides in node_overrides(args, routed):
+        yield cls(parameter_overrides=overrides)
 
 
 def stop_output(node: Node) -> None:
@@ -154,8 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     ros_args, overrides = split_overrides(ros_args)
     try:
         routed = route_overrides(overrides, args.nodes)
-    except ParamError as err:
-        print(f'bringup: {err}', file=sys.stderr)
+        check_overrides(args, routed)
+    except (ParamError, ConfigError) as err:
+        print(f'bringup: {" ".join(str(err).split())}', file=sys.stderr)
         return 1
     return run_nodes(lambda: create_nodes(args, routed), 'bringup',
                      rclpy_args(args, ros_args), on_exit=stop_output,

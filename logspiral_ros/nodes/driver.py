@@ -37,7 +37,7 @@ from logspiral_ros.hardware.driver_core import (
     LEVEL_NAMES, ConfigError, Driver, DriverConfig, JointSample, MotorConfig)
 from logspiral_ros.ros.local import register_driver, unregister_driver
 from logspiral_ros.ros.msgs import stamp_from_seconds
-from logspiral_ros.ros.params import Param, declare, gripper_table
+from logspiral_ros.ros.params import Param, check_values, declare, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
 from logspiral_ros.ros.rig import (
     CHANNEL, MOTOR_IDS, SIM_FAULT_PARAMS, SIM_PARAMS, SIM_START_ENABLED, SUPPLY_VOLTAGE,
@@ -113,13 +113,25 @@ class DriverNode(Node):
                 + SIM_FAULT_PARAMS
         return PARAMS + (THREAD_PRIORITY,) + SIM_PARAMS + tuple(gripper_table())
 
+    @classmethod
+    def check_parameters(cls, given: dict) -> None:
+        """What the node checks of its parameters before it opens anything, without a node
+        (bringup, before it builds any): ParamError or ConfigError."""
+        interface = given.get('interface', PARAMS[0].default)
+        p = check_values(cls.parameter_table(interface), given, _owner(interface))
+        config = _driver_config(p)
+        if p['interface'] == 'sim':
+            rig_config(p, p['channel'], tuple(m.motor_id for m in config.motors),
+                       config.voltage_full_scale_raw)
+
     def __init__(self, **kwargs) -> None:
         super().__init__('gm6020_driver',
                          automatically_declare_parameters_from_overrides=True, **kwargs)
         # the user's interface decides the table; declare() checks it with the rest
         interface = self.get_parameter('interface').value if self.has_parameter('interface') \
             else PARAMS[0].default
-        self.p = declare(self, self.parameter_table(interface))   # nothing opened yet
+        self.p = declare(self, self.parameter_table(interface),   # nothing opened yet
+                         owner=_owner(interface))
         self.config = _driver_config(self.p)
         self.rig = None                               # sim: the rig behind the bus
         bus = self._open_bus()
@@ -369,6 +381,11 @@ def _fmt(value) -> str:
     return str(value)
 
 
+def _owner(interface: object) -> str:
+    """How a refusal names the node: its table depends on the interface."""
+    return f"gm6020_driver with interface {interface if interface in ('sim', 'rig') else 'socketcan'}"
+
+
 def _driver_config(p: dict) -> DriverConfig:
     ids = p['motor.ids']
     for key in ('motor.names', 'motor.directions', 'motor.zero_offsets_rad'):
@@ -395,8 +412,10 @@ def _driver_config(p: dict) -> DriverConfig:
 
 
 # --help: the default interface's table (socketcan: its thread_priority default), with
-# every simulation parameter, the test-only faults too
-_HELP_TABLE = DriverNode.parameter_table('socketcan') + SIM_FAULT_PARAMS
+# every simulation parameter, the test-only faults too (said to be interface sim's only)
+_HELP_TABLE = DriverNode.parameter_table('socketcan') + tuple(
+    dataclasses.replace(p, description=f'interface sim only, {p.description}')
+    for p in SIM_FAULT_PARAMS)
 
 
 def main(args: list[str] | None = None) -> int:

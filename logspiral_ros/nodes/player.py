@@ -22,7 +22,6 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.validate_namespace import validate_namespace
 from rosbags.rosbag2 import ReaderError
 
 from logspiral_ros.ros.runtime import split_args
@@ -124,12 +123,7 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     if not 0 <= opts.wait_timeout <= WAIT_TIMEOUT_MAX_S:
         ap.error(f'--wait-timeout must be in [0, {WAIT_TIMEOUT_MAX_S:g}] s, '
                  f'got {opts.wait_timeout:g}')
-    if opts.namespace.strip('/'):
-        try:
-            validate_namespace('/' + opts.namespace.strip('/'))
-        except Exception as err:  # noqa: BLE001 - rclpy's message, first line only
-            reason = str(err).splitlines()[0].removeprefix('Invalid namespace: ')
-            ap.error(f'--namespace {opts.namespace!r}: {reason}')
+    ap.check_namespace(opts.namespace)
     return opts
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -24,7 +25,7 @@ from rclpy.parameter import Parameter
 from rosbags.rosbag2 import WriterError
 
 from logspiral_ros.ros.runtime import run_nodes, split_args
-from logspiral_ros.ros.params import Param, declare
+from logspiral_ros.ros.params import Param, ParamError, check, declare
 from logspiral_ros.tools.cli import OneLineParser
 from logspiral_ros.tools.bag import BagWriter, reconcile_qos
 from logspiral_ros.tools.bag_ros import bag_qos, message_class, rclpy_qos
@@ -154,7 +155,19 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument('--flush-period', type=float, default=0.5, help='s, default 0.5')
     ap.add_argument('--rescan-period', type=float, default=1.0, help='s, default 1.0')
     ap.add_argument('--queue-depth', type=int, default=1000)
-    return ap.parse_args(argv)
+    opts = ap.parse_args(argv)
+    by_name = {p.name: p for p in PARAMS}
+    for flag, name, value in (('--flush-period', 'flush_period_s', opts.flush_period),
+                              ('--rescan-period', 'rescan_period_s', opts.rescan_period),
+                              ('--queue-depth', 'queue_depth', opts.queue_depth)):
+        try:
+            check(by_name[name], value)
+        except ParamError as err:
+            ap.error(f'{flag}: {str(err).split(": ", 1)[1]}')
+    if opts.output is not None and os.path.lexists(opts.output):
+        ap.error(f'-o/--output: {opts.output!r} exists; give a directory to create')
+    ap.check_namespace(opts.namespace)
+    return opts
 
 
 def main(args: list[str] | None = None) -> int:

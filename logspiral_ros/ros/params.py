@@ -139,14 +139,15 @@ def descriptor(param: Param) -> ParameterDescriptor:
     return d
 
 
-def unknown_error(name: str, known: Sequence[str], owner: str) -> ParamError:
-    """``name`` is not in ``known`` (the parameters of ``owner``): one line, with the
-    closest known name as a hint."""
+def unknown_error(name: str, known: Sequence[str], owner: str,
+                  listed_by: str = '--help') -> ParamError:
+    """``name`` is not in ``known`` (the parameters of ``owner``, which ``listed_by``
+    lists): one line, with the closest known name as a hint."""
     close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
     hint = f' (did you mean {close[0]}?)' if close else ''
     shown = name if len(name) <= 80 else name[:80] + f'... ({len(name)} characters)'
-    return ParamError(f'{shown}: unknown parameter of {owner}{hint}; allowed: the '
-                      f'{len(known)} names --help lists')
+    return ParamError(f'{shown}: unknown parameter of {owner}{hint}; allowed: the names '
+                      f'listed by {listed_by}')
 
 
 def given_names(node: Node) -> list[str]:
@@ -155,26 +156,36 @@ def given_names(node: Node) -> list[str]:
     return [n for n in names if n not in _RCLPY_OWN and not n.startswith(_RCLPY_PREFIXES)]
 
 
-def declare(node: Node, table: Sequence[Param],
-            topic_check: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Declare every parameter of ``table`` on ``node``; returns name -> checked value.
-
-    Raises ParamError (one line) on a name the table does not have or a bad value."""
+def check_values(table: Sequence[Param], given: Mapping[str, Any], owner: str,
+                 topic_check: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """name -> checked value of every parameter of ``table``, ``given`` over the defaults;
+    ParamError (one line) on a name the table does not have or a bad value."""
     by_name = {p.name: p for p in table}
-    given = given_names(node)
     for name in given:
         if name not in by_name:
-            raise unknown_error(name, sorted(by_name), node.get_name())
+            raise unknown_error(name, sorted(by_name), owner)
     values = {}
     for param in table:
-        value = param.default
+        value = given.get(param.name, param.default)
+        values[param.name] = value if value == [] else check(param, value, topic_check)
+    return values
+
+
+def declare(node: Node, table: Sequence[Param],
+            topic_check: Callable[[str], None] | None = None,
+            owner: str | None = None) -> dict[str, Any]:
+    """Declare every parameter of ``table`` on ``node``; returns name -> checked value.
+
+    Raises ParamError (one line) on a name the table does not have or a bad value
+    (``owner``: how that line names the node, default its name)."""
+    given = {name: node.get_parameter(name).value for name in given_names(node)}
+    values = check_values(table, given, owner or node.get_name(), topic_check)
+    for param in table:
         if param.name in given:
-            value = node.get_parameter(param.name).value
             node.undeclare_parameter(param.name)
-        if value != []:
-            value = check(param, value, topic_check)
-        node.declare_parameter(param.name, value, descriptor(param), ignore_override=True)
-        values[param.name] = value
+        node.declare_parameter(param.name, values[param.name], descriptor(param),
+                               ignore_override=True)
+    by_name = {p.name: p for p in table}
     node.add_on_set_parameters_callback(
         lambda params: _on_set(by_name, params, topic_check))
     return values
@@ -205,10 +216,11 @@ def gripper_table() -> list[Param]:
     """``gripper.*``: the design, declared by every node with the values of
     config/gripper.yaml (their one definition) as defaults, so an override reaches
     the model of whichever node it is given to."""
-    from logspiral_ros.model.design import load_values, params_from_dict
+    from logspiral_ros.model.design import load_values, params_from_dict, yaml_range
     values = load_values()
     params_from_dict(values)            # the shipped file itself must be a valid design
-    return [Param(f'gripper.{key}', value, 'gripper design (config/gripper.yaml)')
+    return [Param(f'gripper.{key}', value,
+                  f'gripper design (config/gripper.yaml), {yaml_range(key)}')
             for key, value in values.items()]
 
 

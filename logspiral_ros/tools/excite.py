@@ -14,7 +14,8 @@ import numpy as np
 import yaml
 
 from logspiral_ros.control.excitation import Excitation
-from logspiral_ros.model.design import Design, DesignError, derive, load_params
+from logspiral_ros.model.design import (
+    Design, DesignError, derive, load_params, load_values, params_from_dict)
 from logspiral_ros.sim.excite import Record
 from logspiral_ros.sim.plant import plant_options_from_dict
 from logspiral_ros.tools.bag import BagWriter, jazzy_typestore, read_messages
@@ -26,12 +27,13 @@ JOINT_STATE, STRING = 'sensor_msgs/msg/JointState', 'std_msgs/msg/String'
 
 
 def load_truth(path: str | Path | None) -> tuple[Design, dict]:
-    """Design (``gripper:``) and plant options (the ``plant:`` mapping of a section, e.g.
-    the sim driver's, over the plant's defaults) of a parameter file such as the one
-    ``model identify`` writes; None: the nominal ones."""
+    """Design (the file's ``gripper:`` values over config/gripper.yaml's, as the sim
+    driver's ``sim.gripper_params_file``) and plant options (the ``plant:`` mapping of a
+    section, e.g. the sim driver's, over the plant's defaults) of a parameter file such as
+    the one ``model identify`` writes; None: the nominal ones."""
     if path is None:
         return derive(load_params()), {}
-    design = derive(load_params(path))
+    design = derive(params_from_dict({**load_values(), **load_values(path)}))
     document = yaml.safe_load(Path(path).read_text()) or {}
     for section in document.values():
         plant = ((section or {}).get('ros__parameters') or {}).get('plant')
