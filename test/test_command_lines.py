@@ -63,16 +63,29 @@ def test_bad_parameters_are_one_line_exit_1(exe, args, says):
 
 @pytest.mark.parametrize('args, says', [
     (['-p', 'smc.ks_n:=500.0'], 'smc.ks_n: allowed'),
-    (['-p', 'tension_min_n:=9.0'], 'tension_min_n: 9.0 N curls this design'),
     (['-p', 'kinematics:source_topic:=1bad'], 'source_topic: allowed a valid ROS'),
-    (['-p', 'gripper.scale:=1.5'], 'gripper.scale'),
-    (['-p', 'motor.names:=[a, b]'], 'motor.names: need one entry per motor.ids'),
+    (['-p', 'gripper.scale:=1.5'], 'gripper.scale: must be in (0, 1)'),
 ])
 def test_bringup_refuses_a_bad_value_before_the_driver_opens_the_bus(args, says):
     """The driver is built first and opens its bus: on a channel that does not exist it
     would fail first ('channel: cannot open'), so the value's line shows nothing was."""
     proc = run_exe('bringup', '--hardware', '--can-channel', 'nosuch0', '--ros-args', *args)
     assert proc.returncode == 1 and says in one_line_error(proc)
+
+
+@pytest.mark.unit
+def test_bringup_checks_each_value_alone_so_a_params_file_can_complete_it():
+    """What depends on other values is left to the nodes, which also read the user's params
+    files: a minimum above the default maximum (the file raises it) passes the check, and
+    so does a gripper.* value the default design would not fit with."""
+    from logspiral_ros.nodes import bringup
+    args, _ = bringup.parse(['--sim'])
+    routed = bringup.route_overrides(
+        {'diameter_min_m': 0.1, 'gripper.cable_half_gap_ratio': 0.01}, args.nodes)
+    bringup.check_overrides(bringup.node_overrides(args, routed))
+    with pytest.raises(bringup.ParamError, match='diameter_min_m: allowed'):
+        routed = bringup.route_overrides({'diameter_min_m': 5.0}, args.nodes)
+        bringup.check_overrides(bringup.node_overrides(args, routed))
 
 
 @pytest.mark.parametrize('exe, args, says', [

@@ -166,7 +166,7 @@ def test_the_controller_scoops_and_holds_a_movable_object(design, path, diameter
 
 # Grasps in which a contact opened and closed inside one step until the plant's active-set
 # passes ran out (its normal force flipped sign with its state), found with the stick/slip
-# rule alone (test_plant): the stretches of such steps cost about 3x real time.
+# rule alone (test_plant).
 @pytest.mark.parametrize('diameter, offset, grams_per_mm',
                          [(0.04, 0.025, 0.5), (0.04, 0.025, 1.0), (0.05, -0.01, 0.5),
                           (0.06, 0.025, 2.0)])

@@ -1,5 +1,6 @@
 """Forward kinematics: three methods agree, closed forms, and the log-spiral property."""
 import math
+import re
 
 import numpy as np
 import pinocchio as pin
@@ -84,6 +85,20 @@ def test_outlines_close_at_the_joint_limit(design):
 def test_checked_in_urdf_matches_the_design(design):
     assert same_urdf(URDF_PATH.read_text(), generate_urdf(design)), \
         'urdf/logspiral_gripper.urdf is stale: run `./dev model urdf`'
+
+
+def test_model_urdf_leaves_a_file_that_matches_alone(design, tmp_path, capsys):
+    """Another CPU's last bits must not dirty the checked-in file; a real change is written."""
+    from logspiral_ros.tools import model_cli
+    generated, path = generate_urdf(design), tmp_path / 'g.urdf'
+    number = next(n for n in re.findall(r'\d\.\d{15,}', generated))
+    nearly = generated.replace(number, number[:-1] + str((int(number[-1]) + 1) % 10), 1)
+    path.write_text(nearly)
+    assert model_cli.main(['urdf', '-o', str(path)]) == 0
+    assert path.read_text() == nearly and 'is up to date' in capsys.readouterr().out
+    path.write_text(generated.replace(number, number[:6], 1))
+    assert model_cli.main(['urdf', '-o', str(path)]) == 0
+    assert path.read_text() == generated and 'wrote' in capsys.readouterr().out
 
 
 def test_same_urdf_allows_last_bits_only():

@@ -216,8 +216,8 @@ def test_movable_object_mass_validated():
 def test_a_contact_between_stick_and_slip_settles_within_the_step():
     """A 20 mm object laid on the level straight gripper: in its tenth step one contact's
     spring cannot hold it (stick -> slip) and under the capped force its point moves back
-    (slip -> stick). Flipped back and forth, the active set never settled (all 60 passes,
-    ~10x a step's cost); kept slipping for that step it settles, within the cone."""
+    (slip -> stick). Flipped back and forth, the active set never settled (all 60 passes);
+    kept slipping for that step it settles, within the cone."""
     from logspiral_ros.sim.grasp import level_pitch, place_on_top
     plant = GripperPlant(DESIGN, obstacle=place_on_top(DESIGN, 0.02), pitch=level_pitch(DESIGN))
     passes, ratios = [], []

@@ -108,27 +108,46 @@ def _range_text(low: float, high: float, low_open: bool, high_open: bool) -> str
     return f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
 
 
+SEGMENTS = (2, 200)   # n_segments, inclusive
+
+
 def yaml_range(key: str) -> str:
     """The range a ``gripper:`` key allows, in the file's units, as _validate checks it."""
     field, factor = _YAML_FIELDS[key]
     if field not in _RANGES:
-        return 'in [2, 200]'
+        return f'in [{SEGMENTS[0]}, {SEGMENTS[1]}]'
     low, high, low_open, high_open = _RANGES[field]
     return 'in ' + _range_text(round(low / factor, 9), round(high / factor, 9), low_open,
                                high_open)
 
 
+def _in_range(field: str, value: object) -> bool:
+    if field not in _RANGES:
+        return not isinstance(value, bool) and isinstance(value, (int, np.integer)) \
+            and SEGMENTS[0] <= value <= SEGMENTS[1]
+    low, high, low_open, high_open = _RANGES[field]
+    return isinstance(value, (int, float)) and not isinstance(value, bool) \
+        and math.isfinite(value) \
+        and (value > low if low_open else value >= low) \
+        and (value < high if high_open else value <= high)
+
+
+def check_yaml_value(key: str, value: object) -> None:
+    """DesignError if one ``gripper:`` value is outside its own range (in the file's
+    units); what depends on several values is checked with the whole design."""
+    field, factor = _YAML_FIELDS[key]
+    si = value * factor if factor is not None and isinstance(value, (int, float)) else value
+    if not _in_range(field, si):
+        raise DesignError(f'gripper.{key}: must be {yaml_range(key)}, got {value!r}')
+
+
 def _validate(p: DesignParams) -> None:
-    if isinstance(p.n_segments, bool) or not isinstance(p.n_segments, (int, np.integer)) \
-            or not 2 <= p.n_segments <= 200:
-        raise DesignError(f'n_segments: must be an integer in [2, 200], got {p.n_segments!r}')
+    if not _in_range('n_segments', p.n_segments):
+        raise DesignError(f'n_segments: must be an integer in [{SEGMENTS[0]}, {SEGMENTS[1]}], '
+                          f'got {p.n_segments!r}')
     for name, (low, high, low_open, high_open) in _RANGES.items():
         value = getattr(p, name)
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) \
-            and math.isfinite(value) \
-            and (value > low if low_open else value >= low) \
-            and (value < high if high_open else value <= high)
-        if not ok:
+        if not _in_range(name, value):
             raise DesignError(
                 f'{name}: must be a finite number in {_range_text(low, high, low_open, high_open)}'
                 f' (SI units), got {value!r}')

@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from logspiral_ros.executables import BRINGUP
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.model.design import default_params_path
-from logspiral_ros.ros.params import ParamError, unknown_error
+from logspiral_ros.ros.params import ParamError, check_values, resolvable_topic, unknown_error
 from logspiral_ros.ros.runtime import run_nodes, split_args
 from logspiral_ros.tools.cli import OneLineParser
 
@@ -128,30 +128,39 @@ def node_class(target: str) -> type[Node]:
 
 
 def node_overrides(args: argparse.Namespace, routed: dict[str, list[Parameter]]
-                   ) -> Iterator[tuple[type[Node], list[Parameter]]]:
-    """The node classes of BRINGUP in order, each with the user's overrides it has; the
-    driver's interface follows --sim/--rig/--hardware unless the user set it."""
-    for executable, _, target, _ in BRINGUP:
+                   ) -> list[tuple[str, type[Node], list[Parameter]]]:
+    """(node name, class, the user's overrides it has) of BRINGUP, in order; the driver's
+    interface follows --sim/--rig/--hardware unless the user set it."""
+    out = []
+    for executable, name, target, _ in BRINGUP:
         if executable not in args.nodes:
             continue
         overrides = list(routed.get(executable, []))
         if executable == 'driver':
             given = {p.name for p in overrides}
             overrides = [p for p in driver_overrides(args) if p.name not in given] + overrides
-        yield node_class(target), overrides
+        out.append((name, node_class(target), overrides))
+    return out
 
 
-def check_overrides(args: argparse.Namespace, routed: dict[str, list[Parameter]]) -> None:
-    """Every node's checks of the user's values before any node is built: the driver, built
-    first, opens the bus (ParamError or ConfigError). A params file's values are checked
-    as each node is built."""
-    for cls, overrides in node_overrides(args, routed):
-        cls.check_parameters({p.name: p.value for p in overrides})
+def check_overrides(nodes: list[tuple[str, type[Node], list[Parameter]]]) -> None:
+    """Each ``-p`` value on its own rules (type, range, the design's range of a gripper.*
+    value) in every node before the first is built: the driver, built first, opens the
+    bus. What depends on other values, possibly from a params file (the design as a
+    whole, diameter_min_m <= diameter_max_m, ...), each node checks when it is built."""
+    for name, cls, overrides in nodes:
+        given = {p.name: p.value for p in overrides}
+        table = cls.parameter_table(given['interface']) if 'interface' in given \
+            else cls.parameter_table()
+        check_values(table, given, name, resolvable_topic)
 
 
 def create_nodes(args: argparse.Namespace, routed: dict[str, list[Parameter]]
                  ) -> Iterator[Node]:
-    for cls, overrides in node_overrides(args, routed):
+    """The nodes, built in run_nodes (a signal while checking is a clean exit too)."""
+    nodes = node_overrides(args, routed)
+    check_overrides(nodes)
+    for _, cls, overrides in nodes:
         yield cls(parameter_overrides=overrides)
 
 
@@ -166,9 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     ros_args, overrides = split_overrides(ros_args)
     try:
         routed = route_overrides(overrides, args.nodes)
-        check_overrides(args, routed)
-    except (ParamError, ConfigError) as err:
-        print(f'bringup: {" ".join(str(err).split())}', file=sys.stderr)
+    except ParamError as err:
+        print(f'bringup: {err}', file=sys.stderr)
         return 1
     return run_nodes(lambda: create_nodes(args, routed), 'bringup',
                      rclpy_args(args, ros_args), on_exit=stop_output,

@@ -29,7 +29,6 @@ sample's arrival to the command written.
 from __future__ import annotations
 
 import collections
-import functools
 import json
 import math
 import sys
@@ -51,18 +50,16 @@ from logspiral_ros.control.contact import ContactThresholds
 from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import (
     CONTACT, DEFAULT_GRIP_TENSION, DEFAULT_OBSERVER_BANDWIDTH, DEFAULT_OPENING_VELOCITY,
-    DEFAULT_TRAJECTORY, FREE_SPACE, GraspLoop, LoopSample, taut_straight)
+    DEFAULT_TRAJECTORY, FREE_SPACE, GraspLoop, LoopSample)
 from logspiral_ros.control.homing import HomingConfig
 from logspiral_ros.control.smc import Gains, TensionLimits
 from logspiral_ros.control.supervisor import (
     ON_FAULT, Decision, Event, EventThrottle, Supervisor, SupervisorConfig, parse_driver_state)
 from logspiral_ros.control.trajectory import Limits
 from logspiral_ros.hardware.driver_core import JointSample
-from logspiral_ros.model.design import DesignParams, derive
 from logspiral_ros.ros.local import local_driver
 from logspiral_ros.ros.msgs import point, stamp_from_seconds, stamp_seconds
-from logspiral_ros.ros.params import (
-    Param, ParamError, check_values, declare, design_from, gripper_table)
+from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
 
 _LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -77,13 +74,6 @@ WIRINGS = ('auto', 'local', 'topics')
 
 # open = at most this share of the tip path curled (the cable taut at tension_min_n)
 OPEN_POSE_FRACTION = 0.05
-
-
-@functools.lru_cache(maxsize=2)
-def _curl_path(params: DesignParams) -> CurlPath:
-    """A design's path (its tables are the slow part of a start): bringup's check and
-    the node share it."""
-    return CurlPath(derive(params))
 
 PARAMS = (
     Param('motor_name', 'gm6020', "the driver's motor.names entry to command"),
@@ -185,11 +175,21 @@ class SmcController(Node):
     def parameter_table() -> tuple[Param, ...]:
         return PARAMS + tuple(gripper_table())
 
+    def _check_open_pose(self) -> None:
+        """'Open' is where the cable is taut at tension_min_n: a minimum the design's
+        straight body cannot hold straight would turn grasp/open into a curl."""
+        p_taut, p_max = self.loop.p_taut, self.path.p_max
+        if p_taut > OPEN_POSE_FRACTION * p_max:
+            allowed = self.path.tension_of_p(OPEN_POSE_FRACTION * p_max)
+            raise ParamError(f"tension_min_n: {self.p['tension_min_n']!r} N curls this design "
+                             f'{p_taut * 1e3:.0f} mm along its {p_max * 1e3:.0f} mm path '
+                             f'when open; allowed up to {allowed:.3g} N')
+
     def __init__(self, **kwargs) -> None:
         super().__init__('smc_controller',
                          automatically_declare_parameters_from_overrides=True, **kwargs)
-        self.p = declare(self, self.parameter_table())
-        self.path = self._cross_check(self.p)
+        self.p = self._declare()
+        self.path = CurlPath(design_from(self.p))
         self.loop = GraspLoop(
             self.path, self._gains(), TensionLimits(self.p['tension_min_n'],
                                                     self.p['tension_max_n']),
@@ -204,6 +204,7 @@ class SmcController(Node):
             if self.p['contact.enabled'] else None,
             grip_tension=self.p['contact.grip_tension_n'],
             opening_velocity=self.p['trajectory.opening_max_velocity_m_s'])
+        self._check_open_pose()
         self.sup = Supervisor(self.loop, self._supervisor_config(), self._homing_config())
         self._throttle = EventThrottle(1.0)     # one line per event kind per second
         self._homing_done = None                # Future while grasp/home waits
@@ -243,29 +244,13 @@ class SmcController(Node):
             f"{self.p['motor_name']!r}; gains {self._gains()}; path {self.path.p_max * 1e3:.1f} mm")
 
     # --- parameters -----------------------------------------------------------------------
-    @staticmethod
-    def _cross_check(p: dict) -> CurlPath:
-        """The checks across parameters (ParamError); the design's path."""
+    def _declare(self) -> dict:
+        p = declare(self, self.parameter_table())
         if p['diameter_min_m'] > p['diameter_max_m']:
             raise ParamError('diameter_min_m: must be <= diameter_max_m')
         if p['tension_min_n'] >= p['tension_max_n']:
             raise ParamError('tension_min_n: must be < tension_max_n')
-        path = _curl_path(design_from(p).params)
-        # 'Open' is where the cable is taut at tension_min_n: a minimum the design's
-        # straight body cannot hold straight would turn grasp/open into a curl.
-        p_taut, p_max = taut_straight(path, p['tension_min_n']), path.p_max
-        if p_taut > OPEN_POSE_FRACTION * p_max:
-            allowed = path.tension_of_p(OPEN_POSE_FRACTION * p_max)
-            raise ParamError(f"tension_min_n: {p['tension_min_n']!r} N curls this design "
-                             f'{p_taut * 1e3:.0f} mm along its {p_max * 1e3:.0f} mm path '
-                             f'when open; allowed up to {allowed:.3g} N')
-        return path
-
-    @classmethod
-    def check_parameters(cls, given: dict) -> None:
-        """What the node checks of its parameters before it builds anything, without a node
-        (bringup, before it builds any): ParamError."""
-        cls._cross_check(check_values(cls.parameter_table(), given, 'smc_controller'))
+        return p
 
     def _supervisor_config(self) -> SupervisorConfig:
         p = self.p

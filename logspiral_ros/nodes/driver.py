@@ -37,7 +37,7 @@ from logspiral_ros.hardware.driver_core import (
     LEVEL_NAMES, ConfigError, Driver, DriverConfig, JointSample, MotorConfig)
 from logspiral_ros.ros.local import register_driver, unregister_driver
 from logspiral_ros.ros.msgs import stamp_from_seconds
-from logspiral_ros.ros.params import Param, check_values, declare, gripper_table
+from logspiral_ros.ros.params import Param, declare, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
 from logspiral_ros.ros.rig import (
     CHANNEL, MOTOR_IDS, SIM_FAULT_PARAMS, SIM_PARAMS, SIM_START_ENABLED, SUPPLY_VOLTAGE,
@@ -112,17 +112,6 @@ class DriverNode(Node):
             return PARAMS + (SIM_THREAD_PRIORITY,) + SIM_PARAMS + tuple(gripper_table()) \
                 + SIM_FAULT_PARAMS
         return PARAMS + (THREAD_PRIORITY,) + SIM_PARAMS + tuple(gripper_table())
-
-    @classmethod
-    def check_parameters(cls, given: dict) -> None:
-        """What the node checks of its parameters before it opens anything, without a node
-        (bringup, before it builds any): ParamError or ConfigError."""
-        interface = given.get('interface', PARAMS[0].default)
-        p = check_values(cls.parameter_table(interface), given, _owner(interface))
-        config = _driver_config(p)
-        if p['interface'] == 'sim':
-            rig_config(p, p['channel'], tuple(m.motor_id for m in config.motors),
-                       config.voltage_full_scale_raw)
 
     def __init__(self, **kwargs) -> None:
         super().__init__('gm6020_driver',
@@ -383,7 +372,8 @@ def _fmt(value) -> str:
 
 def _owner(interface: object) -> str:
     """How a refusal names the node: its table depends on the interface."""
-    return f"gm6020_driver with interface {interface if interface in ('sim', 'rig') else 'socketcan'}"
+    shown = interface if interface in ('sim', 'rig') else 'socketcan'
+    return f'gm6020_driver with interface {shown}'
 
 
 def _driver_config(p: dict) -> DriverConfig:

@@ -34,7 +34,6 @@ from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from rclpy.validate_full_topic_name import validate_full_topic_name
-from rclpy.validate_topic_name import validate_topic_name
 
 from logspiral_ros.control.curl_path import JointEstimator
 from logspiral_ros.control.grasp_loop import CONTACT
@@ -43,7 +42,7 @@ from logspiral_ros.model.kinematics import geometric_fk, segment_frames, segment
 from logspiral_ros.model.statics import StaticsError
 from logspiral_ros.model.urdf import generate_urdf
 from logspiral_ros.ros.msgs import planar_pose, point, stamp_seconds
-from logspiral_ros.ros.params import Param, check_values, declare, design_from, gripper_table
+from logspiral_ros.ros.params import Param, declare, design_from, gripper_table
 from logspiral_ros.ros.runtime import node_args, run_nodes
 from logspiral_ros.sim.estimator import DynamicEstimator
 from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions
@@ -100,12 +99,6 @@ class KinematicsNode(Node):
     @staticmethod
     def parameter_table() -> tuple[Param, ...]:
         return PARAMS + tuple(gripper_table())
-
-    @classmethod
-    def check_parameters(cls, given: dict) -> None:
-        """What the node checks of its parameters, without a node (bringup): ParamError."""
-        design_from(check_values(cls.parameter_table(), given, 'kinematics',
-                                 validate_topic_name))
 
     def __init__(self, **kwargs) -> None:
         super().__init__('kinematics', automatically_declare_parameters_from_overrides=True,

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -42,6 +43,8 @@ class Param:
     choices: tuple[str, ...] = ()
     dynamic: bool = False                      # settable at run time (else read-only)
     kind: str = ''                             # '' = from the default; 'topic' = a topic name
+    # a rule of the value's own beyond the range: raises ValueError with the whole line
+    rule: Callable[[Any], None] | None = dataclasses.field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if not self.kind:
@@ -99,6 +102,11 @@ def _scalar(param: Param, kind: str, value: Any) -> Any:
         hint = ' (an integer: write it with a decimal point)' \
             if kind == 'float' and isinstance(value, int) and not isinstance(value, bool) else ''
         raise ParamError(f'{param.name}: allowed {param.allowed()}, got {_short(value)}{hint}')
+    if param.rule is not None:
+        try:
+            param.rule(value)
+        except ValueError as err:
+            raise ParamError(str(err)) from None
     return value
 
 
@@ -137,6 +145,13 @@ def descriptor(param: Param) -> ParameterDescriptor:
     # an empty list has no ROS type of its own: let the user's list give it one
     d.dynamic_typing = param.kind.endswith('_list') and not param.default
     return d
+
+
+def resolvable_topic(topic: str) -> None:
+    """A topic name check without a node: the name made absolute as a node resolves it
+    (``~/`` and a relative name under ``/``); raises rclpy's exception."""
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+    validate_full_topic_name('/' + topic.removeprefix('~').lstrip('/'))
 
 
 def unknown_error(name: str, known: Sequence[str], owner: str,
@@ -216,11 +231,13 @@ def gripper_table() -> list[Param]:
     """``gripper.*``: the design, declared by every node with the values of
     config/gripper.yaml (their one definition) as defaults, so an override reaches
     the model of whichever node it is given to."""
-    from logspiral_ros.model.design import load_values, params_from_dict, yaml_range
+    from logspiral_ros.model.design import (
+        check_yaml_value, load_values, params_from_dict, yaml_range)
     values = load_values()
     params_from_dict(values)            # the shipped file itself must be a valid design
     return [Param(f'gripper.{key}', value,
-                  f'gripper design (config/gripper.yaml), {yaml_range(key)}')
+                  f'gripper design (config/gripper.yaml), {yaml_range(key)}',
+                  rule=functools.partial(check_yaml_value, key))
             for key, value in values.items()]
 
 
