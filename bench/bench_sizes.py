@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from logspiral_ros.tools import demo  # noqa: E402
+from logspiral_ros.tools.demo_commander import WORLD  # noqa: E402
 
 
 def _burn() -> None:
@@ -48,8 +49,10 @@ def main() -> None:
                     lambda phase, detail='', final=False: lines.append((phase, detail)))
                 held.append(bool(grasp and grasp['held']))
                 faults = [d for p, d in lines if p == 'the controller'] or ['none']
+                world = [d for p, d in lines if p == WORLD] or ['real time']
                 why = '' if held[-1] else (f", the sim's report: {grasp}, the controller's "
-                                           f"faults: {'; '.join(faults)}")
+                                           f"faults: {'; '.join(faults)}; the simulated "
+                                           f"world: {'; '.join(world)}")
                 print(f'{size:g} mm: held {held[-1]}, contact felt {contact}{why}',
                       file=sys.stderr, flush=True)
             rows[size] = held

@@ -1,6 +1,15 @@
-"""The demo's reading of ``grasp/status``: which changes it reports as the controller's
-faults (printed at the end of the demo, and by bench_sizes for a miss)."""
-from logspiral_ros.tools.demo_commander import fault_line
+"""The demo's reading of ``grasp/status`` and ``/diagnostics``: what it reports as faults
+(printed at the end of the demo, and by bench_sizes for a miss)."""
+import time
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.context import Context
+from rclpy.node import Node
+
+from logspiral_ros.tools.demo_commander import (
+    DemoCommander, fault_line, world_summary, world_window)
 
 TRACK = {'running': True, 'mode': 'track', 'reason': ''}
 STOPPED = {'running': False, 'mode': 'stopped', 'reason': 'driver: feedback_timeout'}
@@ -23,3 +32,44 @@ def test_commanding_and_homing_are_not_faults():
     for after in (TRACK, {**TRACK, 'mode': 'homing'}, {}):
         assert fault_line(STOPPED, after) is None
     assert fault_line({}, {'mode': 'stopped'}) == 'stopped commanding (no reason given)'
+
+
+def _world(level, lost, factor, name='sim_rig: simulated world'):
+    return DiagnosticStatus(level=level, name=name, message='...', values=[
+        KeyValue(key='real_time_factor', value=str(factor)),
+        KeyValue(key='lag_lost_ms', value=str(lost))])
+
+
+def test_only_the_simulated_worlds_warnings_count_and_they_sum_up():
+    warn = _world(DiagnosticStatus.WARN, 287.0, 0.41)
+    assert world_window(warn) == (0.41, 287.0)
+    assert world_window(_world(DiagnosticStatus.OK, 0.0, 1.0)) is None
+    assert world_window(_world(DiagnosticStatus.WARN, 5.0, 0.9, 'gm6020_driver: gm6020')) is None
+    assert world_summary([]) is None
+    assert world_summary([(0.5, 0.9, 40.0), (1.5, 0.41, 287.0)]) == (
+        'behind real time in 2 one-second windows after the close: 327 ms of lag lost in '
+        'all, the slowest 0.41x real time (the second before 1.50 s)')
+
+
+@pytest.mark.ros
+def test_a_world_warning_after_the_close_reaches_the_demo():
+    """Across DDS: a rig's WARN on /diagnostics, once the close was commanded, is one of
+    the demo's windows; an OK status is not."""
+    warn, ok = _world(DiagnosticStatus.WARN, 287.0, 0.41), _world(DiagnosticStatus.OK, 0.0, 1.0)
+    context = Context()
+    rclpy.init(context=context)
+    rig = Node('fake_rig', context=context)
+    try:
+        pub = rig.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        with DemoCommander('wt') as commander:
+            commander._closed_at = time.monotonic()      # what run_sequence sets at the close
+            deadline = time.monotonic() + 20.0
+            with commander.changed:
+                while not commander.world and time.monotonic() < deadline:
+                    pub.publish(DiagnosticArray(status=[ok, warn]))   # until discovered
+                    commander.changed.wait(0.1)
+                windows = list(commander.world)
+        assert windows and all(w[1:] == (0.41, 287.0) for w in windows), windows
+    finally:
+        rig.destroy_node()
+        rclpy.try_shutdown(context=context)

@@ -9,6 +9,7 @@ from collections.abc import Callable
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -24,6 +25,33 @@ SETTLE_BAND = 1e-3       # m
 OPEN_BAND = 5e-3         # m: open, the drum rings on the nearly slack cable by ~3 mm
 SETTLE_TIME = 0.3        # s inside the band
 PHASE_TIMEOUT = 20.0     # s: longest close or open phase (a loaded machine restarts the loop)
+
+
+WORLD = 'the simulated world'   # the progress label of world_summary's line
+
+
+def world_window(status: DiagnosticStatus) -> tuple[float, float] | None:
+    """(real-time factor, ms of lag lost) of a simulated rig's ``/diagnostics`` status that
+    warns about its last second: the host starved the simulator (a real motor keeps its
+    rate); None for any other status."""
+    if not status.name.endswith(': simulated world') or status.level < DiagnosticStatus.WARN:
+        return None
+    values = {kv.key: kv.value for kv in status.values}
+    try:
+        return float(values['real_time_factor']), float(values['lag_lost_ms'])
+    except (KeyError, ValueError):
+        return None
+
+
+def world_summary(windows: list[tuple[float, float, float]]) -> str | None:
+    """One line for the (s after the close, factor, ms lost) of the warning windows."""
+    if not windows:
+        return None
+    at, slowest, _ = min(windows, key=lambda w: w[1])
+    lost = sum(w[2] for w in windows)
+    return (f'behind real time in {len(windows)} one-second windows after the close: '
+            f'{lost:.0f} ms of lag lost in all, the slowest {slowest:.2f}x real time '
+            f'(the second before {at:.2f} s)')
 
 
 def fault_line(before: dict, after: dict) -> str | None:
@@ -61,6 +89,7 @@ class DemoCommander:
         self.contact = False                     # the controller felt the object closing
         self.estimated = False                   # the kinematics node published its joints
         self.faults: list[str] = []              # the controller's stops after the close
+        self.world: list[tuple[float, float, float]] = []   # world_window's, the same
         self._closed_at: float | None = None     # monotonic time of the close command
         n = self.node
         n.create_subscription(String, 'grasp/status', self._on_status, _STATUS)
@@ -69,6 +98,7 @@ class DemoCommander:
         n.create_subscription(PointStamped, 'grasp/reference_tip', self._on_reference, 10)
         n.create_subscription(String, 'sim/grasp', self._on_grasp, 10)
         n.create_subscription(JointState, 'joint_states', self._on_estimate, 10)
+        n.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
         self.closure_pub = n.create_publisher(Float64, 'grasp/closure', 10)
         self.open_client = n.create_client(Trigger, 'grasp/open')
         self._stop = threading.Event()
@@ -104,6 +134,15 @@ class DemoCommander:
                 self.faults.append(f'{time.monotonic() - self._closed_at:.2f} s after the '
                                    'close: ' + line)
             self.changed.notify_all()
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        if self._closed_at is None:
+            return
+        windows = [w for w in map(world_window, msg.status) if w is not None]
+        if windows:
+            with self.changed:
+                self.world += [(time.monotonic() - self._closed_at, *w) for w in windows]
+                self.changed.notify_all()
 
     def _on_error(self, msg: Float64) -> None:
         now = time.monotonic()
@@ -185,9 +224,11 @@ class DemoCommander:
             return self._close_hold_open(hold, progress, alive, phases)
         finally:            # also when the suite died: that is when the faults matter
             with self.changed:
-                faults = list(self.faults)
+                faults, world = list(self.faults), world_summary(self.world)
             for line in faults:
                 progress('the controller', line, True)
+            if world:
+                progress(WORLD, world, True)
 
     def _close_hold_open(self, hold: float, progress, alive, phases: dict) -> dict[str, float]:
         self.closure_pub.publish(Float64(data=1.0))
