@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -94,9 +93,3 @@ def same_urdf(a: str, b: str) -> bool:
     x, y = (np.array(_NUMBER.findall(t), dtype=float) for t in (a, b))
     return bool(np.allclose(x, y, rtol=1e-12, atol=1e-18))
 
-
-def write_urdf(design: Design, path: str | Path = URDF_PATH) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(generate_urdf(design))
-    return path

@@ -444,11 +444,11 @@ class GripperPlant:
         on_o = el.obstacle.p0 > 0.0 if el.obstacle is not None else None
         slip = self._slip.copy()
         # An object contact can cycle inside a step: flipped back and forth, the active set
-        # never settles (every pass spent, the last guess kept). Each
-        # cycle is settled at one end: a contact that began to slip in this step and then
-        # wants to stick (its point moves back under the capped force, though its spring
-        # could not hold it) is on the cone's edge and keeps slipping, at mu N; one that
-        # closed and opened (or opened and closed) and then changes again stays open.
+        # never settles (every pass spent, the last guess kept). Each cycle is settled at
+        # one end: a contact that began to slip in this step and then wants to stick (its
+        # point moves back under the capped force, though its spring could not hold it) is
+        # on the cone's edge and keeps slipping, at mu N; one that closed and opened (or
+        # opened and closed) and then changes again stays open.
         escaped = np.zeros(slip.shape, dtype=bool)
         changes = np.zeros(slip.shape, dtype=int)
         for _ in range(self.max_active_set_iterations):

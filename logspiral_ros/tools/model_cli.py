@@ -24,7 +24,7 @@ import numpy as np
 
 from logspiral_ros.model.design import Design, DesignError, load_design
 from logspiral_ros.model.kinematics import METHODS, fk, segment_outlines
-from logspiral_ros.model.urdf import URDF_PATH, generate_urdf, same_urdf, write_urdf
+from logspiral_ros.model.urdf import URDF_PATH, generate_urdf, same_urdf
 from logspiral_ros.tools.outputs import (
     OutputError, check_output_dir, check_output_file, plot_formats, write_atomic)
 
@@ -103,12 +103,12 @@ def _cmd_fk(args: argparse.Namespace) -> None:
 
 def _cmd_urdf(args: argparse.Namespace) -> None:
     path = check_output_file('-o', args.output, URDF_EXTENSIONS)
-    design = load_design(args.params)
-    if path.is_file() and same_urdf(path.read_text(), generate_urdf(design)):
+    text = generate_urdf(load_design(args.params))
+    if path.is_file() and same_urdf(path.read_text(), text):
         # another CPU's last bits would only dirty the checked-in file
         print(f'{path} is up to date (the same numbers to 1e-12)')
         return
-    write_atomic(path, lambda tmp: write_urdf(design, tmp))
+    write_atomic(path, lambda tmp: tmp.write_text(text))
     print(f'wrote {path}')
 
 
