@@ -1,10 +1,10 @@
 """A held grasp under faults, through the ROS processes (the README's fault table).
 
 Per run: the simulated suite (as the demo starts it: the rig in a process of its own) with
-the movable 40 mm object, closure 1.0, wait until ``sim/grasp`` reports it held and the controller holds it
-(contact detected), hold 1 s,
-inject the fault, then 3 s after it (after the restarted process is running again, for a
-restart) ask the simulator whether the object is still held. Faults:
+the movable 40 mm object, closure 1.0, wait until ``sim/grasp`` reports it held and the
+controller holds it (contact detected), hold 1 s, inject the fault, then 3 s after it
+(after the restarted process is running again, for a restart) ask the simulator whether
+the object is still held. Faults:
 
 - pause-gripper: the driver + controller process (fast path) stopped 0.2 s (SIGSTOP/SIGCONT)
   while the simulated world goes on (no frames: the motor keeps its last command);
@@ -17,7 +17,11 @@ restart) ask the simulator whether the object is still held. Faults:
 - restart-driver: the driver + controller process (fast path) ended (SIGINT: it zeroes the
   motor on the way out) and started again;
 - kill-driver: the same process killed (SIGKILL: no zeros, the motor keeps the last command
-  until the new driver's first frames) and started again.
+  until the new driver's first frames) and started again;
+- pause-world-closing: not on a hold but 0.5 s into the closing (the object being scooped,
+  no contact yet), the rig's process stopped 0.3 s (the simulated world stands still: no
+  frames, the driver's feedback timeout, then the turn count guessed across the gap); held
+  = held 3 s after the controller detected the contact (or 10 s after the fault).
 
     python bench/bench_faults.py [--runs 5] [--faults pause-gripper ...]
 """
@@ -40,7 +44,8 @@ from logspiral_ros.tools import demo  # noqa: E402
 
 FAULTS = {'pause-gripper': 'local', 'pause-controller': 'topics',
           'restart-controller': 'topics', 'restart-controller-5s': 'topics',
-          'restart-driver': 'local', 'kill-driver': 'local'}
+          'restart-driver': 'local', 'kill-driver': 'local', 'pause-world-closing': 'local'}
+CLOSING = {'pause-world-closing': (0.5, 0.3)}   # s into the closing, s stopped
 # the driver's command timeout (s): how long the motor keeps the last command without one
 COMMAND_TIMEOUT = {'restart-controller-5s': 5.0}
 
@@ -71,11 +76,11 @@ def _spin(executor, seconds: float, until=lambda: False) -> bool:
 
 def _inject(fault: str, suite: list[subprocess.Popen], driver_args: list[str]) -> None:
     # suite: rig, then the driver + controller process (local) or driver, controller
-    index = 1 if FAULTS[fault] == 'local' else 2
+    index = 0 if fault in CLOSING else 1 if FAULTS[fault] == 'local' else 2
     target = suite[index]
     if fault.startswith('pause'):
         target.send_signal(signal.SIGSTOP)
-        time.sleep(0.2)                      # the fault's length
+        time.sleep(CLOSING[fault][1] if fault in CLOSING else 0.2)   # the fault's length
         target.send_signal(signal.SIGCONT)
         return
     if fault == 'kill-driver':
@@ -100,8 +105,16 @@ def one_run(fault: str, executor, probe: Probe) -> tuple[bool, bool, int]:
             raise RuntimeError('the suite did not start commanding')
         probe.closure.publish(probe.Float64(data=1.0))
         # a hold: the simulator says held and the controller has detected the contact
-        before = _spin(executor, 10.0, lambda: probe.grasp.get('held', False)
-                       and probe.status.get('holding_n') is not None)
+        holding = lambda: probe.grasp.get('held', False) \
+            and probe.status.get('holding_n') is not None  # noqa: E731
+        if fault in CLOSING:
+            _spin(executor, CLOSING[fault][0])
+            _inject(fault, suite, driver_args)
+            before = _spin(executor, 10.0, holding)
+            probe.grasp = {}
+            _spin(executor, 3.0)
+            return before, bool(probe.grasp.get('held')), int(probe.grasp.get('contacts', 0))
+        before = _spin(executor, 10.0, holding)
         _spin(executor, 1.0)
         _inject(fault, suite, driver_args)
         probe.grasp, probe.status = {}, {}   # only what is said after the fault
@@ -139,6 +152,10 @@ def main() -> None:
     print('\n| fault (40 mm object held) | wiring | held before | still held 3 s after |')
     print('|---|---|---|---|')
     for fault, runs in rows.items():
+        if fault in CLOSING:     # before = held after the fault, then still held 3 s on
+            print(f'| {fault} | {FAULTS[fault]} | (closing) | '
+                  f'{sum(r[0] and r[1] for r in runs)}/{len(runs)} |')
+            continue
         before = [r for r in runs if r[0]]
         print(f'| {fault} | {FAULTS[fault]} | {len(before)}/{len(runs)} | '
               f'{sum(r[1] for r in before)}/{len(before)} |')

@@ -6,10 +6,11 @@ import pytest
 
 from logspiral_ros.control.grasp_loop import GraspLoop
 from logspiral_ros.control.supervisor import (
-    PAYOUT_BRAKE_TIME_S, DriverStatus, Event, EventThrottle, Supervisor, SupervisorConfig,
-    parse_driver_state)
+    PAYOUT_BRAKE_TIME_S, PIN_WINDOW_S, DriverStatus, Event, EventThrottle, Supervisor,
+    SupervisorConfig, parse_driver_state)
+from logspiral_ros.hardware.emulator import MAX_LAG
 from logspiral_ros.sim.closed_loop import measure
-from logspiral_ros.sim.grasp import place_object
+from logspiral_ros.sim.grasp import evaluate_grasp, level_pitch, place_object, place_on_top
 from logspiral_ros.sim.plant import GripperPlant
 
 pytestmark = pytest.mark.unit
@@ -45,6 +46,10 @@ def test_parse_driver_state_by_levels():
     lost = parse_driver_state(dict(OK_STATE, motors={'gm6020': {
         'level': 'WARN', 'reasons': ['command_timeout', 'position_uncertain']}}), 'gm6020')
     assert lost.commandable and not lost.position_valid and 'uncertain' in lost.reason
+    guessed = dict(OK_STATE, motors={'gm6020': {'level': 'WARN', 'turn_gaps': 3,
+                                                 'reasons': ['position_uncertain']}})
+    assert parse_driver_state(guessed, 'gm6020').turn_gaps == 3
+    assert parse_driver_state(dict(guessed, enabled=False), 'gm6020').turn_gaps == 3
     explicit = parse_driver_state(dict(OK_STATE, motors={'gm6020': {
         'level': 'WARN', 'reasons': [], 'commandable': False, 'position_valid': True}}),
         'gm6020')
@@ -239,8 +244,8 @@ def test_position_uncertain_stops_position_commanding_but_keeps_the_tension(path
     assert rig.sup.mode == 'tension' and rig.plant.state.obstacle_forces.sum() > 0.05
     rig.sup.command_closure(0.3)                              # needs a position: waits
     assert rig.run(0.01)[-1].torque == pytest.approx(held * rig.sup.loop.radius)
-    rig.sup.open()                                            # open needs none: least tension
-    t_min_torque = rig.sup.loop.limits.t_min * rig.sup.loop.radius
+    rig.sup.open()                                            # open needs none: homing's pull
+    pull_torque = rig.sup.homing_config.tension * rig.sup.loop.radius
     # the held tension dropped: the chain straightens and drives the drum; braked, the drum
     # stops at straight (unbraked: 7 turns past it at 25 rad/s, the cable slack)
     states = []
@@ -250,7 +255,8 @@ def test_position_uncertain_stops_position_commanding_but_keeps_the_tension(path
     assert min(s.motor_angle for s in states) > -0.05
     assert max(abs(s.motor_velocity) for s in states) < 10.0
     assert all(abs(s.motor_velocity) < 0.1 for s in states[-30:])
-    assert torque == pytest.approx(t_min_torque, abs=0.05 * rig.sup.loop.radius)
+    assert torque == pytest.approx(pull_torque, abs=0.05 * rig.sup.loop.radius)
+    assert not rig.sup.pinned                                 # 128 rad: outside the travel
     rig.offset = 0.0
     rig.sup.driver_state(DriverStatus())                      # re-established
     d = rig.run(0.01)[-1]
@@ -309,6 +315,104 @@ def test_blind_the_drum_is_braked_while_it_pays_cable_out(path):
     for k, (velocity, tension) in enumerate(cases):
         d = sup.sample(WALL + (110 + k) * H, MONO + (110 + k) * H, 1.0, velocity, 0.0)
         assert sup.mode == 'tension' and d.torque == pytest.approx(tension * r), velocity
+
+
+# --- a turn count the driver had to guess --------------------------------------------------
+def _guessed(path, **config):
+    """Closing towards 0.5 when the driver flags the turn count it guessed across a gap."""
+    sup = make(path, **config)
+    feed(sup, 0, 5)
+    sup.command_closure(0.5)
+    feed(sup, 5, 100)
+    sup.driver_state(DriverStatus(True, False, 'position uncertain', turn_gaps=1))
+    return sup
+
+
+def _pulling(sup, k0, n, angle=1.0, velocity=lambda k: 0.0, pull=0.5):
+    """n samples from k0 with the motor pulling ``pull`` N on the cable."""
+    r = sup.loop.radius
+    return [sup.sample(WALL + (k0 + k) * H, MONO + (k0 + k) * H, angle, velocity(k), pull * r)
+            for k in range(n)]
+
+
+def test_a_taut_cable_settles_the_turn_count_the_driver_guessed(path):
+    """The drum's whole travel (full curl and a margin each side) is under one turn, so with
+    the cable taut (the motor pulling, the drum's speed not rising as a slack drum's would,
+    here slowing from 2 rad/s) the angle has one turn count: the loop tracks again though
+    the driver still flags it, until the driver guesses across another gap."""
+    sup = _guessed(path)
+    assert sup._travel < 2 * math.pi
+    n = round(PIN_WINDOW_S / H)                      # samples after the window's first
+    slowing = lambda k: max(2.0 - 20.0 * k * H, 0.0)  # noqa: E731
+    d = _pulling(sup, 105, n, velocity=slowing)
+    assert sup.mode == 'tension' and not sup.pinned and all(x.sample is None for x in d)
+    d = _pulling(sup, 105 + n, 2, velocity=lambda k: slowing(k + n))
+    assert sup.pinned and sup.mode == 'track' and d[-1].sample is not None
+    assert any('position re-established at 1.000 rad' in e.message for x in d for e in x.events)
+    assert sup.status()['turn_count_from_range'] and not sup.status()['position_valid']
+    assert sup.loop.reference.goal == pytest.approx(sup.path.closure_to_p(0.5))
+    sup.driver_state(DriverStatus(True, False, 'position uncertain', turn_gaps=2))
+    _pulling(sup, 110 + n, 5)
+    assert not sup.pinned and sup.mode == 'tension'
+    sup.driver_state(DriverStatus())                 # homed: the driver's own position again
+    assert _pulling(sup, 115 + n, 1)[0].sample is not None and not sup.pinned
+
+
+@pytest.mark.parametrize('case', ['a turn off', 'slack', 'weak pull', 'travel over a turn',
+                                  'a gap'])
+def test_the_turn_count_stays_uncertain_unless_the_cable_shows_taut(path, case):
+    """Never settled: an angle a turn off (outside the travel), a drum that speeds up as a
+    slack one does under the pull (pull * r / J), a pull below homing's taut tension, a
+    travel of a turn or more (a 1.5 rad margin each side: 3.7 + 3 rad), or samples 3 ms
+    apart (no window without a gap)."""
+    sup = _guessed(path, **({'position_margin': 1.5} if case == 'travel over a turn' else {}))
+    pull = 0.5 * sup.homing_config.tension if case == 'weak pull' else 0.5
+    free = pull * sup.loop.radius / sup.path.rotor_inertia            # rad/s^2, slack drum
+    speed = (lambda k: -1.0 + free * k * H) if case == 'slack' else (lambda k: 0.0)
+    angle = 1.0 + 2 * math.pi if case == 'a turn off' else 1.0
+    n = round(3 * PIN_WINDOW_S / H)
+    if case == 'a gap':
+        r = sup.loop.radius
+        d = [sup.sample(WALL + (105 + 3 * k) * H, MONO + (105 + 3 * k) * H, 1.0, 0.0, pull * r)
+             for k in range(n)]
+    else:
+        d = _pulling(sup, 105, n, angle, speed, pull)
+    assert not sup.pinned and sup.mode == 'tension' and all(x.sample is None for x in d)
+
+
+@pytest.mark.slow        # ~9 s of plant with a movable object
+def test_a_stall_of_the_world_while_scooping_no_longer_loses_the_object(path, design):
+    """The simulated world stops 0.3 s, 0.4 s into the demo's grasp (the rig's process
+    starved; the 40 mm object lying on the level mount): the driver's feedback timeout stops
+    the loop, the frames resume with the stamps MAX_LAG short of the stall and the turn
+    count guessed across the gap. Settled from the taut cable, the closure goes on and holds
+    the object; left uncertain (the travel taken as a turn), the closure waits and the object
+    is lost."""
+    def grasp(settle: bool) -> bool:
+        cylinder = place_on_top(design, 0.04)
+        plant = GripperPlant(design, obstacle=cylinder, pitch=level_pitch(design))
+        sup = make(path)
+        if not settle:
+            sup._travel = 2 * math.pi
+        torque, stamp, now = 0.0, WALL, MONO
+        for k in range(4500):
+            if k == 500:
+                sup.command_closure(1.0)
+            if k == 900:
+                sup.driver_state(DriverStatus(False, True, 'driver: feedback_timeout'))
+                for _ in range(300):
+                    now += H
+                    assert sup.tick(now).torque is None       # not commandable: nothing sent
+                torque, stamp = 0.0, stamp + 0.3 - MAX_LAG    # the driver zeroed the output
+                sup.driver_state(DriverStatus(True, False, 'position uncertain', 1))
+            d = sup.sample(stamp, now, *measure(plant.state))
+            plant.step(H, torque)
+            torque = d.torque if d.torque is not None else torque
+            stamp, now = stamp + H, now + H
+        assert sup.pinned == settle
+        return evaluate_grasp(design, cylinder, plant.state).held
+    assert grasp(settle=True)
+    assert not grasp(settle=False)
 
 
 @pytest.mark.slow        # ~3 s of plant with an object

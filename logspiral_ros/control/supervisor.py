@@ -25,7 +25,9 @@ when commanding resumes; only a new grasp command, ``open`` or homing end it
 position is not valid (driver ``position_uncertain``, or a reading outside the physical
 range) the supervisor commands a tension only: the held one, else the quasi-static one of
 the last valid position (the measured one while the motor presses on an undetected object,
-:meth:`Supervisor._blind_tension`); an ``open`` then commands the minimum tension. Blind,
+:meth:`Supervisor._blind_tension`), at least homing's pull; an ``open`` then commands
+homing's pull. A turn count the driver had to guess across a gap is settled from the
+gripper itself when the cable shows taut (:meth:`Supervisor._pin`). Blind,
 the drum is braked whenever it pays cable out (:meth:`Supervisor._blind_torque`): the
 speed is still measured, and without the brake a hold's tension dropped to the minimum
 lets the straightening chain fling the drum on, many turns past straight, the cable slack.
@@ -56,6 +58,9 @@ PRESSING_SPEED_RAD_S = 1.0
 # Blind, cable paid out at v m/s adds v J / (r^2 T) N, T this time: the drum's own effective
 # mass on the cable (J / r^2) would stop in T, far above the loop's 1 ms delay.
 PAYOUT_BRAKE_TIME_S = 0.02
+# Over this long a slack drum under homing's taut pull gains about 0.4 rad/s, several
+# times the GM6020's 1 rpm speed resolution: long enough to tell it from a taut one.
+PIN_WINDOW_S = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +70,7 @@ class DriverStatus:
     commandable: bool = True       # the driver applies commands (at most waiting for ours)
     position_valid: bool = True    # the multi-turn position can be trusted
     reason: str = ''               # why not, '' if both hold
+    turn_gaps: int = 0             # gaps so far across which the driver guessed the turn count
 
 
 def parse_driver_state(state: Mapping, motor: str) -> DriverStatus:
@@ -75,8 +81,9 @@ def parse_driver_state(state: Mapping, motor: str) -> DriverStatus:
     usable, OK with ``enabled`` false is disabled. Explicit ``commandable`` /
     ``position_valid`` keys of the motor entry, if the driver sends them, win."""
     entry = state.get('motors', {}).get(motor)
+    gaps = int(entry.get('turn_gaps', 0)) if entry is not None else 0
     if not state.get('enabled', False):
-        return DriverStatus(False, _position_valid(entry), 'driver disabled')
+        return DriverStatus(False, _position_valid(entry), 'driver disabled', gaps)
     if entry is None:
         ok = state.get('level') != 'ERROR'
         return DriverStatus(ok, True, '' if ok else f"driver level {state.get('level')}")
@@ -87,7 +94,7 @@ def parse_driver_state(state: Mapping, motor: str) -> DriverStatus:
                                                           if r != 'command_timeout')]
     if not valid:
         why.append('position uncertain')
-    return DriverStatus(commandable, valid, '; '.join(why))
+    return DriverStatus(commandable, valid, '; '.join(why), gaps)
 
 
 def _position_valid(entry: Mapping | None) -> bool:
@@ -195,6 +202,10 @@ class Supervisor:
         self._last_rx: float | None = None    # receive time of the newest sample
         self._meas: tuple[float, float, float] | None = None
         self._valid_p: float | None = None    # path position at the last valid estimate
+        # The drum's whole travel: the curl, widened by the margin on both sides (rad).
+        self._travel = self.path.x_max / loop.radius + 2.0 * config.position_margin
+        self.pinned = False                   # an uncertain turn count settled by the range
+        self._taut: tuple[float, float, float] | None = None   # s, first speed, least pull
         self._first_start = True
         self._was_in_contact = False
         self._events: list[Event] = []
@@ -241,7 +252,9 @@ class Supervisor:
 
     def driver_state(self, status: DriverStatus) -> tuple[Event, ...]:
         if status != self.driver:
-            self.driver = status
+            if status.position_valid or status.turn_gaps != self.driver.turn_gaps:
+                self.pinned = False         # valid again, or a new guess: settle it anew
+            self.driver, self._taut = status, None
             if status.reason:
                 self._event('driver', f'driver state: {status.reason}', warning=True)
         if not status.commandable and self.mode is not None:
@@ -311,6 +324,7 @@ class Supervisor:
             return self._homing_step(h, gap)
         if self.mode == 'zeroing':      # the motor is at the zero, waiting for the driver
             return Decision('step', 0.0, gap=gap, events=self._take())
+        self._pin(h, gap)
         want = 'track' if self._position_ok() else 'tension'
         if self.mode != want:
             self._enter(want)
@@ -328,7 +342,46 @@ class Supervisor:
         return Decision('step', sample.torque, sample, gap, self._take())
 
     def _position_ok(self) -> bool:
-        return self.driver.position_valid and self._angle_in_range(self.config.position_margin)
+        return (self.driver.position_valid or self.pinned) and \
+            self._angle_in_range(self.config.position_margin)
+
+    def _pin(self, h: float, gap: float) -> None:
+        """Settle the turn count the driver flags uncertain (it had to guess it across a
+        gap in the frames) from the gripper itself. The drum's whole travel is less than
+        one turn, and a taut cable keeps the drum inside it: an angle inside it then has
+        the only turn count that fits (any other puts the drum a turn or more outside).
+        Taut: over ``PIN_WINDOW_S`` of samples without a gap the motor pulls at least
+        homing's taut tension and the drum's speed rises by less than half of what that
+        pull gives a slack drum (pull * r / J per second; its friction, as homing takes
+        it, well below the pull).
+        The driver's flag stays: it knows its bus, not the gripper."""
+        if self.driver.position_valid or self.pinned or self._travel >= 2.0 * math.pi:
+            self._taut = None
+            return
+        angle, velocity, effort = self._meas
+        c, r = self.homing_config, self.loop.radius
+        pull = _finite(effort) / r
+        if not (pull > c.taut_fraction * c.tension
+                and self._angle_in_range(self.config.position_margin)):
+            self._taut = None
+            return
+        if self._taut is None or not gap <= 2.0 * self.period:
+            self._taut = (0.0, velocity, pull)                   # a window starts here
+            return
+        seconds, start, low = self._taut
+        seconds, low = seconds + h, min(low, pull)
+        self._taut = (seconds, start, low)
+        if seconds < PIN_WINDOW_S:
+            return
+        free = low * r / self.path.rotor_inertia * seconds       # rad/s a slack drum gains
+        self._taut = None                                        # the next window
+        if velocity - start < 0.5 * free:
+            self.pinned = True
+            self._event('position', f'position re-established at {angle:.3f} rad: the cable '
+                        f'taut (pulled {low:.2f} N, the drum gained {velocity - start:+.2f} '
+                        f'rad/s in {seconds * 1e3:.0f} ms, slack it would gain {free:.2f}), '
+                        f'inside the drum\'s travel of {self._travel:.2f} rad, under one '
+                        'turn: one turn count fits')
 
     def _angle_in_range(self, margin: float) -> bool:
         """The measured motor angle within [0, full curl] widened by ``margin`` (rad)."""
@@ -342,8 +395,9 @@ class Supervisor:
                 self._open_by_tension()
             elif self.held is not None:
                 self.tension_hold = self.held
-            else:
-                self.tension_hold = self._blind_tension()
+            else:   # at least homing's pull, which shows a taut cable (_pin)
+                self.tension_hold = self.loop.limits.clamp(
+                    max(self._blind_tension(), self.homing_config.tension))
             self._event('mode', f'position not valid: holding {self.tension_hold:.2f} N '
                         'without position commanding', warning=True)
         else:
@@ -422,9 +476,11 @@ class Supervisor:
         return self.loop.limits.clamp(self.tension_hold + damping * payout) * r
 
     def _open_by_tension(self) -> None:
-        """Open without a position: the least tension lets the hinges straighten it (the
-        drum braked on payout, :meth:`_blind_torque`)."""
-        self.held, self.tension_hold = None, self.loop.limits.t_min
+        """Open without a position: homing's pull (or the least tension, if more) lets the
+        hinges straighten it nearly (the drum braked on payout, :meth:`_blind_torque`) and
+        shows the cable taut, so the position can be settled (:meth:`_pin`)."""
+        self.held = None
+        self.tension_hold = self.loop.limits.clamp(self.homing_config.tension)
         if self.loop.contact is not None:
             self.loop.contact.reset()
 
@@ -444,6 +500,7 @@ class Supervisor:
 
     def _stop(self, reason: str) -> None:
         self._stop_loop()
+        self._taut = None
         if self.mode is not None or reason != self.reason:
             self.status_changed = True
         self.mode = None
@@ -504,7 +561,8 @@ class Supervisor:
         return {'running': self.mode is not None, 'mode': self.mode or 'stopped',
                 'reason': self.reason, 'goal_closure': goal,
                 'integral_frozen': self.loop.smc.frozen, 'contact': self.loop.in_contact,
-                'holding_n': self.held, 'position_valid': self.driver.position_valid}
+                'holding_n': self.held, 'position_valid': self.driver.position_valid,
+                'turn_count_from_range': self.pinned}
 
 
 class EventThrottle:

@@ -228,7 +228,8 @@ class DriverNode(Node):
             'motors': {s.name: {
                 'level': LEVEL_NAMES[s.level], 'active': s.active, 'reasons': list(s.reasons),
                 'commandable': enabled and LEVEL_NAMES[s.level] != 'ERROR',
-                'position_valid': 'position_uncertain' not in s.reasons}
+                'position_valid': 'position_uncertain' not in s.reasons,
+                'turn_gaps': s.gap_flags}
                 for s in statuses}}
 
     # --- ROS callbacks -------------------------------------------------------------
