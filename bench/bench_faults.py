@@ -23,7 +23,7 @@ the object is still held. Faults:
   frames, the driver's feedback timeout, then the turn count guessed across the gap); held
   = held 3 s after the controller detected the contact (or 10 s after the fault).
 
-    python bench/bench_faults.py [--runs 5] [--faults pause-gripper ...]
+    python bench/bench_faults.py [--runs 5] [--faults pause-gripper ...] [--closing-at 0.5]
 """
 from __future__ import annotations
 
@@ -131,7 +131,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--runs', type=int, default=5)
     ap.add_argument('--faults', nargs='+', choices=list(FAULTS), default=list(FAULTS))
+    ap.add_argument('--closing-at', type=float, default=CLOSING['pause-world-closing'][0],
+                    help='s into the closing that pause-world-closing stops the world')
     args = ap.parse_args()
+    CLOSING['pause-world-closing'] = (args.closing_at, CLOSING['pause-world-closing'][1])
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
     import rclpy

@@ -26,10 +26,12 @@ def test_a_stop_and_a_lost_position_are_reported_once_each():
     # the driver trusts its position but the angle is beyond the physical range
     assert fault_line(TRACK, {**TENSION, 'position_valid': True}) == \
         'tension only (angle out of range)'
-    settled = {**TRACK, 'position_valid': False, 'turn_count_from_range': True}
-    assert fault_line(TENSION, settled) == \
-        'position re-established from the taut cable (the driver guessed the turn count)'
-    assert fault_line(settled, {**settled, 'contact': True}) is None      # once
+    confirmed = {**TRACK, 'position_valid': False, 'turn_guess_confirmed': True}
+    assert fault_line(TENSION, confirmed) == \
+        "position valid again: the taut cable confirmed the driver's turn count"
+    assert fault_line(confirmed, {**confirmed, 'contact': True}) is None      # once
+    assert fault_line(TENSION, {**STOPPED, 'turn_guess_confirmed': True}) == \
+        'stopped commanding (driver: feedback_timeout)'                     # a stop first
 
 
 def test_commanding_and_homing_are_not_faults():

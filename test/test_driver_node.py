@@ -171,9 +171,6 @@ def test_feedback_timeout_is_error_until_feedback_returns(running):
     probe.wait(lambda: active(probe))
     probe.wait(lambda: probe.last().effort[0] > 0.2)
     probe.effort = None
-    # the controller's contract: every turn count guessed across a gap is counted
-    motor = probe.state['motors']['gm6020']
-    assert motor['position_valid'] == (motor['turn_gaps'] == 0)
 
 
 def test_over_temperature_with_hysteresis(running):

@@ -6,10 +6,10 @@ import pytest
 
 from logspiral_ros.control.grasp_loop import GraspLoop
 from logspiral_ros.control.supervisor import (
-    PAYOUT_BRAKE_TIME_S, PIN_WINDOW_S, DriverStatus, Event, EventThrottle, Supervisor,
+    CONFIRM_WINDOW_S, PAYOUT_BRAKE_TIME_S, DriverStatus, Event, EventThrottle, Supervisor,
     SupervisorConfig, parse_driver_state)
 from logspiral_ros.hardware.emulator import MAX_LAG
-from logspiral_ros.sim.closed_loop import measure
+from logspiral_ros.sim.closed_loop import RPM, measure
 from logspiral_ros.sim.grasp import evaluate_grasp, level_pitch, place_object, place_on_top
 from logspiral_ros.sim.plant import GripperPlant
 
@@ -244,8 +244,8 @@ def test_position_uncertain_stops_position_commanding_but_keeps_the_tension(path
     assert rig.sup.mode == 'tension' and rig.plant.state.obstacle_forces.sum() > 0.05
     rig.sup.command_closure(0.3)                              # needs a position: waits
     assert rig.run(0.01)[-1].torque == pytest.approx(held * rig.sup.loop.radius)
-    rig.sup.open()                                            # open needs none: homing's pull
-    pull_torque = rig.sup.homing_config.tension * rig.sup.loop.radius
+    rig.sup.open()                                            # open needs none: least tension
+    t_min_torque = rig.sup.loop.limits.t_min * rig.sup.loop.radius
     # the held tension dropped: the chain straightens and drives the drum; braked, the drum
     # stops at straight (unbraked: 7 turns past it at 25 rad/s, the cable slack)
     states = []
@@ -255,8 +255,7 @@ def test_position_uncertain_stops_position_commanding_but_keeps_the_tension(path
     assert min(s.motor_angle for s in states) > -0.05
     assert max(abs(s.motor_velocity) for s in states) < 10.0
     assert all(abs(s.motor_velocity) < 0.1 for s in states[-30:])
-    assert torque == pytest.approx(pull_torque, abs=0.05 * rig.sup.loop.radius)
-    assert not rig.sup.pinned                                 # 128 rad: outside the travel
+    assert torque == pytest.approx(t_min_torque, abs=0.05 * rig.sup.loop.radius)
     rig.offset = 0.0
     rig.sup.driver_state(DriverStatus())                      # re-established
     d = rig.run(0.01)[-1]
@@ -328,56 +327,71 @@ def _guessed(path, **config):
     return sup
 
 
-def _pulling(sup, k0, n, angle=1.0, velocity=lambda k: 0.0, pull=0.5):
-    """n samples from k0 with the motor pulling ``pull`` N on the cable."""
+def _pulling(sup, k0, n, angle=1.0, velocity=lambda k: 0.0, pull=0.6, spacing=1):
+    """n samples from k0 (``spacing`` periods apart) with the motor pulling ``pull`` N on
+    the cable, the speeds quantised to the GM6020's 1 rpm."""
     r = sup.loop.radius
-    return [sup.sample(WALL + (k0 + k) * H, MONO + (k0 + k) * H, angle, velocity(k), pull * r)
-            for k in range(n)]
+    return [sup.sample(WALL + (k0 + spacing * k) * H, MONO + (k0 + spacing * k) * H, angle,
+                       round(velocity(k) * RPM) / RPM, pull * r) for k in range(n)]
 
 
-def test_a_taut_cable_settles_the_turn_count_the_driver_guessed(path):
+def _bare(sup, pull=0.6):
+    """rad/s^2 the pull gives the bare drum (no cable, no friction)."""
+    return pull * sup.loop.radius / sup.path.rotor_inertia
+
+
+def test_a_taut_cable_confirms_the_turn_count_the_driver_guessed(path):
     """The drum's whole travel (full curl and a margin each side) is under one turn, so with
-    the cable taut (the motor pulling, the drum's speed not rising as a slack drum's would,
-    here slowing from 2 rad/s) the angle has one turn count: the loop tracks again though
-    the driver still flags it, until the driver guesses across another gap."""
+    the cable taut (the motor pulling, the drum slowing from 2 rad/s where a slack one would
+    speed up) the angle has one turn count: the loop tracks again though the driver still
+    flags it, until the driver guesses across another gap or its position is valid again."""
     sup = _guessed(path)
-    assert sup._travel < 2 * math.pi
-    n = round(PIN_WINDOW_S / H)                      # samples after the window's first
+    assert sup._travel < 2 * math.pi and sup.confirm_pull == pytest.approx(0.24)   # 2 x 3 mN m
+    n = round(CONFIRM_WINDOW_S / H)                  # samples after the window's first
     slowing = lambda k: max(2.0 - 20.0 * k * H, 0.0)  # noqa: E731
     d = _pulling(sup, 105, n, velocity=slowing)
-    assert sup.mode == 'tension' and not sup.pinned and all(x.sample is None for x in d)
+    assert sup.mode == 'tension' and not sup.turns_confirmed
+    assert all(x.sample is None for x in d)
     d = _pulling(sup, 105 + n, 2, velocity=lambda k: slowing(k + n))
-    assert sup.pinned and sup.mode == 'track' and d[-1].sample is not None
-    assert any('position re-established at 1.000 rad' in e.message for x in d for e in x.events)
-    assert sup.status()['turn_count_from_range'] and not sup.status()['position_valid']
+    assert sup.turns_confirmed and sup.mode == 'track' and d[-1].sample is not None
+    assert any('turn count confirmed at 1.000 rad' in e.message for x in d for e in x.events)
+    assert sup.status()['turn_guess_confirmed'] and not sup.status()['position_valid']
     assert sup.loop.reference.goal == pytest.approx(sup.path.closure_to_p(0.5))
     sup.driver_state(DriverStatus(True, False, 'position uncertain', turn_gaps=2))
     _pulling(sup, 110 + n, 5)
-    assert not sup.pinned and sup.mode == 'tension'
-    sup.driver_state(DriverStatus())                 # homed: the driver's own position again
-    assert _pulling(sup, 115 + n, 1)[0].sample is not None and not sup.pinned
+    assert not sup.turns_confirmed and sup.mode == 'tension'
+    _pulling(sup, 115 + n, n + 1)
+    assert sup.turns_confirmed
+    sup.driver_state(DriverStatus(True, True, '', turn_gaps=2))   # homed: the count stays
+    assert not sup.turns_confirmed and _pulling(sup, 120 + 2 * n, 1)[0].sample is not None
 
 
-@pytest.mark.parametrize('case', ['a turn off', 'slack', 'weak pull', 'travel over a turn',
-                                  'a gap'])
+@pytest.mark.parametrize('fraction, confirmed', [(0.2, True), (0.3, False)])
+def test_the_speed_rise_that_tells_taut_from_slack(path, fraction, confirmed):
+    """Confirmed below a quarter of the bare drum's acceleration, not above (a slack drum
+    whose friction takes half the pull still reaches half), through 1 rpm steps."""
+    sup = _guessed(path)
+    rise = fraction * _bare(sup)
+    _pulling(sup, 105, round(CONFIRM_WINDOW_S / H) + 1, velocity=lambda k: -0.5 + rise * k * H)
+    assert sup.turns_confirmed == confirmed
+
+
+@pytest.mark.parametrize('case', ['a turn off', 'slack', 'held by friction',
+                                  'travel over a turn', 'a gap'])
 def test_the_turn_count_stays_uncertain_unless_the_cable_shows_taut(path, case):
-    """Never settled: an angle a turn off (outside the travel), a drum that speeds up as a
-    slack one does under the pull (pull * r / J), a pull below homing's taut tension, a
-    travel of a turn or more (a 1.5 rad margin each side: 3.7 + 3 rad), or samples 3 ms
-    apart (no window without a gap)."""
+    """Never confirmed: an angle a turn off (outside the travel), a slack drum (its friction
+    half the pull: half the bare drum's acceleration), a still drum under a pull below twice
+    its friction (friction alone may hold it, slack), a travel of a turn or more (a 1.5 rad
+    margin each side: 3.7 + 3 rad), or samples 3 ms apart (no window without a gap)."""
     sup = _guessed(path, **({'position_margin': 1.5} if case == 'travel over a turn' else {}))
-    pull = 0.5 * sup.homing_config.tension if case == 'weak pull' else 0.5
-    free = pull * sup.loop.radius / sup.path.rotor_inertia            # rad/s^2, slack drum
-    speed = (lambda k: -1.0 + free * k * H) if case == 'slack' else (lambda k: 0.0)
+    friction_pull = 2 * sup.config.drum_friction / sup.loop.radius     # N, above homing's
+    pull = 0.9 * friction_pull if case == 'held by friction' else 0.6
+    accel = 0.5 * _bare(sup, pull) if case == 'slack' else 0.0
     angle = 1.0 + 2 * math.pi if case == 'a turn off' else 1.0
-    n = round(3 * PIN_WINDOW_S / H)
-    if case == 'a gap':
-        r = sup.loop.radius
-        d = [sup.sample(WALL + (105 + 3 * k) * H, MONO + (105 + 3 * k) * H, 1.0, 0.0, pull * r)
-             for k in range(n)]
-    else:
-        d = _pulling(sup, 105, n, angle, speed, pull)
-    assert not sup.pinned and sup.mode == 'tension' and all(x.sample is None for x in d)
+    d = _pulling(sup, 105, round(3 * CONFIRM_WINDOW_S / H), angle,
+                 lambda k: -1.0 + accel * k * H, pull, spacing=3 if case == 'a gap' else 1)
+    assert not sup.turns_confirmed and sup.mode == 'tension'
+    assert all(x.sample is None for x in d)
 
 
 @pytest.mark.slow        # ~9 s of plant with a movable object
@@ -391,9 +405,7 @@ def test_a_stall_of_the_world_while_scooping_no_longer_loses_the_object(path, de
     def grasp(settle: bool) -> bool:
         cylinder = place_on_top(design, 0.04)
         plant = GripperPlant(design, obstacle=cylinder, pitch=level_pitch(design))
-        sup = make(path)
-        if not settle:
-            sup._travel = 2 * math.pi
+        sup = make(path) if settle else make(path, position_margin=1.5)   # over a turn
         torque, stamp, now = 0.0, WALL, MONO
         for k in range(4500):
             if k == 500:
@@ -409,7 +421,7 @@ def test_a_stall_of_the_world_while_scooping_no_longer_loses_the_object(path, de
             plant.step(H, torque)
             torque = d.torque if d.torque is not None else torque
             stamp, now = stamp + H, now + H
-        assert sup.pinned == settle
+        assert sup.turns_confirmed == settle
         return evaluate_grasp(design, cylinder, plant.state).held
     assert grasp(settle=True)
     assert not grasp(settle=False)

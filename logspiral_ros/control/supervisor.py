@@ -25,9 +25,10 @@ when commanding resumes; only a new grasp command, ``open`` or homing end it
 position is not valid (driver ``position_uncertain``, or a reading outside the physical
 range) the supervisor commands a tension only: the held one, else the quasi-static one of
 the last valid position (the measured one while the motor presses on an undetected object,
-:meth:`Supervisor._blind_tension`), at least homing's pull; an ``open`` then commands
-homing's pull. A turn count the driver had to guess across a gap is settled from the
-gripper itself when the cable shows taut (:meth:`Supervisor._pin`). Blind,
+:meth:`Supervisor._blind_tension`; closing, at least a pull that can confirm the turn
+count); an ``open`` then commands the minimum tension. A turn count the driver had to guess
+across a gap is confirmed from the gripper itself when the cable shows taut
+(:meth:`Supervisor._confirm_turns`). Blind,
 the drum is braked whenever it pays cable out (:meth:`Supervisor._blind_torque`): the
 speed is still measured, and without the brake a hold's tension dropped to the minimum
 lets the straightening chain fling the drum on, many turns past straight, the cable slack.
@@ -58,9 +59,12 @@ PRESSING_SPEED_RAD_S = 1.0
 # Blind, cable paid out at v m/s adds v J / (r^2 T) N, T this time: the drum's own effective
 # mass on the cable (J / r^2) would stop in T, far above the loop's 1 ms delay.
 PAYOUT_BRAKE_TIME_S = 0.02
-# Over this long a slack drum under homing's taut pull gains about 0.4 rad/s, several
-# times the GM6020's 1 rpm speed resolution: long enough to tell it from a taut one.
-PIN_WINDOW_S = 0.05
+# Samples over which the drum's acceleration is fitted to tell a taut cable from a slack
+# one (a least-squares line through the speeds: the 1 rpm steps average out).
+CONFIRM_WINDOW_S = 0.05
+# A closing without a position pulls this much above the least pull that can confirm a
+# turn count, so the measured pull (current steps, ripple) stays above it.
+CONFIRM_PULL_MARGIN = 1.25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,7 +85,8 @@ def parse_driver_state(state: Mapping, motor: str) -> DriverStatus:
     usable, OK with ``enabled`` false is disabled. Explicit ``commandable`` /
     ``position_valid`` keys of the motor entry, if the driver sends them, win."""
     entry = state.get('motors', {}).get(motor)
-    gaps = int(entry.get('turn_gaps', 0)) if entry is not None else 0
+    gaps = entry.get('turn_gaps', 0) if entry is not None else 0
+    gaps = gaps if isinstance(gaps, int) else 0      # (a JSON number that is not a count)
     if not state.get('enabled', False):
         return DriverStatus(False, _position_valid(entry), 'driver disabled', gaps)
     if entry is None:
@@ -112,6 +117,7 @@ class SupervisorConfig:
     resync_samples: int = 3            # agreeing out-of-line samples: the stamp clock moved
     max_step: float = 0.05             # s, longest h
     reacquire_margin: float = 1.0      # N above the free model at start: an object is held
+    drum_friction: float = 0.003       # N*m dry friction of motor + drum (an upper estimate)
     position_margin: float = 0.5       # rad beyond [0, full curl] the angle cannot be
     diameter_min: float = 0.02         # m
     diameter_max: float = 0.06         # m
@@ -176,6 +182,25 @@ class StampClock:
         self.last, self.lag, self._rx, self._candidate = stamp, d, now, None
 
 
+class _SpeedFit:
+    """A least-squares line through (t, speed) samples, and the least pull among them."""
+
+    def __init__(self) -> None:
+        self.t, self.n, self.low = 0.0, 0, math.inf
+        self._sums = [0.0, 0.0, 0.0, 0.0]          # t, v, t^2, t v
+
+    def add(self, dt: float, velocity: float, pull: float) -> None:
+        self.t += dt
+        self.n += 1
+        self.low = min(self.low, pull)
+        for i, x in enumerate((self.t, velocity, self.t * self.t, self.t * velocity)):
+            self._sums[i] += x
+
+    def slope(self) -> float:
+        st, sv, stt, stv = self._sums
+        return (self.n * stv - st * sv) / (self.n * stt - st * st)
+
+
 class Supervisor:
     """Supervision around one :class:`GraspLoop`; every method returns what happened."""
 
@@ -204,8 +229,11 @@ class Supervisor:
         self._valid_p: float | None = None    # path position at the last valid estimate
         # The drum's whole travel: the curl, widened by the margin on both sides (rad).
         self._travel = self.path.x_max / loop.radius + 2.0 * config.position_margin
-        self.pinned = False                   # an uncertain turn count settled by the range
-        self._taut: tuple[float, float, float] | None = None   # s, first speed, least pull
+        self.turns_confirmed = False          # the driver's guessed turn count confirmed
+        self._window: _SpeedFit | None = None # the drum's speed since the window began
+        r = loop.radius
+        self.confirm_pull = max(homing.taut_fraction * homing.tension,
+                                2.0 * config.drum_friction / r)   # N
         self._first_start = True
         self._was_in_contact = False
         self._events: list[Event] = []
@@ -237,13 +265,14 @@ class Supervisor:
         self.homing_result = None
         self.held, self.goal, self._goal_new = None, None, False
         self._stop_loop()
+        self._window = None
         self.mode, self.reason, self.status_changed = 'homing', 'homing', True
         self._event('homing', 'homing: reeling the cable in until it is taut, straight')
         return self._take()
 
     def zero_set(self, success: bool) -> tuple[Event, ...]:
         """The driver moved its zero (or refused): restart from the measured position."""
-        self.mode = None
+        self.mode, self._window = None, None
         self._first_start = False
         self.reason = 'zero set: restarting' if success else 'zero not set'
         self._event('homing', f'homing: {self.reason}', warning=not success)
@@ -253,8 +282,8 @@ class Supervisor:
     def driver_state(self, status: DriverStatus) -> tuple[Event, ...]:
         if status != self.driver:
             if status.position_valid or status.turn_gaps != self.driver.turn_gaps:
-                self.pinned = False         # valid again, or a new guess: settle it anew
-            self.driver, self._taut = status, None
+                self.turns_confirmed = False    # valid again, or a new guess: confirm anew
+            self.driver, self._window = status, None
             if status.reason:
                 self._event('driver', f'driver state: {status.reason}', warning=True)
         if not status.commandable and self.mode is not None:
@@ -324,7 +353,7 @@ class Supervisor:
             return self._homing_step(h, gap)
         if self.mode == 'zeroing':      # the motor is at the zero, waiting for the driver
             return Decision('step', 0.0, gap=gap, events=self._take())
-        self._pin(h, gap)
+        self._confirm_turns(gap)
         want = 'track' if self._position_ok() else 'tension'
         if self.mode != want:
             self._enter(want)
@@ -342,46 +371,46 @@ class Supervisor:
         return Decision('step', sample.torque, sample, gap, self._take())
 
     def _position_ok(self) -> bool:
-        return (self.driver.position_valid or self.pinned) and \
+        return (self.driver.position_valid or self.turns_confirmed) and \
             self._angle_in_range(self.config.position_margin)
 
-    def _pin(self, h: float, gap: float) -> None:
-        """Settle the turn count the driver flags uncertain (it had to guess it across a
-        gap in the frames) from the gripper itself. The drum's whole travel is less than
-        one turn, and a taut cable keeps the drum inside it: an angle inside it then has
-        the only turn count that fits (any other puts the drum a turn or more outside).
-        Taut: over ``PIN_WINDOW_S`` of samples without a gap the motor pulls at least
-        homing's taut tension and the drum's speed rises by less than half of what that
-        pull gives a slack drum (pull * r / J per second; its friction, as homing takes
-        it, well below the pull).
-        The driver's flag stays: it knows its bus, not the gripper."""
-        if self.driver.position_valid or self.pinned or self._travel >= 2.0 * math.pi:
-            self._taut = None
+    def _confirm_turns(self, gap: float) -> None:
+        """Confirm the turn count the driver flags uncertain (it guessed it across a gap in
+        the frames) from the gripper itself. The drum's whole travel is less than one turn,
+        and a taut cable keeps the drum inside it: an angle inside it then has the only
+        turn count that fits (a wrong guess puts it a turn or more outside). Taut: over
+        ``CONFIRM_WINDOW_S`` of samples without a gap the motor pulls at least
+        :attr:`confirm_pull` (homing's taut tension, and twice the drum's friction) and the
+        drum's speed (a least-squares line) rises by less than a quarter of what the pull
+        gives the bare drum (pull * r / J per second): a slack drum, its friction at most
+        half the pull, gains at least half. The driver's flag stays (it knows its bus, not
+        the gripper); a new guess, a stop or a valid position ends the confirmation."""
+        if self.driver.position_valid or self.turns_confirmed or \
+                self._travel >= 2.0 * math.pi:
+            self._window = None
             return
         angle, velocity, effort = self._meas
-        c, r = self.homing_config, self.loop.radius
+        r = self.loop.radius
         pull = _finite(effort) / r
-        if not (pull > c.taut_fraction * c.tension
+        if not (pull >= self.confirm_pull
                 and self._angle_in_range(self.config.position_margin)):
-            self._taut = None
+            self._window = None
             return
-        if self._taut is None or not gap <= 2.0 * self.period:
-            self._taut = (0.0, velocity, pull)                   # a window starts here
+        if self._window is None or not gap <= 2.0 * self.period:
+            self._window = _SpeedFit()                           # a window starts here
+        fit = self._window
+        fit.add(gap if fit.n else 0.0, velocity, pull)
+        if fit.t < CONFIRM_WINDOW_S - 0.5 * self.period:     # (summed round-off)
             return
-        seconds, start, low = self._taut
-        seconds, low = seconds + h, min(low, pull)
-        self._taut = (seconds, start, low)
-        if seconds < PIN_WINDOW_S:
-            return
-        free = low * r / self.path.rotor_inertia * seconds       # rad/s a slack drum gains
-        self._taut = None                                        # the next window
-        if velocity - start < 0.5 * free:
-            self.pinned = True
-            self._event('position', f'position re-established at {angle:.3f} rad: the cable '
-                        f'taut (pulled {low:.2f} N, the drum gained {velocity - start:+.2f} '
-                        f'rad/s in {seconds * 1e3:.0f} ms, slack it would gain {free:.2f}), '
-                        f'inside the drum\'s travel of {self._travel:.2f} rad, under one '
-                        'turn: one turn count fits')
+        bare = fit.low * r / self.path.rotor_inertia             # rad/s^2, the bare drum
+        self._window = None                                      # the next window
+        if fit.slope() < 0.25 * bare:
+            self.turns_confirmed = True
+            self._event('position', f'turn count confirmed at {angle:.3f} rad: the cable '
+                        f'taut (pulled {fit.low:.2f} N, the drum accelerating '
+                        f'{fit.slope():+.1f} rad/s^2 where a slack one would reach '
+                        f'{0.5 * bare:.1f}), inside the drum\'s travel of {self._travel:.2f} '
+                        'rad, under one turn')
 
     def _angle_in_range(self, margin: float) -> bool:
         """The measured motor angle within [0, full curl] widened by ``margin`` (rad)."""
@@ -395,9 +424,11 @@ class Supervisor:
                 self._open_by_tension()
             elif self.held is not None:
                 self.tension_hold = self.held
-            else:   # at least homing's pull, which shows a taut cable (_pin)
-                self.tension_hold = self.loop.limits.clamp(
-                    max(self._blind_tension(), self.homing_config.tension))
+            else:
+                self.tension_hold = self._blind_tension()
+                if self.goal:   # closing: pull enough to confirm a guessed turn count
+                    self.tension_hold = self.loop.limits.clamp(max(
+                        self.tension_hold, CONFIRM_PULL_MARGIN * self.confirm_pull))
             self._event('mode', f'position not valid: holding {self.tension_hold:.2f} N '
                         'without position commanding', warning=True)
         else:
@@ -476,11 +507,9 @@ class Supervisor:
         return self.loop.limits.clamp(self.tension_hold + damping * payout) * r
 
     def _open_by_tension(self) -> None:
-        """Open without a position: homing's pull (or the least tension, if more) lets the
-        hinges straighten it nearly (the drum braked on payout, :meth:`_blind_torque`) and
-        shows the cable taut, so the position can be settled (:meth:`_pin`)."""
-        self.held = None
-        self.tension_hold = self.loop.limits.clamp(self.homing_config.tension)
+        """Open without a position: the least tension lets the hinges straighten it (the
+        drum braked on payout, :meth:`_blind_torque`)."""
+        self.held, self.tension_hold = None, self.loop.limits.t_min
         if self.loop.contact is not None:
             self.loop.contact.reset()
 
@@ -500,7 +529,7 @@ class Supervisor:
 
     def _stop(self, reason: str) -> None:
         self._stop_loop()
-        self._taut = None
+        self.turns_confirmed, self._window = False, None
         if self.mode is not None or reason != self.reason:
             self.status_changed = True
         self.mode = None
@@ -562,7 +591,7 @@ class Supervisor:
                 'reason': self.reason, 'goal_closure': goal,
                 'integral_frozen': self.loop.smc.frozen, 'contact': self.loop.in_contact,
                 'holding_n': self.held, 'position_valid': self.driver.position_valid,
-                'turn_count_from_range': self.pinned}
+                'turn_guess_confirmed': self.turns_confirmed}
 
 
 class EventThrottle:

@@ -136,6 +136,9 @@ PARAMS = (
           range=(0.002, 1.0)),
     Param('position_margin_rad', SupervisorConfig.position_margin, 'motor angle beyond '
           '[0, full curl] by more: position not valid', range=(0.05, 10.0)),
+    Param('drum_friction_nm', SupervisorConfig.drum_friction, 'dry friction of motor and '
+          'drum, an upper estimate: a turn count the driver guessed is confirmed only under '
+          'a pull of twice this', range=(0.0, 0.5)),
     Param('homing.tension_n', HomingConfig.tension, 'torque cap / r while homing reels the '
           'cable in', range=(0.02, 2.0)),
     Param('homing.speed_rad_s', HomingConfig.speed, 'homing reel-in speed',
@@ -258,7 +261,8 @@ class SmcController(Node):
             control_rate=p['control_rate_hz'], feedback_timeout=p['feedback_timeout_s'],
             on_fault=p['hold.on_fault'], stamp_jump=p['feedback.stamp_jump_s'],
             reacquire_margin=p['hold.reacquire_margin_n'],
-            position_margin=p['position_margin_rad'], diameter_min=p['diameter_min_m'],
+            position_margin=p['position_margin_rad'], drum_friction=p['drum_friction_nm'],
+            diameter_min=p['diameter_min_m'],
             diameter_max=p['diameter_max_m'])
 
     def _homing_config(self) -> HomingConfig:

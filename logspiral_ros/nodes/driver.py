@@ -218,7 +218,8 @@ class DriverNode(Node):
 
     def state(self) -> dict:
         """What motor/state says: enabled, level, per motor the reasons and, typed for
-        the controller, whether it is ``commandable`` and its ``position_valid``."""
+        the controller, whether it is ``commandable``, its ``position_valid`` and
+        ``turn_gaps`` (the gaps so far across which the turn count was guessed)."""
         statuses = self.driver.status()
         enabled = self.driver.core.enabled
         return {

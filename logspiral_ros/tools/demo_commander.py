@@ -56,13 +56,13 @@ def world_summary(windows: list[tuple[float, float, float]]) -> str | None:
 
 def fault_line(before: dict, after: dict) -> str | None:
     """What a ``grasp/status`` change says went wrong: the controller stopped commanding
-    (and why), or it commands a tension only (no valid position), or it settled a turn
-    count the driver had guessed (the recovery from the last); None otherwise."""
-    if after.get('turn_count_from_range') and not before.get('turn_count_from_range'):
-        return 'position re-established from the taut cable (the driver guessed the turn count)'
+    (and why), or it commands a tension only (no valid position), or it confirmed a turn
+    count the driver had guessed (the way out of the last); None otherwise."""
     mode, reason = after.get('mode'), after.get('reason') or ''
     if mode not in ('stopped', 'tension') or \
             (mode, reason) == (before.get('mode'), before.get('reason') or ''):
+        if after.get('turn_guess_confirmed') and not before.get('turn_guess_confirmed'):
+            return "position valid again: the taut cable confirmed the driver's turn count"
         return None
     if mode == 'stopped':
         return f'stopped commanding ({reason or "no reason given"})'
