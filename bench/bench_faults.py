@@ -45,7 +45,7 @@ from logspiral_ros.tools import demo  # noqa: E402
 FAULTS = {'pause-gripper': 'local', 'pause-controller': 'topics',
           'restart-controller': 'topics', 'restart-controller-5s': 'topics',
           'restart-driver': 'local', 'kill-driver': 'local', 'pause-world-closing': 'local'}
-CLOSING = {'pause-world-closing': (0.5, 0.3)}   # s into the closing, s stopped
+WORLD_PAUSE = 0.3      # s the rig's process is stopped by pause-world-closing
 # the driver's command timeout (s): how long the motor keeps the last command without one
 COMMAND_TIMEOUT = {'restart-controller-5s': 5.0}
 
@@ -76,11 +76,12 @@ def _spin(executor, seconds: float, until=lambda: False) -> bool:
 
 def _inject(fault: str, suite: list[subprocess.Popen], driver_args: list[str]) -> None:
     # suite: rig, then the driver + controller process (local) or driver, controller
-    index = 0 if fault in CLOSING else 1 if FAULTS[fault] == 'local' else 2
+    closing = fault == 'pause-world-closing'
+    index = 0 if closing else 1 if FAULTS[fault] == 'local' else 2
     target = suite[index]
     if fault.startswith('pause'):
         target.send_signal(signal.SIGSTOP)
-        time.sleep(CLOSING[fault][1] if fault in CLOSING else 0.2)   # the fault's length
+        time.sleep(WORLD_PAUSE if closing else 0.2)   # the fault's length
         target.send_signal(signal.SIGCONT)
         return
     if fault == 'kill-driver':
@@ -92,8 +93,11 @@ def _inject(fault: str, suite: list[subprocess.Popen], driver_args: list[str]) -
         demo._spawn('controller', *demo.ros_args('controller'))
 
 
-def one_run(fault: str, executor, probe: Probe) -> tuple[bool, bool, int]:
-    """(held before the fault, held 3 s after it, contacts then)."""
+def one_run(fault: str, executor, probe: Probe,
+            closing_at: float = 0.5) -> tuple[bool, bool, int]:
+    """(held before the fault, held 3 s after it, contacts then); pause-world-closing:
+    (held after it, still held 3 s on, contacts then), the pause ``closing_at`` s into
+    the closing."""
     timeout = COMMAND_TIMEOUT.get(fault, 0.1)
     driver_args = ['-p', f'command_timeout_s:={timeout!r}']
     suite = demo.spawn_suite(demo.object_args(load_design(), 0.04), driver_args, FAULTS[fault])
@@ -107,8 +111,8 @@ def one_run(fault: str, executor, probe: Probe) -> tuple[bool, bool, int]:
         # a hold: the simulator says held and the controller has detected the contact
         holding = lambda: probe.grasp.get('held', False) \
             and probe.status.get('holding_n') is not None  # noqa: E731
-        if fault in CLOSING:
-            _spin(executor, CLOSING[fault][0])
+        if fault == 'pause-world-closing':
+            _spin(executor, closing_at)
             _inject(fault, suite, driver_args)
             before = _spin(executor, 10.0, holding)
             probe.grasp = {}
@@ -131,10 +135,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--runs', type=int, default=5)
     ap.add_argument('--faults', nargs='+', choices=list(FAULTS), default=list(FAULTS))
-    ap.add_argument('--closing-at', type=float, default=CLOSING['pause-world-closing'][0],
+    ap.add_argument('--closing-at', type=float, default=0.5,
                     help='s into the closing that pause-world-closing stops the world')
     args = ap.parse_args()
-    CLOSING['pause-world-closing'] = (args.closing_at, CLOSING['pause-world-closing'][1])
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
     import rclpy
@@ -147,7 +150,7 @@ def main() -> None:
     rows = {}
     try:
         for fault in args.faults:
-            runs = [one_run(fault, executor, probe) for _ in range(args.runs)]
+            runs = [one_run(fault, executor, probe, args.closing_at) for _ in range(args.runs)]
             rows[fault] = runs
             print(f'{fault}: {runs}', file=sys.stderr, flush=True)
     finally:
@@ -155,7 +158,7 @@ def main() -> None:
     print('\n| fault (40 mm object held) | wiring | held before | still held 3 s after |')
     print('|---|---|---|---|')
     for fault, runs in rows.items():
-        if fault in CLOSING:     # before = held after the fault, then still held 3 s on
+        if fault == 'pause-world-closing':   # held after the fault, then 3 s on
             print(f'| {fault} | {FAULTS[fault]} | (closing) | '
                   f'{sum(r[0] and r[1] for r in runs)}/{len(runs)} |')
             continue

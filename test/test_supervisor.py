@@ -399,13 +399,13 @@ def test_a_stall_of_the_world_while_scooping_no_longer_loses_the_object(path, de
     """The simulated world stops 0.3 s, 0.4 s into the demo's grasp (the rig's process
     starved; the 40 mm object lying on the level mount): the driver's feedback timeout stops
     the loop, the frames resume with the stamps MAX_LAG short of the stall and the turn
-    count guessed across the gap. Settled from the taut cable, the closure goes on and holds
+    count guessed across the gap. Confirmed from the taut cable, the closure goes on and holds
     the object; left uncertain (the travel taken as a turn), the closure waits and the object
     is lost."""
-    def grasp(settle: bool) -> bool:
+    def grasp(confirm: bool) -> bool:
         cylinder = place_on_top(design, 0.04)
         plant = GripperPlant(design, obstacle=cylinder, pitch=level_pitch(design))
-        sup = make(path) if settle else make(path, position_margin=1.5)   # over a turn
+        sup = make(path) if confirm else make(path, position_margin=1.5)   # over a turn
         torque, stamp, now = 0.0, WALL, MONO
         for k in range(4500):
             if k == 500:
@@ -421,10 +421,10 @@ def test_a_stall_of_the_world_while_scooping_no_longer_loses_the_object(path, de
             plant.step(H, torque)
             torque = d.torque if d.torque is not None else torque
             stamp, now = stamp + H, now + H
-        assert sup.turns_confirmed == settle
+        assert sup.turns_confirmed == confirm
         return evaluate_grasp(design, cylinder, plant.state).held
-    assert grasp(settle=True)
-    assert not grasp(settle=False)
+    assert grasp(confirm=True)
+    assert not grasp(confirm=False)
 
 
 @pytest.mark.slow        # ~3 s of plant with an object

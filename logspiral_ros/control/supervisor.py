@@ -231,9 +231,8 @@ class Supervisor:
         self._travel = self.path.x_max / loop.radius + 2.0 * config.position_margin
         self.turns_confirmed = False          # the driver's guessed turn count confirmed
         self._window: _SpeedFit | None = None # the drum's speed since the window began
-        r = loop.radius
         self.confirm_pull = max(homing.taut_fraction * homing.tension,
-                                2.0 * config.drum_friction / r)   # N
+                                2.0 * config.drum_friction / loop.radius)   # N
         self._first_start = True
         self._was_in_contact = False
         self._events: list[Event] = []
