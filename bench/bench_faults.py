@@ -19,7 +19,8 @@ the object is still held. Faults:
 - kill-driver: the same process killed (SIGKILL: no zeros, the motor keeps the last command
   until the new driver's first frames) and started again;
 - pause-world-closing: not on a hold but 0.5 s into the closing (the object being scooped,
-  no contact yet), the rig's process stopped 0.3 s (the simulated world stands still: no
+  no contact yet), the world's process (the rig node's child) stopped 0.3 s (the simulated
+  world stands still: no
   frames, the driver's feedback timeout, then the turn count guessed across the gap); held
   = held 3 s after the controller detected the contact (or 10 s after the fault).
 
@@ -45,7 +46,7 @@ from logspiral_ros.tools import demo  # noqa: E402
 FAULTS = {'pause-gripper': 'local', 'pause-controller': 'topics',
           'restart-controller': 'topics', 'restart-controller-5s': 'topics',
           'restart-driver': 'local', 'kill-driver': 'local', 'pause-world-closing': 'local'}
-WORLD_PAUSE = 0.3      # s the rig's process is stopped by pause-world-closing
+WORLD_PAUSE = 0.3      # s the world's process is stopped by pause-world-closing
 # the driver's command timeout (s): how long the motor keeps the last command without one
 COMMAND_TIMEOUT = {'restart-controller-5s': 5.0}
 
@@ -74,15 +75,23 @@ def _spin(executor, seconds: float, until=lambda: False) -> bool:
     return until()
 
 
+def _world_pid(rig: subprocess.Popen) -> int:
+    """The rig node's child: the world's process (motors, plant, socket)."""
+    (pid,) = (int(k) for task in os.listdir(f'/proc/{rig.pid}/task')
+              for k in open(f'/proc/{rig.pid}/task/{task}/children').read().split())
+    return pid
+
+
 def _inject(fault: str, suite: list[subprocess.Popen], driver_args: list[str]) -> None:
     # suite: rig, then the driver + controller process (local) or driver, controller
     closing = fault == 'pause-world-closing'
     index = 0 if closing else 1 if FAULTS[fault] == 'local' else 2
     target = suite[index]
     if fault.startswith('pause'):
-        target.send_signal(signal.SIGSTOP)
+        pid = _world_pid(target) if closing else target.pid
+        os.kill(pid, signal.SIGSTOP)
         time.sleep(WORLD_PAUSE if closing else 0.2)   # the fault's length
-        target.send_signal(signal.SIGCONT)
+        os.kill(pid, signal.SIGCONT)
         return
     if fault == 'kill-driver':
         target.kill()

@@ -1,6 +1,6 @@
 """The simulated rig in a process of its own (``sim_rig``) and the driver on its bus
 (``interface: rig``): the world outlives a killed driver, a new driver takes over, the
-plant's child process ends with the rig."""
+world's child process ends with the rig."""
 import os
 import signal
 import subprocess
@@ -64,7 +64,7 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
     procs = [rig, driver]
     try:
         assert probe.wait(lambda: len(probe.rows['motor']) > 50, 60), 'no feedback via the rig'
-        (plant,) = _children(rig.pid)      # the plant's process
+        (world_pid,) = _children(rig.pid)  # the world's process: motors, plant, socket
         driver.kill()                      # a crash: no zeros, no goodbye
         driver.wait()
         first += driver.stderr.read()
@@ -92,7 +92,7 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
         can_thread = next(d[bus][1] for _, d in probe.snapshot('diagnostics')
                           if bus in d)['can_thread']
         assert (values['motors_thread'], can_thread) == ('normal', 'normal')
-        assert _fifo_threads(rig.pid) == _fifo_threads(plant) == _fifo_threads(driver.pid) == []
+        assert _fifo_threads(rig.pid) == _fifo_threads(world_pid) == _fifo_threads(driver.pid) == []
     finally:
         probe.close()
         for proc in procs[1:] + procs[:1]:   # the driver first: its zeros reach the rig
@@ -103,7 +103,7 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
     assert [p.returncode for p in procs] == [0, 0], errs
     assert 'zero frames sent on 0x1FE' in errs[1] and 'NOT sent' not in errs[1], errs[1]
     assert 'Traceback' not in errs[0] + errs[1]
-    assert _gone(plant, 10.0), 'the plant process outlived the rig'
+    assert _gone(world_pid, 10.0), "the world's process outlived the rig"
 
 
 def test_a_second_rig_on_the_same_channel_is_one_line():
@@ -136,7 +136,8 @@ def _fifo_threads(pid: int) -> list[int]:
 
 
 def test_each_process_runs_at_its_own_priority():
-    """The rig's motors thread and plant at sim.thread_priority, the driver's CAN thread at
+    """The rig's motors thread (in the world's process, with the plant) at
+    sim.thread_priority, the ROS side of the rig normal, the driver's CAN thread at
     its thread_priority: one no longer sets the other (the simulator need not outrank the
     loop, and a FIFO driver need not bring a FIFO simulator)."""
     if not fifo_allowed():
@@ -155,8 +156,8 @@ def test_each_process_runs_at_its_own_priority():
                 while needle not in line:
                     line = proc.stderr.readline()
                     assert line, f'{proc.args[3]} ended before it ran'
-        (plant,) = _children(rig.pid)
-        assert _fifo_threads(rig.pid) == [7] and _fifo_threads(plant) == [7]
+        (world,) = _children(rig.pid)
+        assert _fifo_threads(rig.pid) == [] and _fifo_threads(world) == [7]
         assert _fifo_threads(driver.pid) == [9]
     finally:
         for proc in reversed(procs):         # the driver first: its zeros reach the rig

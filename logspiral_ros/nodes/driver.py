@@ -161,8 +161,8 @@ class DriverNode(Node):
             self.get_logger().warning(self.driver.canbus.priority_error)
         if self.rig is not None:
             self.rig.start()
-            if self.rig.emulator.priority_error:
-                self.get_logger().warning(self.rig.emulator.priority_error)
+            if self.rig.priority_error:
+                self.get_logger().warning(self.rig.priority_error)
         register_driver(self.context, self.get_namespace(), self)
         self.get_logger().info(
             f"{self.p['interface']} {self.p['channel']}: motors "

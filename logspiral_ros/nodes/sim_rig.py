@@ -3,7 +3,8 @@
 
 The rig serves its CAN bus on a local socket (``sim/socket_bus.py``). Its parameters and
 ground-truth topics are ``ros/rig.py``, which the driver's in-process rig (``interface:
-sim``) uses too.
+sim``) uses too. The world itself (motors, plant, socket) runs in a child process without
+ROS (``sim/world_process.py``): this node's publishing keeps no GIL its 1 kHz thread needs.
 
 Apart, the simulated world outlives a driver (a restart, a crash) and its 1 kHz emulator
 thread and the plant hold no GIL the driver's fast path needs. The driver runs exactly as
@@ -42,15 +43,15 @@ class SimRigNode(Node):
         except BaseException:
             self.stop()                     # the socket and the plant process go with us
             raise
-        if self.rig.emulator.priority_error:
-            self.get_logger().warning(self.rig.emulator.priority_error)
+        if self.rig.priority_error:
+            self.get_logger().warning(self.rig.priority_error)
         obj = self.rig.config.object_diameter
         self.get_logger().info(
             f"serving {self.p['channel']!r}: motors {list(self.p['motor.ids'])}, load "
             f"{self.p['sim.load']}" + (f', object {obj * 1e3:.0f} mm' if obj else ''))
 
     def stop(self) -> None:
-        """The emulator stops, the plant's process ends, the socket closes."""
+        """The world stops, its process ends, the socket closes."""
         if self.rig is not None:
             self.rig.stop()
             self.rig = None

@@ -3,7 +3,8 @@ rig (``interface: sim``): the rig's parameters, the bus parameters it shares wit
 driver, the plant's ground truth on ``sim/joint_states`` and, with an object,
 ``sim/grasp``, how the world keeps time on ``/diagnostics``, the TEST-ONLY faults routed
 to it. The rig itself is
-:class:`~logspiral_ros.sim.rig.SimRig` (no rclpy).
+:class:`~logspiral_ros.sim.rig.SimRig` (no rclpy), in the node's process for the driver,
+in a child process (:class:`~logspiral_ros.sim.world_process.WorldProcess`) for ``sim_rig``.
 """
 from __future__ import annotations
 
@@ -18,11 +19,12 @@ from std_msgs.msg import String
 
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.hardware.emulator import RealTime, real_time
-from logspiral_ros.hardware.realtime import PRIORITY_RANGE, scheduling
+from logspiral_ros.hardware.realtime import PRIORITY_RANGE
 from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.params import Param, ParamError, design_from
 from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions, plant_options_from_dict
 from logspiral_ros.sim.rig import RigConfig, RigError, SimRig
+from logspiral_ros.sim.world_process import WorldProcess
 
 # The bus and the motors on it: the driver's parameters the rig shares (defined here once,
 # in the driver's table and the rig node's).
@@ -35,6 +37,11 @@ SUPPLY_VOLTAGE = Param('supply_voltage_v', 24.0, 'V', range=(6.0, 30.0))
 SHARED_DRIVER_PARAMS = (CHANNEL, MOTOR_IDS, SUPPLY_VOLTAGE, VOLTAGE_FULL_SCALE)
 # The driver's, with a simulated rig (interface sim or rig).
 SIM_START_ENABLED = Param('sim.start_enabled', True, 'sim: start with output enabled')
+# The driver's in-process rig only: sim_rig serves its world from a process of its own.
+PLANT_PROCESS = Param('sim.plant_process', True, "sim, load gripper: step the plant in a "
+                      "process of its own (its CPU time then does not hold this process's "
+                      "GIL, which the CAN thread and the controller's fast path need); false: "
+                      "in the emulator's thread")
 # The simulated world: the rig node's, and the driver's with interface sim (declared on
 # hardware too, so one parameter file serves both).
 RIG_PARAMS = (
@@ -52,11 +59,8 @@ RIG_PARAMS = (
           'body of this mass under gravity', range=(0.0, 100.0)),
     Param('sim.mount_pitch_rad', 0.0, 'sim: mount tilted tip-up by this angle (gravity '
           'rotated); half the taper angle levels the curl-side face', range=(-1.5708, 1.5708)),
-    Param('sim.plant_process', True, "sim, load gripper: step the plant in a process of "
-          "its own (its CPU time then does not hold this process's GIL, which the CAN "
-          "thread and the controller's fast path need); false: in the emulator's thread"),
     Param('sim.thread_priority', 0, "sim: SCHED_FIFO priority of the emulated motors' thread "
-          'and the plant process; 0 (default) = normal scheduling; one below the driver\'s '
+          '(and of the plant process); 0 (default) = normal scheduling; one below the driver\'s '
           'thread_priority keeps the loop first (README); refused by the OS: one warning, '
           'normal priority', range=PRIORITY_RANGE),
     Param('sim.joint_states_rate_hz', 100.0, "sim, load gripper: rate of sim/joint_states "
@@ -64,7 +68,7 @@ RIG_PARAMS = (
 ) + tuple(
     Param(f'plant.{key}', getattr(PlantOptions, field), f'sim: plant option {field}',
           range=(0.0, 1e12)) for key, field in PLANT_OPTION_KEYS.items())
-SIM_PARAMS = (SIM_START_ENABLED, *RIG_PARAMS)
+SIM_PARAMS = (SIM_START_ENABLED, PLANT_PROCESS, *RIG_PARAMS)
 # TEST-ONLY fault injection, declared only with interface sim (settable at run time).
 SIM_FAULT_PARAMS = (
     Param('sim_fault.drop_feedback', False, 'TEST ONLY: the emulated motors stop answering',
@@ -114,7 +118,8 @@ def rig_config(p: dict, channel: str, motor_ids: tuple[int, ...],
         object_diameter=p['sim.object_diameter_m'], object_mass=p['sim.object_mass_kg'],
         object_center=tuple(p['sim.object_center_m']), pitch=p['sim.mount_pitch_rad'],
         plant_options=tuple(options.items()), supply_voltage=p['supply_voltage_v'],
-        voltage_full_scale_raw=voltage_full_scale_raw, plant_process=p['sim.plant_process'],
+        voltage_full_scale_raw=voltage_full_scale_raw,
+        plant_process=not serve and p[PLANT_PROCESS.name],
         serve=serve, thread_priority=p['sim.thread_priority'],
         priority_name='sim.thread_priority')
 
@@ -148,22 +153,23 @@ def _publish_clock(node: Node, rig: SimRig) -> None:
     last = []
 
     def publish() -> None:
-        now = rig.emulator.world_clock()
+        now = rig.world_clock()
         if last and node.context.ok():
             array = DiagnosticArray(status=[clock_status(
                 node.get_name(), rig.config.channel, real_time(last[0], now),
-                scheduling(rig.emulator.priority, rig.emulator.priority_error))])
+                rig.motors_scheduling())])
             array.header.stamp = node.get_clock().now().to_msg()
             pub.publish(array)
         last[:] = [now]
     node.create_timer(1.0, publish)
 
 
-def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
-    """Build the rig (ConfigError on a bad object or plant option), publish its ground
+def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig | WorldProcess:
+    """Build the rig (ConfigError on a bad object or plant option): served (``sim_rig``)
+    in a process of its own (:class:`WorldProcess`), else in this one; publish its ground
     truth from ``node`` and route the sim_fault.* parameters to it."""
     try:
-        rig = SimRig(config)
+        rig = WorldProcess(config) if config.serve else SimRig(config)
     except RigError as err:
         name = 'plant' if err.part == 'plant' else \
             'sim.object_center_m' if config.object_center else 'sim.object_diameter_m'
@@ -171,8 +177,8 @@ def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig:
             name = 'channel'
         raise ConfigError(f'{name}: {err}') from None
     _publish_clock(node, rig)
-    if rig.plant is not None and p['sim.joint_states_rate_hz'] > 0.0:
-        names = rig.plant.design.joint_names()
+    if rig.design is not None and p['sim.joint_states_rate_hz'] > 0.0:
+        names = rig.design.joint_names()
         truth = node.create_publisher(JointState, 'sim/joint_states', 10)
 
         def publish_truth() -> None:

@@ -13,7 +13,9 @@ from __future__ import annotations
 import dataclasses
 
 from logspiral_ros.hardware.bus import command_filters
-from logspiral_ros.hardware.emulator import FaultInjector, GM6020Emulator, RotorLoad, sim_bus_pair
+from logspiral_ros.hardware.emulator import (
+    FaultInjector, GM6020Emulator, RotorLoad, WorldClock, sim_bus_pair)
+from logspiral_ros.hardware.realtime import scheduling
 from logspiral_ros.model.design import Design
 from logspiral_ros.sim.grasp import GraspReport, evaluate_grasp, place_object, place_on_top
 from logspiral_ros.sim.plant import Cylinder, GripperPlant, PlantState
@@ -25,6 +27,9 @@ class RigError(ValueError):
     def __init__(self, part: str, err: Exception) -> None:
         super().__init__(str(err))
         self.part = part
+
+    def __reduce__(self):             # raised again in the process that asked for the rig
+        return type(self), (self.part, ValueError(str(self)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,6 +107,23 @@ class SimRig:
             return kind(config.design, obstacle=obstacle, pitch=config.pitch, **kwargs)
         except ValueError as err:
             raise RigError('plant', err) from None
+
+    @property
+    def design(self) -> Design | None:
+        """The plant's design (None: bare rotors)."""
+        return None if self.plant is None else self.plant.design
+
+    @property
+    def priority_error(self) -> str | None:
+        """Why the motors' thread runs at normal priority though asked otherwise."""
+        return self.emulator.priority_error
+
+    def motors_scheduling(self) -> str:
+        """How the motors' thread is scheduled (``realtime.scheduling``)."""
+        return scheduling(self.emulator.priority, self.emulator.priority_error)
+
+    def world_clock(self) -> WorldClock:
+        return self.emulator.world_clock()
 
     def start(self) -> None:
         self.emulator.start()
