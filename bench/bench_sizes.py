@@ -2,7 +2,9 @@
 starts it, fast path; no recorder), N runs per size, optionally with a CPU-bound process
 on the other core. Held = the simulator's ``sim/grasp`` at the end of the hold; a miss
 prints the simulator's report and the controller's faults (stops, tension only) after the
-close.
+close. Per size also the runs in which the simulated world fell behind real time after the
+close (its ``/diagnostics`` warned: lag lost, or under 0.9x in a one-second window), each
+such run with the demo's line on it.
 
     python bench/bench_sizes.py [--runs 10] [--sizes-mm 20 30 40 50 60] [--load]
 """
@@ -41,7 +43,7 @@ def main() -> None:
     rows = {}
     try:
         for size in args.sizes_mm:
-            held = []
+            held, late = [], []
             for _ in range(args.runs):
                 lines = []
                 _, grasp, contact, _ = demo.grasp_sequence(
@@ -50,19 +52,21 @@ def main() -> None:
                 held.append(bool(grasp and grasp['held']))
                 faults = [d for p, d in lines if p == 'the controller'] or ['none']
                 world = [d for p, d in lines if p == WORLD] or ['real time']
+                late.append(world != ['real time'])
                 why = '' if held[-1] else (f", the sim's report: {grasp}, the controller's "
-                                           f"faults: {'; '.join(faults)}; the simulated "
-                                           f"world: {'; '.join(world)}")
+                                           f"faults: {'; '.join(faults)}")
+                if late[-1] or not held[-1]:
+                    why += f"; the simulated world: {'; '.join(world)}"
                 print(f'{size:g} mm: held {held[-1]}, contact felt {contact}{why}',
                       file=sys.stderr, flush=True)
-            rows[size] = held
+            rows[size] = held, late
     finally:
         if burner:
             burner.terminate()
     load = 'with a CPU-bound process' if args.load else 'quiet'
-    print(f'\n| object ({load}) | held |\n|---|---|')
-    for size, held in rows.items():
-        print(f'| {size:g} mm | {sum(held)}/{len(held)} |')
+    print(f'\n| object ({load}) | held | the world behind real time |\n|---|---|---|')
+    for size, (held, late) in rows.items():
+        print(f'| {size:g} mm | {sum(held)}/{len(held)} | {sum(late)}/{len(late)} |')
 
 
 if __name__ == '__main__':
