@@ -146,7 +146,7 @@ def clock_status(name: str, channel: str, window: RealTime,
                             values=[KeyValue(key=k, value=v) for k, v in values.items()])
 
 
-def _publish_clock(node: Node, rig: SimRig) -> None:
+def _publish_clock(node: Node, rig: SimRig | WorldProcess) -> None:
     """Every second on /diagnostics: the window since the last one (the first from the
     timer's first tick: the rig starts after it is opened)."""
     pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
