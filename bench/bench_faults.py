@@ -77,9 +77,13 @@ def _spin(executor, seconds: float, until=lambda: False) -> bool:
 
 def _world_pid(rig: subprocess.Popen) -> int:
     """The rig node's child: the world's process (motors, plant, socket)."""
-    (pid,) = (int(k) for task in os.listdir(f'/proc/{rig.pid}/task')
-              for k in open(f'/proc/{rig.pid}/task/{task}/children').read().split())
-    return pid
+    kids = []
+    for task in os.listdir(f'/proc/{rig.pid}/task'):
+        with open(f'/proc/{rig.pid}/task/{task}/children') as f:
+            kids += [int(k) for k in f.read().split()]
+    if len(kids) != 1:
+        raise RuntimeError(f'the rig has {len(kids)} child processes, not its world alone')
+    return kids[0]
 
 
 def _inject(fault: str, suite: list[subprocess.Popen], driver_args: list[str]) -> None:
@@ -90,8 +94,10 @@ def _inject(fault: str, suite: list[subprocess.Popen], driver_args: list[str]) -
     if fault.startswith('pause'):
         pid = _world_pid(target) if closing else target.pid
         os.kill(pid, signal.SIGSTOP)
-        time.sleep(WORLD_PAUSE if closing else 0.2)   # the fault's length
-        os.kill(pid, signal.SIGCONT)
+        try:
+            time.sleep(WORLD_PAUSE if closing else 0.2)   # the fault's length
+        finally:                                          # also on Ctrl-C: never left stopped
+            os.kill(pid, signal.SIGCONT)
         return
     if fault == 'kill-driver':
         target.kill()

@@ -106,14 +106,22 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
     assert _gone(world_pid, 10.0), "the world's process outlived the rig"
 
 
-def test_a_second_rig_on_the_same_channel_is_one_line():
-    first = start_node('sim_rig', args=('-r', f'__ns:={NS}', '-p', 'channel:=rig-twice',
-                                        '-p', 'sim.load:=inertia'))
-    try:
+def _inertia_rig(channel: str) -> subprocess.Popen:
+    """A sim_rig with bare rotors on ``channel``, once it serves (killed after 60 s if it
+    never does)."""
+    rig = start_node('sim_rig', args=('-r', f'__ns:={NS}', '-p', f'channel:={channel}',
+                                      '-p', 'sim.load:=inertia'))
+    with kill_after(60.0, [rig]):
         line = ''
         while 'serving' not in line:
-            line = first.stderr.readline()
-            assert line, 'the first rig did not start'
+            line = rig.stderr.readline()
+            assert line, f'the rig on {channel} did not start'
+    return rig
+
+
+def test_a_second_rig_on_the_same_channel_is_one_line():
+    first = _inertia_rig('rig-twice')
+    try:
         second = subprocess.run(first.args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
                                 capture_output=True, text=True, timeout=60)
         assert second.returncode == 1
@@ -124,6 +132,28 @@ def test_a_second_rig_on_the_same_channel_is_one_line():
         first.send_signal(signal.SIGINT)
         first.wait(30)
     assert first.returncode == 0
+
+
+def test_a_killed_rig_takes_its_world_along():
+    """SIGKILL (no clean-up runs): the world's process ends at the end of its pipe, and
+    the channel is free for the next rig."""
+    rig = _inertia_rig('rig-killed')
+    (world_pid,) = _children(rig.pid)
+    rig.kill()
+    rig.wait()
+    assert _gone(world_pid, 10.0), "the world's process outlived its killed node"
+    again = _inertia_rig('rig-killed')              # the channel is free
+    again.send_signal(signal.SIGINT)
+    assert again.wait(30) == 0
+
+
+def test_a_killed_world_ends_its_rig_with_one_line():
+    rig = _inertia_rig('world-killed')
+    (world_pid,) = _children(rig.pid)
+    os.kill(world_pid, signal.SIGKILL)
+    assert rig.wait(30) == 1                        # at its next request (the 1 Hz clock)
+    assert rig.stderr.read().strip().splitlines()[-1:] == [
+        'sim_rig: the simulated world process ended (exit code -9)']
 
 
 def _fifo_threads(pid: int) -> list[int]:

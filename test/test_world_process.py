@@ -2,10 +2,14 @@
 not stop while the node's process holds the GIL (rclpy's publish does, for as long as DDS
 takes), it answers as the rig in this process does, and it hands its errors back."""
 import ctypes
+import os
+import signal
 import time
 
 import pytest
 
+from logspiral_ros.hardware.emulator import MAX_LAG
+from logspiral_ros.sim.child_process import ChildGone
 from logspiral_ros.sim.grasp import place_on_top
 from logspiral_ros.sim.rig import RigConfig, RigError, SimRig
 from logspiral_ros.sim.socket_bus import SocketBus
@@ -14,6 +18,8 @@ from logspiral_ros.sim.world_process import WorldProcess
 pytestmark = pytest.mark.slow
 
 HOLD = 0.15          # s this process holds the GIL: the frames queue in the socket meanwhile
+# a world that waits for the GIL loses what it lags beyond MAX_LAG: its stamps jump by this
+JUMP = HOLD - MAX_LAG
 
 
 def _config(design, channel: str, **kw) -> RigConfig:
@@ -57,11 +63,11 @@ def test_the_world_keeps_its_time_while_the_node_holds_the_gil(design):
     here = _largest_gap_across_a_gil_hold(SimRig(_config(design, 'gil-here')))
     apart = _largest_gap_across_a_gil_hold(WorldProcess(_config(design, 'gil-apart')))
     # in this process the emulator waited for the GIL and the world's clock jumped
-    assert here > 0.5 * HOLD
-    assert apart < 0.25 * HOLD, f'the world stopped for {apart * 1e3:.0f} ms'
+    assert here > 0.5 * JUMP
+    assert apart < 0.5 * JUMP, f'the world stopped for {apart * 1e3:.0f} ms'
 
 
-def test_it_answers_as_the_rig_here_does(design):
+def test_it_answers_the_nodes_requests(design):
     cylinder = place_on_top(design, 0.04)
     world = WorldProcess(_config(design, 'answers', object_diameter=0.04,
                                  object_mass=cylinder.mass))
@@ -69,7 +75,6 @@ def test_it_answers_as_the_rig_here_does(design):
     bus = SocketBus(world.config.channel)
     try:
         assert world.priority_error is None and world.motors_scheduling() == 'normal'
-        assert world.design is design
         frames = _stamps(bus, 0.2)
         state, stamp = world.truth()
         assert frames and frames[0] < stamp and len(state.q) == design.params.n_segments
@@ -84,9 +89,22 @@ def test_it_answers_as_the_rig_here_does(design):
         bus.shutdown()
         world.stop()
     assert world._child.proc.returncode == 0
+    world.stop()                                        # again: nothing
+    with pytest.raises(ChildGone, match='simulated world process ended'):
+        world.truth()
 
 
-def test_its_errors_are_raised_here_and_end_it(design):
+def test_a_killed_world_is_one_error_type(design):
+    """The node's requests raise ChildGone (sim_rig's one line), not a pickle error."""
+    world = WorldProcess(_config(design, 'killed', load='inertia'))
+    world.start()
+    os.kill(world._child.proc.pid, signal.SIGKILL)
+    with pytest.raises(ChildGone, match=r'exit code -9'):
+        world.world_clock()
+    world.stop()
+
+
+def test_its_errors_are_raised_here_with_their_part(design):
     first = WorldProcess(_config(design, 'twice', load='inertia'))
     try:
         with pytest.raises(RigError, match='cannot serve .*Address already in use') as err:
@@ -97,11 +115,14 @@ def test_its_errors_are_raised_here_and_end_it(design):
     with pytest.raises(RigError) as err:
         WorldProcess(_config(design, 'object', object_diameter=0.04, object_center=(1.0,)))
     assert err.value.part == 'object'
+    with pytest.raises(RigError, match='pitch') as err:
+        WorldProcess(_config(design, 'plant', pitch=3.0))
+    assert err.value.part == 'plant'
 
 
-def test_it_ends_with_its_parent(design):
-    """The node killed (its end of the pipe closed, nothing said): the world stops and the
-    channel is free again."""
+def test_it_ends_at_the_end_of_its_input(design):
+    """Its pipe closed without a word (what the node's death does; test_sim_rig_process
+    kills the node): the world stops and the channel is free again."""
     world = WorldProcess(_config(design, 'orphan', load='inertia'))
     world.start()
     world._child.proc.stdin.close()

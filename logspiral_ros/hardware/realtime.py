@@ -17,6 +17,10 @@ import os
 
 PRIORITY_RANGE = (0, 99)      # 0: normal scheduling (SCHED_OTHER)
 DEFAULT_PRIORITY = 50         # controller_manager's thread_priority default
+# A thread woken by a CAN frame or its tick waits for the GIL until the running thread
+# yields it: every 5 ms by default, far beyond a 1 ms period. Every process with a 1 kHz
+# thread sets this (sys.setswitchinterval).
+SWITCH_INTERVAL_S = 2e-4
 
 
 def fifo(priority: int, name: str = 'thread_priority') -> str | None:

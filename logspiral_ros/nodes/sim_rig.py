@@ -21,6 +21,7 @@ from logspiral_ros.ros.params import Param, declare, gripper_table
 from logspiral_ros.ros.rig import (
     RIG_FAULT_PARAMS, RIG_PARAMS, SHARED_DRIVER_PARAMS, open_rig, rig_channel, rig_config)
 from logspiral_ros.ros.runtime import node_args, run_nodes
+from logspiral_ros.sim.child_process import ChildGone
 
 
 class SimRigNode(Node):
@@ -41,7 +42,7 @@ class SimRigNode(Node):
         try:
             self.rig.start()
         except BaseException:
-            self.stop()                     # the socket and the plant process go with us
+            self.stop()                     # the world's process (and its socket) go with us
             raise
         if self.rig.priority_error:
             self.get_logger().warning(self.rig.priority_error)
@@ -60,8 +61,9 @@ class SimRigNode(Node):
 def main(args: list[str] | None = None) -> int:
     args = node_args('sim_rig', __doc__.split('\n\n')[0], (SimRigNode.parameter_table(),),
                      args)
+    # the world's process gone (killed): one line, exit 1
     return run_nodes(lambda: [SimRigNode()], 'sim_rig', args, on_exit=SimRigNode.stop,
-                     config_errors=(ConfigError,))
+                     config_errors=(ConfigError, ChildGone))
 
 
 if __name__ == '__main__':

@@ -60,9 +60,9 @@ RIG_PARAMS = (
     Param('sim.mount_pitch_rad', 0.0, 'sim: mount tilted tip-up by this angle (gravity '
           'rotated); half the taper angle levels the curl-side face', range=(-1.5708, 1.5708)),
     Param('sim.thread_priority', 0, "sim: SCHED_FIFO priority of the emulated motors' thread "
-          '(and of the plant process); 0 (default) = normal scheduling; one below the driver\'s '
-          'thread_priority keeps the loop first (README); refused by the OS: one warning, '
-          'normal priority', range=PRIORITY_RANGE),
+          "(and of the driver's plant process); 0 (default) = normal scheduling; one below the "
+          "driver's thread_priority keeps the loop first (README); refused by the OS: one "
+          'warning, normal priority', range=PRIORITY_RANGE),
     Param('sim.joint_states_rate_hz', 100.0, "sim, load gripper: rate of sim/joint_states "
           "(the plant's true joints, URDF names); 0 = off", range=(0.0, 1000.0)),
 ) + tuple(
@@ -188,7 +188,7 @@ def open_rig(node: Node, p: dict, config: RigConfig) -> SimRig | WorldProcess:
             if node.context.ok():   # a signal may end the context mid-callback
                 truth.publish(msg)
         node.create_timer(1.0 / p['sim.joint_states_rate_hz'], publish_truth)
-    if rig.grasp_report() is not None:
+    if rig.design is not None and config.object_diameter > 0.0:   # a grasp to report
         grasp = node.create_publisher(String, 'sim/grasp', 10)
 
         def publish_grasp() -> None:

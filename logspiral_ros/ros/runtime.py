@@ -18,11 +18,9 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
+from logspiral_ros.hardware.realtime import SWITCH_INTERVAL_S
 from logspiral_ros.ros.params import Param, ParamError, help_table
 from logspiral_ros.tools.cli import OneLineParser
-
-
-SWITCH_INTERVAL_S = 2e-4
 
 
 def ros_args_error(err: Exception) -> str:
@@ -95,9 +93,7 @@ def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
     0, also while the nodes are being built or a callback publishes; ``on_exit`` runs for
     every node built, last first."""
     _quiet_repeat_signals()
-    # A thread woken by a CAN frame waits for the GIL until the running thread yields it:
-    # every 5 ms by default, far beyond a 1 ms control period.
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)      # the driver's CAN thread: 1 kHz
     rclpy.init(args=args)
     executor = SingleThreadedExecutor()   # before the nodes: a signal may end the context
     code = 0

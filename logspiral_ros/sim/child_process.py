@@ -3,7 +3,8 @@
 The simulator's children (the plant, the whole simulated world) run ``python -m MODULE``
 (not multiprocessing: its spawn re-runs the parent's main script, which breaks any user
 script without a ``__main__`` guard). Each message is one pickle; the child answers every
-message it is sent with one; an exception it answers with is raised in the parent.
+message it is sent with one; an exception it answers with is raised in the parent, a child
+that ended is :class:`ChildGone`.
 """
 from __future__ import annotations
 
@@ -15,7 +16,13 @@ import sys
 from pathlib import Path
 from typing import Any, BinaryIO, Callable
 
+from logspiral_ros.hardware.realtime import SWITCH_INTERVAL_S
+
 _PACKAGE_PARENT = str(Path(__file__).resolve().parents[2])
+
+
+class ChildGone(RuntimeError):
+    """The child process ended (or its pipe was closed here)."""
 
 
 class Child:
@@ -32,18 +39,26 @@ class Child:
             # ends when the parent closes the pipe (or dies: end of file)
             start_new_session=True)
 
+    def _gone(self) -> ChildGone:
+        code = self.proc.poll()
+        return ChildGone(f'the {self.what} process ended' +
+                         (f' (exit code {code})' if code is not None else ''))
+
     def send(self, message: Any) -> None:
-        pickle.dump(message, self.proc.stdin)
-        self.proc.stdin.flush()
+        try:
+            pickle.dump(message, self.proc.stdin)
+            self.proc.stdin.flush()
+        except (BrokenPipeError, ValueError):   # ValueError: closed here already
+            raise self._gone() from None
 
     def reply(self) -> Any:
         """The child's next answer; an exception it answered with is raised here (and the
-        child closed); RuntimeError if it ended."""
+        child closed); ChildGone if it ended."""
         try:
             reply = pickle.load(self.proc.stdout)
-        except EOFError:
+        except (EOFError, ValueError, pickle.UnpicklingError):
             self.proc.wait()
-            raise RuntimeError(f'the {self.what} process ended') from None
+            raise self._gone() from None
         if isinstance(reply, Exception):
             self.close()
             raise reply
@@ -65,11 +80,13 @@ class Child:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        self.proc.stdout.close()
 
 
 def child_main(serve: Callable[[BinaryIO, BinaryIO], None]) -> None:
     """The child's ``__main__``: ``serve(requests, replies)`` on its stdin and stdout."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent ends it by closing the pipe
+    sys.setswitchinterval(SWITCH_INTERVAL_S)       # the emulator's 1 kHz thread, if any
     protocol = sys.stdout.buffer
     sys.stdout = sys.stderr          # nothing else may write into the protocol stream
     serve(sys.stdin.buffer, protocol)

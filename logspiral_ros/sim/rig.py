@@ -28,7 +28,7 @@ class RigError(ValueError):
         super().__init__(str(err))
         self.part = part
 
-    def __reduce__(self):             # raised again in the process that asked for the rig
+    def __reduce__(self) -> tuple:    # raised again in the process that asked for the rig
         return type(self), (self.part, ValueError(str(self)))
 
 
@@ -62,7 +62,24 @@ def place(design: Design, diameter: float, mass: float,
     return place_on_top(design, diameter, mass=mass) if mass else place_object(design, diameter)
 
 
-class SimRig:
+class RigFacts:
+    """What a rig's user reads of it, here or in a process of its own (``config`` and
+    ``priority_error`` are the subclass's)."""
+
+    config: RigConfig
+    priority_error: str | None
+
+    @property
+    def design(self) -> Design | None:
+        """The plant's design (None: bare rotors)."""
+        return self.config.design if self.config.load == 'gripper' else None
+
+    def motors_scheduling(self) -> str:
+        """How the motors' thread is scheduled (``realtime.scheduling``)."""
+        return scheduling(self.config.thread_priority, self.priority_error)
+
+
+class SimRig(RigFacts):
     def __init__(self, config: RigConfig) -> None:
         """RigError (a bad object or plant option) before anything starts."""
         self.config = config
@@ -109,18 +126,9 @@ class SimRig:
             raise RigError('plant', err) from None
 
     @property
-    def design(self) -> Design | None:
-        """The plant's design (None: bare rotors)."""
-        return None if self.plant is None else self.plant.design
-
-    @property
     def priority_error(self) -> str | None:
         """Why the motors' thread runs at normal priority though asked otherwise."""
         return self.emulator.priority_error
-
-    def motors_scheduling(self) -> str:
-        """How the motors' thread is scheduled (``realtime.scheduling``)."""
-        return scheduling(self.emulator.priority, self.emulator.priority_error)
 
     def world_clock(self) -> WorldClock:
         return self.emulator.world_clock()
@@ -165,4 +173,4 @@ class SimRig:
             setattr(self.faults, key, bool(value))
 
 
-__all__ = ['FaultInjector', 'RigConfig', 'RigError', 'SimRig', 'place']
+__all__ = ['FaultInjector', 'RigConfig', 'RigError', 'RigFacts', 'SimRig', 'place']

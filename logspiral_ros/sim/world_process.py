@@ -5,12 +5,15 @@ the GIL while DDS delivers: on a loaded machine a publish blocked 60 ms and more
 emulator thread in the same process waited for the GIL all that time, sending no frames
 (the driver's ``feedback_timeout``, a grasp lost). Here the emulated motors, the plant (in
 their thread: nothing else in this process wants the GIL, and no pipe per step) and the
-bus socket run in a process of their own; the node asks it for the truth, the grasp
-report, the world's clock, and sets its faults, a few times per 10 ms at most.
+bus socket run in a process of their own; the node asks it for the truth (at
+``sim.joint_states_rate_hz``), the grasp report (10 Hz) and the world's clock (1 Hz), and
+sets its faults.
 
 The child is ``python -m logspiral_ros.sim.world_process``
 (:mod:`~logspiral_ros.sim.child_process`): first the :class:`RigConfig` (answered with
-None, or the :class:`~logspiral_ros.sim.rig.RigError` that refused it), then one request per message.
+None, or the exception that refused it, a :class:`~logspiral_ros.sim.rig.RigError` with
+its part), then one request per message, each answered. It stops the rig and ends at the
+end of its input: the node closed the pipe, or died.
 """
 from __future__ import annotations
 
@@ -18,31 +21,33 @@ import dataclasses
 import gc
 import pickle
 import threading
+from typing import Any, BinaryIO
 
 from logspiral_ros.hardware.emulator import WorldClock
-from logspiral_ros.hardware.realtime import scheduling
 from logspiral_ros.sim.child_process import Child, child_main
 from logspiral_ros.sim.grasp import GraspReport
 from logspiral_ros.sim.plant import PlantState
-from logspiral_ros.sim.rig import RigConfig, SimRig
-
-_REQUESTS = {
-    'start': lambda rig: (rig.start(), rig.priority_error)[1],
-    'truth': SimRig.truth,
-    'grasp': SimRig.grasp_report,
-    'clock': SimRig.world_clock,
-    'fault': SimRig.set_fault,
-}
+from logspiral_ros.sim.rig import RigConfig, RigFacts, SimRig
 
 
-def _answer(out, reply) -> None:
+def _start(rig: SimRig) -> str | None:
+    rig.start()
+    return rig.priority_error
+
+
+_REQUESTS = {'start': _start, 'truth': SimRig.truth, 'grasp': SimRig.grasp_report,
+             'clock': SimRig.world_clock, 'fault': SimRig.set_fault}
+
+
+def _answer(out: BinaryIO, reply: Any) -> None:
     pickle.dump(reply, out)
     out.flush()
 
 
-def serve(inp, out) -> None:
-    """The child: build the rig from the first message, answer requests until ``stop`` or
-    the end of the file (the parent is gone); the rig stopped either way."""
+def serve(inp: BinaryIO, out: BinaryIO) -> None:
+    """The child: build the rig from the first message, answer requests until the end of
+    the input (the parent closed the pipe or is gone), then stop the rig (the frames
+    sent so far consumed: the driver's zeros last)."""
     config = pickle.load(inp)
     try:
         rig = SimRig(dataclasses.replace(config, plant_process=False, serve=True))
@@ -57,29 +62,32 @@ def serve(inp, out) -> None:
                 name, *args = pickle.load(inp)
             except EOFError:
                 return
-            if name == 'stop':
-                break
-            _answer(out, _REQUESTS[name](rig, *args))
+            try:
+                reply = _REQUESTS[name](rig, *args)
+            except Exception as err:  # noqa: BLE001 - raised in the parent, which closes us
+                reply = err
+            _answer(out, reply)
     finally:
         rig.stop()
-    _answer(out, None)                # stopped: the driver's last frames consumed
 
 
-class WorldProcess:
+class WorldProcess(RigFacts):
     """:class:`SimRig`'s interface (what the rig node uses) for the rig served in a child
-    process. RigError (a bad object, plant option or channel) before anything starts."""
+    process. RigError (a bad object, plant option or channel) before anything starts;
+    :class:`~logspiral_ros.sim.child_process.ChildGone` once its process ended."""
 
     driver_bus = None                 # drivers connect to the served socket
 
     def __init__(self, config: RigConfig) -> None:
         self.config = config
-        self.design = config.design if config.load == 'gripper' else None
         self.priority_error: str | None = None
-        self._lock = threading.Lock()   # one request at a time from the node's threads
+        # a request and its answer stay together whichever thread asks (the node's
+        # executor, its exit)
+        self._lock = threading.Lock()
         self._child = Child('logspiral_ros.sim.world_process', 'simulated world')
         self._child.call(config)
 
-    def _call(self, *request):
+    def _call(self, *request: Any) -> Any:
         with self._lock:
             return self._child.call(request)
 
@@ -87,13 +95,10 @@ class WorldProcess:
         self.priority_error = self._call('start')
 
     def stop(self) -> None:
-        """The world consumes the frames sent so far (the driver's zeros last), stops, and
-        its process ends."""
-        try:
-            self._call('stop')
-        except (RuntimeError, OSError):     # already gone
-            pass
-        self._child.close()
+        """Close its pipe: the world stops (the frames sent so far consumed, the driver's
+        zeros last) and its process ends; killed if it has not within 5 s (a stopped
+        process). Again: nothing."""
+        self._child.close(timeout=5.0)
 
     def truth(self) -> tuple[PlantState, float] | None:
         return self._call('truth')
@@ -104,10 +109,7 @@ class WorldProcess:
     def world_clock(self) -> WorldClock:
         return self._call('clock')
 
-    def motors_scheduling(self) -> str:
-        return scheduling(self.config.thread_priority, self.priority_error)
-
-    def set_fault(self, key: str, value) -> None:
+    def set_fault(self, key: str, value: bool | float) -> None:
         self._call('fault', key, value)
 
 
