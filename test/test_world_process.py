@@ -1,6 +1,7 @@
 """The simulated world in a child process without ROS (``sim_rig``'s rig): its clock does
 not stop while the node's process holds the GIL (rclpy's publish does, for as long as DDS
-takes), it answers as the rig in this process does, and it hands its errors back."""
+takes), it answers the node's requests, it hands its errors back, and it ends with its
+pipe."""
 import ctypes
 import os
 import signal
