@@ -16,13 +16,17 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 - inproc: the fast path with the rig inside the driver's process (``bringup --sim``);
 - topics: driver and controller as two processes (motor/joint_states -> motor/command).
 
-Figures: the controller's own /diagnostics (updates per second of the wall clock, update
-period p50 / p99 / max from the feedback stamps: the emulated world's clock, which lags the
-wall clock by up to 50 ms when the rig cannot keep real time, latency from the sample's
-arrival to the command written, the age of the sample the update ran on: wall clock less its
-stamp, i.e. the world's lag plus the time the frame waited in the socket), the driver's
-feedback frames per second, and the share of frames that got an update (frames that queued
-more than the driver's ``LOOP_WINDOW`` behind a newer one get none).
+Figures over the whole run, from the controller's and the driver's /diagnostics (1 Hz, each
+a summary of the controller's last 4000 steps): updates and feedback frames per second of the
+wall clock from their counters (``steps``, ``rx_frames``), the share of frames that got an
+update (frames that queued more than the driver's ``LOOP_WINDOW`` behind a newer one get
+none), the period's max over every report, p50s the median and p99s the worst of the 4 s
+windows inside the run (so the run's p99 is at most that; the latency's p99 also the median
+window's); the floor's own rows are cut into windows of the same length. The period comes from the
+feedback stamps (the emulated world's clock, which lags the wall clock by up to 50 ms when
+the rig cannot keep real time), the latency from the sample's arrival to the command
+written, the sample's age at the update from the wall clock less its stamp (the world's lag
+plus the time the frame waited in the socket).
 
     python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo inproc topics]
 """
@@ -102,12 +106,17 @@ def measure_floor(node, executor, seconds: float) -> dict:
             p.terminate()
             p.wait(timeout=10)
     a = np.array(rows)
-    periods = np.diff(a[:, 0]) * 1e3
-    return {'rate': (len(a) - 1) / (a[-1, 0] - a[0, 0]), 'frames': 1000.0,
-            'p50': np.percentile(periods, 50), 'p99': np.percentile(periods, 99),
-            'max': periods.max(), 'lat50': 1e3 * np.percentile(a[:, 1], 50),
-            'lat99': 1e3 * np.percentile(a[:, 1], 99), 'age50': math.nan, 'age99': math.nan,
-            'threads': 'normal'}
+    a = np.column_stack([a, np.r_[np.nan, np.diff(a[:, 0])]]) * 1e3  # ms: t, latency, period
+    # the suite's windows: the same percentiles of each window, the median and the worst
+    edges = np.arange(a[0, 0], a[-1, 0], 1e3 * _window_s())
+    wins = [w for w in np.split(a, np.searchsorted(a[:, 0], edges[1:])) if len(w) > 100]
+    pct = lambda i, q: np.array([np.nanpercentile(w[:, i], q) for w in wins])  # noqa: E731
+    return {'rate': 1e3 * (len(a) - 1) / (a[-1, 0] - a[0, 0]), 'frames': 1000.0,
+            'p50': float(np.median(pct(2, 50))), 'p99': float(pct(2, 99).max()),
+            'max': float(np.nanmax(a[:, 2])), 'lat50': float(np.median(pct(1, 50))),
+            'lat99': float(pct(1, 99).max()),
+            'lat99_median_window': float(np.median(pct(1, 99))),
+            'age50': math.nan, 'age99': math.nan, 'threads': 'normal', 'windows': len(wins)}
 
 
 # --- the suite ------------------------------------------------------------------------------
@@ -136,29 +145,36 @@ def _suite(row: str, channel: str) -> list[subprocess.Popen]:
 
 
 def measure_suite(node, executor, row: str, seconds: float) -> dict:
+    """The controller's and the driver's figures over the whole run: their /diagnostics
+    (1 Hz) summarise the last ``LoopStats`` window (4000 steps, 4 s at 1 kHz), so every
+    snapshot is kept; the counters give the run's rates, the windows its worst tail."""
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64
     diags: dict[str, dict] = {}
+    snaps: dict[str, list[tuple[float, dict]]] = {LOOP: [], BUS: []}   # (received, values)
 
     def on_diag(msg) -> None:
         for s in msg.status:
             diags[s.name] = {kv.key: kv.value for kv in s.values}
+            if s.name in snaps:
+                snaps[s.name].append((time.monotonic(), diags[s.name]))
     sub = node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
     closure = node.create_publisher(Float64, 'grasp/closure', 10)
     procs = _suite(row, f'bench-loop-{os.getpid()}-{row}')
     try:
-        ready = lambda: float(diags.get('smc_controller: loop', {}).get('steps', 0)) > 200  # noqa: E731
+        ready = lambda: float(diags.get(LOOP, {}).get('steps', 0)) > 200  # noqa: E731
         _spin_until(executor, ready, 60.0)
+        start = time.monotonic()
+        for kept in snaps.values():
+            kept.clear()
         if row == 'object':
             closure.publish(Float64(data=1.0))      # scoop and hold the object
             _spin_for(executor, seconds)
         else:
-            end = time.monotonic() + seconds
+            end = start + seconds
             for i in range(int(seconds // 3) + 1):
                 closure.publish(Float64(data=(0.6, 0.1)[i % 2]))
                 _spin_for(executor, min(3.0, max(0.0, end - time.monotonic())))
-        loop = dict(diags.get('smc_controller: loop', {}))
-        motor = dict(diags.get('gm6020_driver: gm6020', {}))
         world = next((v for k, v in diags.items() if k.endswith(': simulated world')), {})
         threads = (f"{diags.get('gm6020_driver: bus', {}).get('can_thread', '?')} / "
                    f"{world.get('motors_thread', '?')}")
@@ -168,12 +184,39 @@ def measure_suite(node, executor, row: str, seconds: float) -> dict:
         for p in procs:
             p.terminate()
             p.wait(timeout=20)
-    value = lambda d, k: float(d.get(k, 'nan'))  # noqa: E731
-    return {'rate': value(loop, 'rate_hz'), 'frames': value(motor, 'feedback_rate_hz'),
-            'p50': value(loop, 'period_p50_ms'), 'p99': value(loop, 'period_p99_ms'),
-            'max': value(loop, 'period_max_ms'), 'lat50': value(loop, 'latency_p50_ms'),
-            'lat99': value(loop, 'latency_p99_ms'), 'age50': value(loop, 'feedback_age_p50_ms'),
-            'age99': value(loop, 'feedback_age_p99_ms'), 'threads': threads}
+    return dict(run_figures(snaps[LOOP], snaps[BUS], start), threads=threads)
+
+
+LOOP, BUS = 'smc_controller: loop', 'gm6020_driver: bus'
+
+
+def _rate(snaps: list[tuple[float, dict]], key: str) -> float:
+    """A counter's increase per second between its first and last report."""
+    (t0, first), (t1, last) = snaps[0], snaps[-1]
+    return (float(last[key]) - float(first[key])) / (t1 - t0)
+
+
+def _window_s() -> float:
+    """s: the controller's summary window (its LoopStats) at 1 kHz."""
+    from logspiral_ros.nodes.controller import LoopStats
+    return LoopStats().rows.maxlen / 1000.0
+
+
+def run_figures(loop: list[tuple[float, dict]], bus: list[tuple[float, dict]],
+                start: float) -> dict:
+    """Rates from the counters between the first and the last report; the period's max over
+    every window; p50s as the median window's, p99s as the worst window's of those that lie
+    inside the run (every window's p99 under a bound puts the run's p99 under it)."""
+    inside = [v for t, v in loop if t >= start + _window_s()] or [loop[-1][1]]
+    col = lambda k: np.array([float(v.get(k, 'nan')) for v in inside])  # noqa: E731
+    return {'rate': _rate(loop, 'steps'), 'frames': _rate(bus, 'rx_frames'),
+            'p50': float(np.median(col('period_p50_ms'))), 'p99': float(col('period_p99_ms').max()),
+            'max': max(float(v['period_max_ms']) for _, v in loop),
+            'lat50': float(np.median(col('latency_p50_ms'))),
+            'lat99': float(col('latency_p99_ms').max()),
+            'lat99_median_window': float(np.median(col('latency_p99_ms'))),
+            'age50': float(np.median(col('feedback_age_p50_ms'))),
+            'age99': float(col('feedback_age_p99_ms').max()), 'windows': len(inside)}
 
 
 def _spin_for(executor, seconds: float) -> None:
@@ -226,15 +269,15 @@ def main() -> None:
     floor = results.get('floor', {}).get('rate', float('nan'))
     print(f'\n## Control loop, {args.seconds:g} s each, one run\n')
     print('| wiring | updates/s | vs floor | feedback frames/s | frames updated | period p50 / '
-          'p99 / max (ms) | latency p50 / p99 (ms) | sample age p50 / p99 (ms) | CAN thread / '
-          'motors thread |')
+          'p99 / max (ms) | latency p50 / p99, median and worst window (ms) | sample age '
+          'p50 / p99 (ms) | CAN thread / motors thread |')
     print('|---|---|---|---|---|---|---|---|---|')
     for row, m in results.items():
         share = m['rate'] / m['frames'] if m['frames'] > 0 else float('nan')
         print(f"| {NAMES[row]} | {m['rate']:.0f} | {m['rate'] / floor:.2f}x | {m['frames']:.0f} "
               f"| {100 * share:.1f} % | {m['p50']:.2f} / {m['p99']:.2f} / {m['max']:.1f} | "
-              f"{m['lat50']:.3f} / {m['lat99']:.3f} | {m['age50']:.1f} / {m['age99']:.1f} | "
-              f"{m['threads']} |")
+              f"{m['lat50']:.3f} / {m['lat99_median_window']:.3f} / {m['lat99']:.3f} | "
+              f"{m['age50']:.1f} / {m['age99']:.1f} | {m['threads']} |")
 
 
 if __name__ == '__main__':

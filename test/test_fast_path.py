@@ -79,6 +79,33 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
         ctl.destroy_node()
 
 
+def test_detach_waits_for_the_update_in_flight(suite):
+    """A controller destroys itself after detaching (its destroy_node): no update of it
+    may run then."""
+    _, driver = suite
+    entered, release, detached, calls = threading.Event(), threading.Event(), \
+        threading.Event(), []
+
+    def update(sample, received):
+        calls.append(received)
+        entered.set()
+        release.wait(10.0)
+    driver.attach_loop('gm6020', update)
+    assert entered.wait(20.0), 'no update ran'
+    detacher = threading.Thread(target=lambda: (driver.detach_loop(update), detached.set()))
+    detacher.start()
+    try:
+        assert not detached.wait(0.3)          # an update is in flight: detach waits
+    finally:
+        release.set()
+    assert detached.wait(10.0)
+    detacher.join()
+    count = len(calls)
+    frames = driver.driver.canbus.stats.rx_frames
+    assert _until(lambda: driver.driver.canbus.stats.rx_frames > frames + 20)
+    assert len(calls) == count                 # and none after it returned
+
+
 def test_topics_wiring_beside_a_driver_keeps_the_topics(suite):
     context, driver = suite
     ctl = SmcController(context=context, parameter_overrides=[

@@ -155,6 +155,7 @@ class DriverNode(Node):
         self._last_state_time = 0.0
         self.rejected_commands = 0
         self._fast: tuple[str, Callable[[JointSample, float], None]] | None = None
+        self._fast_lock = threading.Lock()      # held while an update runs: see detach_loop
         self._fast_failures = 0
         self.driver.start()
         if self.driver.canbus.priority_error:
@@ -200,14 +201,18 @@ class DriverNode(Node):
         if motor not in [m.name for m in self.config.motors]:
             raise ConfigError(f'motor_name: the driver has no motor {motor[:64]!r}; allowed: '
                               + ', '.join(m.name for m in self.config.motors))
-        if self._fast is not None and self._fast[1] != update:
-            raise ConfigError('wiring: a controller already runs on this driver\'s fast '
-                              'path; allowed here: topics')
-        self._fast = (motor, update)
+        with self._fast_lock:
+            if self._fast is not None and self._fast[1] != update:
+                raise ConfigError('wiring: a controller already runs on this driver\'s fast '
+                                  'path; allowed here: topics')
+            self._fast = (motor, update)
 
     def detach_loop(self, update: Callable[[JointSample, float], None]) -> None:
-        if self._fast is not None and self._fast[1] == update:
-            self._fast = None
+        """After it returns ``update`` runs no more (one in flight is waited for): the
+        controller that detaches may then destroy what its update publishes on."""
+        with self._fast_lock:
+            if self._fast is not None and self._fast[1] == update:
+                self._fast = None
 
     def command_local(self, names: list[str], efforts: list[float]) -> str | None:
         """motor/command without the message (the fast path): the rejection, or None."""
@@ -236,16 +241,17 @@ class DriverNode(Node):
     # --- ROS callbacks -------------------------------------------------------------
     def _on_feedback(self, name: str) -> None:
         now = time.monotonic()
-        fast = self._fast
-        if fast is not None and fast[0] == name:
-            try:
-                fast[1](self.driver.sample(), now)   # read -> update -> write, this thread
-            except Exception:  # noqa: BLE001 - the samples must still go out (logged once)
-                self._fast_failures += 1
-                if self._fast_failures == 1:
-                    self.get_logger().error('the fast-path update raised; detached:\n'
-                                            + traceback.format_exc())
-                self._fast = None
+        with self._fast_lock:
+            fast = self._fast
+            if fast is not None and fast[0] == name:
+                try:
+                    fast[1](self.driver.sample(), now)   # read -> update -> write, this thread
+                except Exception:  # noqa: BLE001 - the samples must still go out (logged once)
+                    self._fast_failures += 1
+                    if self._fast_failures == 1:
+                        self.get_logger().error('the fast-path update raised; detached:\n'
+                                                + traceback.format_exc())
+                    self._fast = None
         # Publish on a fixed schedule (no drift) once every motor has reported, or after
         # two periods, so one silent motor does not stop the others'. Half a feedback
         # period (0.5 ms) of tolerance: at 1 kHz every frame is published.
