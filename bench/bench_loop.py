@@ -20,9 +20,10 @@ Figures over the whole run, from the controller's and the driver's /diagnostics 
 a summary of the controller's last 4000 steps): updates and feedback frames per second of the
 wall clock from their counters (``steps``, ``rx_frames``), the share of frames that got an
 update (frames that queued more than the driver's ``LOOP_WINDOW`` behind a newer one get
-none), the period's max over every report, p50s the median and p99s the worst of the 4 s
-windows inside the run (so the run's p99 is at most that; the latency's p99 also the median
-window's); the floor's own rows are cut into windows of the same length. The period comes from the
+none), and over the reports whose 4 s window lies wholly after the run's first report: the
+longest period, p50s the median and p99s the worst of those windows (so the run's p99 is at
+most that; the latency's p99 also the median window's); the floor's own rows are cut into
+windows of the same length, one starting every second. The period comes from the
 feedback stamps (the emulated world's clock, which lags the wall clock by up to 50 ms when
 the rig cannot keep real time), the latency from the sample's arrival to the command
 written, the sample's age at the update from the wall clock less its stamp (the world's lag
@@ -107,10 +108,13 @@ def measure_floor(node, executor, seconds: float) -> dict:
             p.wait(timeout=10)
     a = np.array(rows)
     a = np.column_stack([a, np.r_[np.nan, np.diff(a[:, 0])]]) * 1e3  # ms: t, latency, period
-    # the suite's windows: the same percentiles of each window, the median and the worst
-    edges = np.arange(a[0, 0], a[-1, 0], 1e3 * _window_s())
-    wins = [w for w in np.split(a, np.searchsorted(a[:, 0], edges[1:])) if len(w) > 100]
+    # like the suite's reports: full windows of the same length, one starting every second
+    width = 1e3 * _window_s()
+    wins = [a[(a[:, 0] >= t) & (a[:, 0] < t + width)]
+            for t in np.arange(a[0, 0], a[-1, 0] - width, 1e3)]
     pct = lambda i, q: np.array([np.nanpercentile(w[:, i], q) for w in wins])  # noqa: E731
+    if not wins:
+        return dict(NO_FIGURES, frames=1000.0, threads='normal')
     return {'rate': 1e3 * (len(a) - 1) / (a[-1, 0] - a[0, 0]), 'frames': 1000.0,
             'p50': float(np.median(pct(2, 50))), 'p99': float(pct(2, 99).max()),
             'max': float(np.nanmax(a[:, 2])), 'lat50': float(np.median(pct(1, 50))),
@@ -184,16 +188,20 @@ def measure_suite(node, executor, row: str, seconds: float) -> dict:
         for p in procs:
             p.terminate()
             p.wait(timeout=20)
-    return dict(run_figures(snaps[LOOP], snaps[BUS], start), threads=threads)
+    return dict(run_figures(snaps[LOOP], snaps[BUS]), threads=threads)
 
 
 LOOP, BUS = 'smc_controller: loop', 'gm6020_driver: bus'
 
 
+NO_FIGURES = dict(dict.fromkeys(('rate', 'frames', 'p50', 'p99', 'max', 'lat50', 'lat99',
+                                'lat99_median_window', 'age50', 'age99'), math.nan), windows=0)
+
+
 def _rate(snaps: list[tuple[float, dict]], key: str) -> float:
     """A counter's increase per second between its first and last report."""
     (t0, first), (t1, last) = snaps[0], snaps[-1]
-    return (float(last[key]) - float(first[key])) / (t1 - t0)
+    return (float(last[key]) - float(first[key])) / (t1 - t0) if t1 > t0 else math.nan
 
 
 def _window_s() -> float:
@@ -202,21 +210,28 @@ def _window_s() -> float:
     return LoopStats().rows.maxlen / 1000.0
 
 
-def run_figures(loop: list[tuple[float, dict]], bus: list[tuple[float, dict]],
-                start: float) -> dict:
-    """Rates from the counters between the first and the last report; the period's max over
-    every window; p50s as the median window's, p99s as the worst window's of those that lie
-    inside the run (every window's p99 under a bound puts the run's p99 under it)."""
-    inside = [v for t, v in loop if t >= start + _window_s()] or [loop[-1][1]]
+def run_figures(loop: list[tuple[float, dict]], bus: list[tuple[float, dict]]) -> dict:
+    """From the first report of the run on: rates from the counters to the last report;
+    the windows (each report's last 4000 steps) that lie wholly after the first report, the
+    longest period over them, p50s their median, p99s their worst and median (every
+    window's p99 under a bound puts the run's p99 under it). NaN without such windows."""
+    if len(loop) < 2 or len(bus) < 2:
+        return dict(NO_FIGURES)
+    first = float(loop[0][1]['steps'])
+    steps = 1000.0 * _window_s()
+    inside = [v for _, v in loop if float(v['steps']) - first >= steps]
+    if not inside:
+        return dict(NO_FIGURES)
     col = lambda k: np.array([float(v.get(k, 'nan')) for v in inside])  # noqa: E731
     return {'rate': _rate(loop, 'steps'), 'frames': _rate(bus, 'rx_frames'),
-            'p50': float(np.median(col('period_p50_ms'))), 'p99': float(col('period_p99_ms').max()),
-            'max': max(float(v['period_max_ms']) for _, v in loop),
-            'lat50': float(np.median(col('latency_p50_ms'))),
-            'lat99': float(col('latency_p99_ms').max()),
-            'lat99_median_window': float(np.median(col('latency_p99_ms'))),
-            'age50': float(np.median(col('feedback_age_p50_ms'))),
-            'age99': float(col('feedback_age_p99_ms').max()), 'windows': len(inside)}
+            'p50': float(np.nanmedian(col('period_p50_ms'))),
+            'p99': float(np.nanmax(col('period_p99_ms'))),
+            'max': float(np.nanmax(col('period_max_ms'))),
+            'lat50': float(np.nanmedian(col('latency_p50_ms'))),
+            'lat99': float(np.nanmax(col('latency_p99_ms'))),
+            'lat99_median_window': float(np.nanmedian(col('latency_p99_ms'))),
+            'age50': float(np.nanmedian(col('feedback_age_p50_ms'))),
+            'age99': float(np.nanmax(col('feedback_age_p99_ms'))), 'windows': len(inside)}
 
 
 def _spin_for(executor, seconds: float) -> None:
@@ -269,7 +284,7 @@ def main() -> None:
     floor = results.get('floor', {}).get('rate', float('nan'))
     print(f'\n## Control loop, {args.seconds:g} s each, one run\n')
     print('| wiring | updates/s | vs floor | feedback frames/s | frames updated | period p50 / '
-          'p99 / max (ms) | latency p50 / p99, median and worst window (ms) | sample age '
+          'p99 / max (ms) | latency p50 / p99 median window / p99 worst window (ms) | sample age '
           'p50 / p99 (ms) | CAN thread / motors thread |')
     print('|---|---|---|---|---|---|---|---|---|')
     for row, m in results.items():

@@ -83,13 +83,14 @@ def test_detach_waits_for_the_update_in_flight(suite):
     """A controller destroys itself after detaching (its destroy_node): no update of it
     may run then."""
     _, driver = suite
-    entered, release, detached, calls = threading.Event(), threading.Event(), \
-        threading.Event(), []
+    entered, release, finished, detached = (threading.Event() for _ in range(4))
+    calls = []
 
     def update(sample, received):
         calls.append(received)
         entered.set()
         release.wait(10.0)
+        finished.set()
     driver.attach_loop('gm6020', update)
     assert entered.wait(20.0), 'no update ran'
     detacher = threading.Thread(target=lambda: (driver.detach_loop(update), detached.set()))
@@ -99,6 +100,7 @@ def test_detach_waits_for_the_update_in_flight(suite):
     finally:
         release.set()
     assert detached.wait(10.0)
+    assert finished.is_set()                   # it returned only after the update ended
     detacher.join()
     count = len(calls)
     frames = driver.driver.canbus.stats.rx_frames

@@ -358,6 +358,8 @@ class DriverNode(Node):
     def stop_output(self) -> list[int]:
         """Zero frames on every used command ID; the emulator (sim) consumes them last."""
         unregister_driver(self.context, self.get_namespace(), self)
+        # not under _fast_lock: the zeros must go out even if an update never returns (one
+        # in flight is harmless: after the core's shutdown every output is zero)
         self._fast = None
         sent = self.driver.shutdown()
         if self.rig is not None:
