@@ -209,7 +209,7 @@ class DriverNode(Node):
 
     def detach_loop(self, update: Callable[[JointSample, float], None]) -> None:
         """After it returns ``update`` runs no more (one in flight is waited for): the
-        controller that detaches may then destroy what its update publishes on."""
+        controller that detaches may then be destroyed."""
         with self._fast_lock:
             if self._fast is not None and self._fast[1] == update:
                 self._fast = None
