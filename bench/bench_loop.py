@@ -14,7 +14,10 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
   default with a real motor) and the rig's motors at 49 (``sim.thread_priority``), where
   the OS allows it;
 - inproc: the fast path with the rig inside the driver's process (``bringup --sim``);
-- topics: driver and controller as two processes (motor/joint_states -> motor/command).
+- topics: driver and controller as two processes (motor/joint_states -> motor/command);
+- noros: the fast path's code (the driver's ``Driver`` and the controller's supervisor,
+  their defaults) in a process that starts no ROS, against the fast row's rig: what the
+  loop's thread gets on this machine when no publisher or executor shares its interpreter.
 
 Figures over the whole run, from the controller's and the driver's /diagnostics (1 Hz, each
 a summary of the controller's last 4000 steps): updates and feedback frames per second of the
@@ -121,6 +124,99 @@ def measure_floor(node, executor, seconds: float) -> dict:
             'lat99': float(pct(1, 99).max()),
             'lat99_median_window': float(np.median(pct(1, 99))),
             'age50': math.nan, 'age99': math.nan, 'threads': 'normal', 'windows': len(wins)}
+
+
+# --- the fast path's code in a process that runs no ROS ---------------------------------------
+def noros_role(channel: str, seconds: float) -> None:
+    """The fast path without ROS in its process: the driver node's ``Driver`` (its defaults)
+    on the rig's socket bus, the controller's supervisor (``supervisor_from``, its defaults)
+    stepped on each feedback frame in the CAN thread and its command written there, the
+    watchdog's tick every 10 ms (with the driver's status, as the node polls it), the closure
+    0.6 / 0.1 every 3 s, the switch interval and the frozen start-up heap of ``run_nodes``;
+    rclpy is imported (the tables) but never started,
+    so nothing publishes. Every second one JSON line: the controller's and the driver's
+    report values (``LoopStats.summary``, ``steps``, ``rx_frames``)."""
+    import gc
+    import json
+    from logspiral_ros.control.supervisor import DriverStatus
+    from logspiral_ros.hardware.bus import feedback_filters
+    from logspiral_ros.hardware.driver_core import ERROR, Driver
+    from logspiral_ros.hardware.realtime import SWITCH_INTERVAL_S
+    from logspiral_ros.nodes.controller import LoopStats, SmcController, supervisor_from
+    from logspiral_ros.nodes.driver import DriverNode, driver_config
+    from logspiral_ros.ros.params import check_values
+    from logspiral_ros.ros.rig import rig_channel
+    from logspiral_ros.sim.socket_bus import SocketBus
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    dp = check_values(DriverNode.parameter_table('rig'), {'interface': 'rig'}, 'bench')
+    sup = supervisor_from(check_values(SmcController.parameter_table(), {}, 'bench'))
+    config, stats, lock = driver_config(dp), LoopStats(), threading.Lock()
+    name = config.motors[0].name
+
+    def update(_motor: str) -> None:       # what the controller's _update does, unpublished
+        received = time.monotonic()
+        s = driver.sample()
+        i = s.names.index(name)
+        with lock:
+            d = sup.sample(s.stamp, received, s.position[i], s.velocity[i], s.effort[i])
+            if d.torque is not None:
+                driver.command([name], [d.torque])
+        if d.action == 'step' and math.isfinite(d.gap):
+            stats.add(received, d.gap, time.time() - s.stamp, time.monotonic() - received)
+    bus = SocketBus(rig_channel('/', channel), can_filters=feedback_filters(
+        [m.motor_id for m in config.motors]))
+    driver = Driver(config, bus, output_rate=dp['output_rate_hz'], on_feedback=update)
+    gc.freeze()
+    driver.start()
+    start = time.monotonic()
+    next_report, next_closure, k = start + 1.0, start, 0
+    try:
+        while (now := time.monotonic()) < start + seconds:
+            commandable = driver.core.enabled and all(st.level < ERROR for st in driver.status())
+            with lock:
+                sup.driver_state(DriverStatus(commandable))
+                if now >= next_closure:
+                    sup.command_closure((0.6, 0.1)[k % 2])
+                    next_closure, k = next_closure + 3.0, k + 1
+                decision = sup.tick(now)
+                if decision.torque is not None:
+                    driver.command([name], [decision.torque])
+                report = dict(stats.summary(), steps=sup.counts['steps'], t=now) \
+                    if now >= next_report else None
+            if report is not None:
+                print(json.dumps([report, {'rx_frames': driver.canbus.stats.rx_frames}]),
+                      flush=True)
+                next_report += 1.0
+            time.sleep(0.01)
+    finally:
+        driver.shutdown()
+
+
+def measure_noros(seconds: float) -> dict:
+    """``noros_role`` against a ``sim_rig`` as the fast row's, its reports from its 200th
+    step on for ``seconds``, figured as the suite's (``run_figures``)."""
+    import json
+    channel = f'bench-loop-{os.getpid()}-noros'
+    rig = _spawn('-m', 'logspiral_ros', 'sim_rig', '--ros-args', '-p', f'channel:={channel}')
+    role = subprocess.Popen(
+        [sys.executable, __file__, '--role', 'noros', '--channel', channel,
+         '--seconds', str(seconds + 30)], cwd=ROOT, env=_env(), text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    loop: list[tuple[float, dict]] = []
+    bus: list[tuple[float, dict]] = []
+    try:
+        for line in role.stdout:
+            report, counters = json.loads(line)
+            if loop or report['steps'] > 200:
+                loop.append((report['t'], report))
+                bus.append((report['t'], counters))
+            if loop and report['t'] - loop[0][0] >= seconds:
+                break
+    finally:
+        for p in (role, rig):
+            p.terminate()
+            p.wait(timeout=20)
+    return dict(run_figures(loop, bus), threads='normal / normal')
 
 
 # --- the suite ------------------------------------------------------------------------------
@@ -253,17 +349,22 @@ NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
          'object': 'fast path, movable 40 mm object held',
          'fifo': 'fast path, CAN thread SCHED_FIFO 50, rig 49 (thread_priority)',
          'inproc': 'fast path, the rig inside the driver process',
-         'topics': 'topics: driver and controller as 2 processes'}
+         'topics': 'topics: driver and controller as 2 processes',
+         'noros': "the fast path's code in a process without ROS, the rig in its own"}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seconds', type=float, default=60.0)
     ap.add_argument('--rows', nargs='+', choices=list(NAMES), default=list(NAMES))
-    ap.add_argument('--role', choices=('pub', 'echo'), help=argparse.SUPPRESS)
+    ap.add_argument('--role', choices=('pub', 'echo', 'noros'), help=argparse.SUPPRESS)
+    ap.add_argument('--channel', help=argparse.SUPPRESS)
     args = ap.parse_args()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+    if args.role == 'noros':
+        noros_role(args.channel, args.seconds)
+        return
     if args.role:
         floor_role(args.role, args.seconds)
         return
@@ -277,6 +378,7 @@ def main() -> None:
     try:
         for row in args.rows:
             results[row] = measure_floor(node, executor, args.seconds) if row == 'floor' \
+                else measure_noros(args.seconds) if row == 'noros' \
                 else measure_suite(node, executor, row, args.seconds)
             print(f'{row}: {results[row]}', file=sys.stderr, flush=True)
     finally:

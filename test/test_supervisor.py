@@ -485,3 +485,32 @@ def test_homing_without_effort_fails_cleanly(path):
     assert not sup.homing_result.success and 'effort' in sup.homing_result.message
     assert d.action == 'step' and sup.mode != 'homing'
     assert np.isnan(sup.homing_result.zero_angle)
+
+
+def test_supervisor_from_builds_what_the_parameters_say():
+    """The controller node's parameters -> its supervised loop, without ROS (what a loop
+    run elsewhere builds): every supervision, homing and gain value reaches it."""
+    from logspiral_ros.control.homing import HomingConfig
+    from logspiral_ros.control.smc import Gains
+    from logspiral_ros.control.trajectory import Limits
+    from logspiral_ros.nodes.controller import SmcController, supervisor_from
+    from logspiral_ros.ros.params import check_values
+    given = {'control_rate_hz': 500.0, 'feedback_timeout_s': 0.2, 'hold.on_fault': 'release',
+             'feedback.stamp_jump_s': 0.02, 'hold.reacquire_margin_n': 2.0,
+             'position_margin_rad': 0.7, 'drum_friction_nm': 0.004, 'diameter_min_m': 0.025,
+             'diameter_max_m': 0.05, 'homing.tension_n': 0.5, 'homing.speed_rad_s': 2.0,
+             'homing.timeout_s': 30.0, 'smc.lambda_per_s': 11.0, 'smc.ki_per_s2': 3.0,
+             'smc.ks_n': 7.0, 'smc.phi_m_s': 0.2, 'tension_max_n': 30.0,
+             'contact.enabled': False, 'contact.grip_tension_n': 1.5,
+             'trajectory.max_velocity_m_s': 0.25, 'trajectory.max_acceleration_m_s2': 2.5,
+             'trajectory.min_duration_s': 0.3}
+    sup = supervisor_from(check_values(SmcController.parameter_table(), given, 'test'))
+    assert sup.config == SupervisorConfig(
+        control_rate=500.0, feedback_timeout=0.2, on_fault='release', stamp_jump=0.02,
+        reacquire_margin=2.0, position_margin=0.7, drum_friction=0.004, diameter_min=0.025,
+        diameter_max=0.05)
+    assert sup.homing_config == HomingConfig(tension=0.5, speed=2.0, timeout=30.0)
+    assert sup.loop.smc.gains == Gains(lam=11.0, ki=3.0, ks=7.0, phi=0.2)
+    assert sup.loop.limits.t_max == 30.0 and sup.loop.contact is None
+    assert sup.loop.grip_tension == 1.5
+    assert sup.loop.reference.limits == Limits(0.25, 2.5, 0.3)

@@ -34,6 +34,8 @@ import math
 import sys
 import threading
 import time
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -148,6 +150,35 @@ PARAMS = (
 )
 
 
+def gains_from(p: Mapping[str, Any]) -> Gains:
+    """The SMC gains of the declared parameters ``p``."""
+    return Gains(**{field: p[name] for name, field in GAIN_PARAMS.items()})
+
+
+def supervisor_from(p: Mapping[str, Any]) -> Supervisor:
+    """The supervised grasp loop the node runs, of its declared parameters ``p`` (the
+    table's defaults give the node's defaults): no ROS needed, for a loop elsewhere."""
+    loop = GraspLoop(
+        CurlPath(design_from(p)), gains_from(p),
+        TensionLimits(p['tension_min_n'], p['tension_max_n']),
+        Limits(p['trajectory.max_velocity_m_s'], p['trajectory.max_acceleration_m_s2'],
+               p['trajectory.min_duration_s']),
+        observer_bandwidth=p['observer_bandwidth_rad_s'],
+        implicit=p['smc.implicit_discretization'], delay_steps=p['smc.delay_steps'],
+        contact=ContactThresholds(p['contact.tension_margin_n'], p['contact.lag_m'],
+                                  p['contact.dwell_s']) if p['contact.enabled'] else None,
+        grip_tension=p['contact.grip_tension_n'],
+        opening_velocity=p['trajectory.opening_max_velocity_m_s'])
+    return Supervisor(loop, SupervisorConfig(
+        control_rate=p['control_rate_hz'], feedback_timeout=p['feedback_timeout_s'],
+        on_fault=p['hold.on_fault'], stamp_jump=p['feedback.stamp_jump_s'],
+        reacquire_margin=p['hold.reacquire_margin_n'], position_margin=p['position_margin_rad'],
+        drum_friction=p['drum_friction_nm'], diameter_min=p['diameter_min_m'],
+        diameter_max=p['diameter_max_m']),
+        HomingConfig(tension=p['homing.tension_n'], speed=p['homing.speed_rad_s'],
+                     timeout=p['homing.timeout_s']))
+
+
 class LoopStats:
     """The last few thousand control steps: when each sample arrived (the rate is per second
     of this clock), period (feedback stamps: the data's own time), feedback age at the
@@ -192,23 +223,9 @@ class SmcController(Node):
         super().__init__('smc_controller',
                          automatically_declare_parameters_from_overrides=True, **kwargs)
         self.p = self._declare()
-        self.path = CurlPath(design_from(self.p))
-        self.loop = GraspLoop(
-            self.path, self._gains(), TensionLimits(self.p['tension_min_n'],
-                                                    self.p['tension_max_n']),
-            Limits(self.p['trajectory.max_velocity_m_s'],
-                   self.p['trajectory.max_acceleration_m_s2'],
-                   self.p['trajectory.min_duration_s']),
-            observer_bandwidth=self.p['observer_bandwidth_rad_s'],
-            implicit=self.p['smc.implicit_discretization'],
-            delay_steps=self.p['smc.delay_steps'],
-            contact=ContactThresholds(self.p['contact.tension_margin_n'],
-                                      self.p['contact.lag_m'], self.p['contact.dwell_s'])
-            if self.p['contact.enabled'] else None,
-            grip_tension=self.p['contact.grip_tension_n'],
-            opening_velocity=self.p['trajectory.opening_max_velocity_m_s'])
+        self.sup = supervisor_from(self.p)
+        self.path, self.loop = self.sup.path, self.sup.loop
         self._check_open_pose()
-        self.sup = Supervisor(self.loop, self._supervisor_config(), self._homing_config())
         self._throttle = EventThrottle(1.0)     # one line per event kind per second
         self._homing_done = None                # Future while grasp/home waits
         self.stats = LoopStats()
@@ -244,7 +261,8 @@ class SmcController(Node):
         self.get_logger().info(
             f"control {self.p['control_rate_hz']:g} Hz (on each new motor sample, "
             f"{'in the driver' if self._driver else 'over topics'}) on motor "
-            f"{self.p['motor_name']!r}; gains {self._gains()}; path {self.path.p_max * 1e3:.1f} mm")
+            f"{self.p['motor_name']!r}; gains {gains_from(self.p)}; "
+            f"path {self.path.p_max * 1e3:.1f} mm")
 
     # --- parameters -----------------------------------------------------------------------
     def _declare(self) -> dict:
@@ -254,24 +272,6 @@ class SmcController(Node):
         if p['tension_min_n'] >= p['tension_max_n']:
             raise ParamError('tension_min_n: must be < tension_max_n')
         return p
-
-    def _supervisor_config(self) -> SupervisorConfig:
-        p = self.p
-        return SupervisorConfig(
-            control_rate=p['control_rate_hz'], feedback_timeout=p['feedback_timeout_s'],
-            on_fault=p['hold.on_fault'], stamp_jump=p['feedback.stamp_jump_s'],
-            reacquire_margin=p['hold.reacquire_margin_n'],
-            position_margin=p['position_margin_rad'], drum_friction=p['drum_friction_nm'],
-            diameter_min=p['diameter_min_m'],
-            diameter_max=p['diameter_max_m'])
-
-    def _homing_config(self) -> HomingConfig:
-        return HomingConfig(tension=self.p['homing.tension_n'],
-                            speed=self.p['homing.speed_rad_s'],
-                            timeout=self.p['homing.timeout_s'])
-
-    def _gains(self) -> Gains:
-        return Gains(**{field: self.p[name] for name, field in GAIN_PARAMS.items()})
 
     def _on_params_set(self, params) -> None:
         # Ranges were enforced by the descriptors before this runs (bad values are refused).
@@ -284,9 +284,9 @@ class SmcController(Node):
                     changed = changed or param.name in GAIN_PARAMS
             self.sup.set_feedback_timeout(self.p['feedback_timeout_s'])
             if changed:
-                self.loop.smc.set_gains(self._gains())
+                self.loop.smc.set_gains(gains_from(self.p))
         if changed:
-            self.get_logger().info(f'gains now {self._gains()}')
+            self.get_logger().info(f'gains now {gains_from(self.p)}')
 
     # --- publishers -----------------------------------------------------------------------
     def _pubs(self) -> None:

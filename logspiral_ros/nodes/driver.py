@@ -121,7 +121,7 @@ class DriverNode(Node):
             else PARAMS[0].default
         self.p = declare(self, self.parameter_table(interface),   # nothing opened yet
                          owner=_owner(interface))
-        self.config = _driver_config(self.p)
+        self.config = driver_config(self.p)
         self.rig = None                               # sim: the rig behind the bus
         bus = self._open_bus()
         try:
@@ -386,7 +386,7 @@ def _owner(interface: object) -> str:
     return f'gm6020_driver with interface {shown}'
 
 
-def _driver_config(p: dict) -> DriverConfig:
+def driver_config(p: dict) -> DriverConfig:
     ids = p['motor.ids']
     for key in ('motor.names', 'motor.directions', 'motor.zero_offsets_rad'):
         if len(p[key]) != len(ids):
