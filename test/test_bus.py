@@ -297,7 +297,7 @@ def test_frames_that_queued_count_for_the_turns_and_the_loop_resumes_on_the_newe
         assert min(seen) >= (angles[-2 - window] - 1) * to_rad
         assert driver.canbus.stats.queued_frames == 299
         assert driver.history_frames == 300 - len(seen)
-        assert driver.status()[0].gap_flags == 0
+        assert driver.status()[0].turn_gaps == 0
     finally:
         driver.shutdown()
         driver_end.shutdown()

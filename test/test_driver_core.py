@@ -186,7 +186,7 @@ def test_unwrap_gap_is_reported():
     feed(core, 1, 0.0, angle=0)
     feed(core, 1, 0.2, angle=4000)
     status = core.status(0.2)[0]
-    assert status.gap_flags == 1 and 'position_uncertain' in status.reasons
+    assert status.turn_gaps == 1 and 'position_uncertain' in status.reasons
 
 
 def _turning(core, reads, stamps, rpm=300):
@@ -205,7 +205,7 @@ def test_frames_queued_while_the_driver_stalled_keep_the_turn_count():
     stamps = [1000.0 + k * 1e-3 for k in range(400)]
     reads = [s - 1000.0 if k < 50 else 0.35 + k * 1e-6 for k, s in enumerate(stamps)]
     motor = _turning(core, reads, stamps)
-    assert motor.gap_flags == 0 and 'position_uncertain' not in core.status(0.4)[0].reasons
+    assert motor.turn_gaps == 0 and 'position_uncertain' not in core.status(0.4)[0].reasons
     turns = (stamps[-1] - stamps[0]) * 300 / 60            # 2.0: the counts know both turns
     assert motor.unwrapper.counts == pytest.approx(round(turns * 8192), abs=1)
 
@@ -216,7 +216,7 @@ def test_frames_missing_on_the_bus_still_flag_the_turn_count():
     core = make(command_timeout=10.0)
     stamps = [1000.0 + k * 1e-3 for k in range(50)] + [1000.35 + k * 1e-3 for k in range(5)]
     motor = _turning(core, [s - 1000.0 for s in stamps], stamps)
-    assert motor.gap_flags == 1 and 'position_uncertain' in core.status(0.36)[0].reasons
+    assert motor.turn_gaps == 1 and 'position_uncertain' in core.status(0.36)[0].reasons
 
 
 def test_malformed_feedback_counted_not_applied():

@@ -201,11 +201,12 @@ def test_movable_object_rests_on_the_straight_gripper_with_equal_and_opposite_fo
     assert np.linalg.norm(state.obstacle_velocity) < 1e-3          # came to rest
     assert np.all(state.q <= 1e-3)                                  # on the back stops
     # the force the segments exert on the object balances its weight
-    _, normal, _ = segment_contacts(DESIGN, plant.current_obstacle, state.q)
+    where = dataclasses.replace(cylinder, center=tuple(map(float, state.obstacle_center)))
+    _, normal, _ = segment_contacts(DESIGN, where, state.q)
     tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=-1)
     push = state.obstacle_forces @ normal + state.obstacle_friction @ tangent
     assert push == pytest.approx([0.0, mass * 9.81], abs=2e-3)
-    assert segment_contacts(DESIGN, plant.current_obstacle, state.q)[0].max() < 1e-3
+    assert segment_contacts(DESIGN, where, state.q)[0].max() < 1e-3
 
 
 def test_movable_object_mass_validated():

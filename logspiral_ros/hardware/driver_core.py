@@ -133,7 +133,7 @@ class MotorStatus:
     position: float
     velocity: float
     effort: float
-    gap_flags: int                  # unwrap gaps beyond the ambiguity limit
+    turn_gaps: int                  # feedback gaps across which the turn count was guessed
     invalid_frames: int
 
     @property
@@ -157,7 +157,7 @@ class _Motor:
         self.command_time = -math.inf
         self.over_temperature = False
         self.uncertain = False
-        self.gap_flags = 0
+        self.turn_gaps = 0
         self.invalid = 0
 
 
@@ -219,7 +219,7 @@ class DriverCore:
         counts, flagged = motor.unwrapper.update(fb.angle, fb.rpm,
                                                  now if stamp is None else stamp)
         if flagged:
-            motor.gap_flags += 1
+            motor.turn_gaps += 1
             motor.uncertain = True
         cal = motor.cfg.calibration
         motor.position = cal.position(counts)
@@ -395,7 +395,7 @@ class DriverCore:
                                     - bisect.bisect_right(motor.stamps, now - 1.0)),
                 temperature=None if fb is None else float(fb.temperature),
                 position=motor.position, velocity=motor.velocity, effort=motor.effort,
-                gap_flags=motor.gap_flags, invalid_frames=motor.invalid))
+                turn_gaps=motor.turn_gaps, invalid_frames=motor.invalid))
         return out
 
 

@@ -235,7 +235,7 @@ class DriverNode(Node):
                 'level': LEVEL_NAMES[s.level], 'active': s.active, 'reasons': list(s.reasons),
                 'commandable': enabled and LEVEL_NAMES[s.level] != 'ERROR',
                 'position_valid': 'position_uncertain' not in s.reasons,
-                'turn_gaps': s.gap_flags}
+                'turn_gaps': s.turn_gaps}
                 for s in statuses}}
 
     # --- ROS callbacks -------------------------------------------------------------
@@ -330,7 +330,7 @@ class DriverNode(Node):
             'feedback_age_s': s.feedback_age, 'command_nm': s.command,
             'output_raw': s.output_raw, 'position_rad': s.position,
             'velocity_rad_s': s.velocity, 'effort_nm': s.effort,
-            'unwrap_gap_flags': s.gap_flags, 'invalid_frames': s.invalid_frames,
+            'turn_gaps': s.turn_gaps, 'invalid_frames': s.invalid_frames,
             'enabled': self.driver.core.enabled}
         return DiagnosticStatus(
             level=bytes([s.level]), name=f'gm6020_driver: {s.name}',

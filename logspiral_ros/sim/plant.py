@@ -278,13 +278,6 @@ class GripperPlant:
                           obstacle_velocity=self.object_velocity.copy()
                           if self._object_dof else None)
 
-    @property
-    def current_obstacle(self) -> Cylinder | None:
-        """The object where it is now (a movable one moves)."""
-        if self.obstacle is None:
-            return None
-        return dataclasses.replace(self.obstacle, center=tuple(map(float, self.obstacle_center)))
-
     # --- forces ------------------------------------------------------------------------------
     def _cable_tension(self, q, qd, theta, omega) -> tuple[float, float, bool]:
         length, arms, _ = self.cable.geometry(q)
