@@ -15,15 +15,18 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
   the OS allows it;
 - inproc: the fast path with the rig inside the driver's process (``bringup --sim``);
 - topics: driver and controller as two processes (motor/joint_states -> motor/command);
-- noros: the fast path's code (the driver's ``Driver`` and the controller's supervisor,
-  their defaults) in a process that starts no ROS, against the fast row's rig: what the
-  loop's thread gets on this machine when no publisher or executor shares its interpreter.
+- noros: the fast path's code (the driver's ``Driver`` and the controller's
+  ``LoopRunner``, their defaults) in a process that starts no ROS, against the fast row's
+  rig: what the loop's thread gets on this machine when no publisher or executor shares
+  its interpreter (its reports, the same values, come as JSON lines on its stdout).
 
 Figures over the whole run, from the controller's and the driver's /diagnostics (1 Hz, each
 a summary of the controller's last 4000 steps): updates and feedback frames per second of the
 wall clock from their counters (``steps``, ``rx_frames``), the share of frames that got an
 update (frames that queued more than the driver's ``LOOP_WINDOW`` behind a newer one get
-none), and over the reports whose 4 s window lies wholly after the run's first report: the
+none), the share of the run's updates later than 0.5 ms (counter ``late_updates``: under
+1 % is a run's latency p99 under 0.5 ms; the floor's from its own samples), and over the
+reports whose 4 s window lies wholly after the run's first report: the
 longest period, p50s the median and p99s the worst of those windows (so the run's p99 is at
 most that; the latency's p99 also the median window's); the floor's own rows are cut into
 windows of the same length, one starting every second. The period comes from the
@@ -32,7 +35,7 @@ the rig cannot keep real time), the latency from the sample's arrival to the com
 written, the sample's age at the update from the wall clock less its stamp (the world's lag
 plus the time the frame waited in the socket).
 
-    python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo inproc topics]
+    python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo inproc topics noros]
 """
 from __future__ import annotations
 
@@ -90,6 +93,7 @@ def floor_role(role: str, seconds: float) -> None:
 
 
 def measure_floor(node, executor, seconds: float) -> dict:
+    from logspiral_ros.control.loop_runner import LATE_S
     from sensor_msgs.msg import JointState
     rows, lock = [], threading.Lock()
 
@@ -119,6 +123,7 @@ def measure_floor(node, executor, seconds: float) -> dict:
     if not wins:
         return dict(NO_FIGURES, frames=1000.0, threads='normal')
     return {'rate': 1e3 * (len(a) - 1) / (a[-1, 0] - a[0, 0]), 'frames': 1000.0,
+            'late': float(np.mean(a[:, 1] > 1e3 * LATE_S)),
             'p50': float(np.median(pct(2, 50))), 'p99': float(pct(2, 99).max()),
             'max': float(np.nanmax(a[:, 2])), 'lat50': float(np.median(pct(1, 50))),
             'lat99': float(pct(1, 99).max()),
@@ -129,61 +134,55 @@ def measure_floor(node, executor, seconds: float) -> dict:
 # --- the fast path's code in a process that runs no ROS ---------------------------------------
 def noros_role(channel: str, seconds: float) -> None:
     """The fast path without ROS in its process: the driver node's ``Driver`` (its defaults)
-    on the rig's socket bus, the controller's supervisor (``supervisor_from``, its defaults)
-    stepped on each feedback frame in the CAN thread and its command written there, the
-    watchdog's tick every 10 ms (with the driver's status, as the node polls it), the closure
-    0.6 / 0.1 every 3 s, the switch interval and the frozen start-up heap of ``run_nodes``;
-    rclpy is imported (the tables) but never started,
-    so nothing publishes. Every second one JSON line: the controller's and the driver's
-    report values (``LoopStats.summary``, ``steps``, ``rx_frames``)."""
+    on the rig's socket bus, the controller's ``LoopRunner`` around its supervisor
+    (``supervisor_from``, its defaults) on each feedback frame in the CAN thread, its
+    watchdog every 10 ms with the driver's state, as the node runs them; the closure 0.6 /
+    0.1 every 3 s, the switch interval and the frozen start-up heap of ``run_nodes``; rclpy
+    is imported (the tables) but never started, so nothing publishes. Every second one JSON
+    line: the controller's and the driver's report values (``LoopStats.summary``,
+    ``steps``, ``rx_frames``)."""
     import gc
     import json
-    from logspiral_ros.control.supervisor import DriverStatus
+    from logspiral_ros.control.loop_runner import LoopRunner
+    from logspiral_ros.control.supervisor import parse_driver_state
     from logspiral_ros.hardware.bus import feedback_filters
-    from logspiral_ros.hardware.driver_core import ERROR, Driver
+    from logspiral_ros.hardware.driver_core import Driver
     from logspiral_ros.hardware.realtime import SWITCH_INTERVAL_S
-    from logspiral_ros.nodes.controller import LoopStats, SmcController, supervisor_from
+    from logspiral_ros.nodes.controller import SmcController, supervisor_from
     from logspiral_ros.nodes.driver import DriverNode, driver_config
     from logspiral_ros.ros.params import check_values
     from logspiral_ros.ros.rig import rig_channel
     from logspiral_ros.sim.socket_bus import SocketBus
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     dp = check_values(DriverNode.parameter_table('rig'), {'interface': 'rig'}, 'bench')
-    sup = supervisor_from(check_values(SmcController.parameter_table(), {}, 'bench'))
-    config, stats, lock = driver_config(dp), LoopStats(), threading.Lock()
+    config = driver_config(dp)
     name = config.motors[0].name
+    runner = LoopRunner(supervisor_from(check_values(SmcController.parameter_table(), {},
+                                                     'bench')),
+                        lambda torque: driver.command([name], [torque]))
 
-    def update(_motor: str) -> None:       # what the controller's _update does, unpublished
+    def update(_motor: str) -> None:      # the controller's _on_local_sample
         received = time.monotonic()
         s = driver.sample()
         i = s.names.index(name)
-        with lock:
-            d = sup.sample(s.stamp, received, s.position[i], s.velocity[i], s.effort[i])
-            if d.torque is not None:
-                driver.command([name], [d.torque])
-        if d.action == 'step' and math.isfinite(d.gap):
-            stats.add(received, d.gap, time.time() - s.stamp, time.monotonic() - received)
+        runner.sample(s.stamp, received, s.position[i], s.velocity[i], s.effort[i])
     bus = SocketBus(rig_channel('/', channel), can_filters=feedback_filters(
         [m.motor_id for m in config.motors]))
     driver = Driver(config, bus, output_rate=dp['output_rate_hz'], on_feedback=update)
     gc.freeze()
     driver.start()
     start = time.monotonic()
-    next_report, next_closure, k = start + 1.0, start, 0
+    next_report, next_closure, k = start + 1.0, math.inf, 0
     try:
         while (now := time.monotonic()) < start + seconds:
-            commandable = driver.core.enabled and all(st.level < ERROR for st in driver.status())
-            with lock:
-                sup.driver_state(DriverStatus(commandable))
-                if now >= next_closure:
-                    sup.command_closure((0.6, 0.1)[k % 2])
-                    next_closure, k = next_closure + 3.0, k + 1
-                decision = sup.tick(now)
-                if decision.torque is not None:
-                    driver.command([name], [decision.torque])
-                report = dict(stats.summary(), steps=sup.counts['steps'], t=now) \
-                    if now >= next_report else None
-            if report is not None:
+            if next_closure == math.inf and runner.sup.counts['steps'] > 200:
+                next_closure = now            # the parent measures from here, as the suite's
+            if now >= next_closure:
+                runner.command(runner.sup.command_closure, (0.6, 0.1)[k % 2])
+                next_closure, k = next_closure + 3.0, k + 1
+            runner.watchdog(parse_driver_state(driver.state(), name))
+            if now >= next_report:
+                report = dict(runner.stats.summary(), steps=runner.sup.counts['steps'], t=now)
                 print(json.dumps([report, {'rx_frames': driver.canbus.stats.rx_frames}]),
                       flush=True)
                 next_report += 1.0
@@ -198,24 +197,32 @@ def measure_noros(seconds: float) -> dict:
     import json
     channel = f'bench-loop-{os.getpid()}-noros'
     rig = _spawn('-m', 'logspiral_ros', 'sim_rig', '--ros-args', '-p', f'channel:={channel}')
-    role = subprocess.Popen(
+    role = subprocess.Popen(   # its stderr is the bench's: why it failed, if it does
         [sys.executable, __file__, '--role', 'noros', '--channel', channel,
-         '--seconds', str(seconds + 30)], cwd=ROOT, env=_env(), text=True,
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+         '--seconds', str(seconds + 60)], cwd=ROOT, env=_env(), text=True,
+        stdout=subprocess.PIPE)
     loop: list[tuple[float, dict]] = []
     bus: list[tuple[float, dict]] = []
+    first = time.monotonic()
     try:
-        for line in role.stdout:
+        for line in role.stdout:          # one a second while the role lives
             report, counters = json.loads(line)
             if loop or report['steps'] > 200:
                 loop.append((report['t'], report))
                 bus.append((report['t'], counters))
+            elif time.monotonic() - first > 60.0:
+                raise RuntimeError('the measured processes did not start')
             if loop and report['t'] - loop[0][0] >= seconds:
                 break
     finally:
+        role.stdout.close()
         for p in (role, rig):
             p.terminate()
-            p.wait(timeout=20)
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
     return dict(run_figures(loop, bus), threads='normal / normal')
 
 
@@ -290,8 +297,9 @@ def measure_suite(node, executor, row: str, seconds: float) -> dict:
 LOOP, BUS = 'smc_controller: loop', 'gm6020_driver: bus'
 
 
-NO_FIGURES = dict(dict.fromkeys(('rate', 'frames', 'p50', 'p99', 'max', 'lat50', 'lat99',
-                                'lat99_median_window', 'age50', 'age99'), math.nan), windows=0)
+NO_FIGURES = dict(dict.fromkeys(('rate', 'frames', 'late', 'p50', 'p99', 'max', 'lat50',
+                                 'lat99', 'lat99_median_window', 'age50', 'age99'), math.nan),
+                  windows=0)
 
 
 def _rate(snaps: list[tuple[float, dict]], key: str) -> float:
@@ -302,7 +310,7 @@ def _rate(snaps: list[tuple[float, dict]], key: str) -> float:
 
 def _window_s() -> float:
     """s: the controller's summary window (its LoopStats) at 1 kHz."""
-    from logspiral_ros.nodes.controller import LoopStats
+    from logspiral_ros.control.loop_runner import LoopStats
     return LoopStats().rows.maxlen / 1000.0
 
 
@@ -319,7 +327,11 @@ def run_figures(loop: list[tuple[float, dict]], bus: list[tuple[float, dict]]) -
     if not inside:
         return dict(NO_FIGURES)
     col = lambda k: np.array([float(v.get(k, 'nan')) for v in inside])  # noqa: E731
-    return {'rate': _rate(loop, 'steps'), 'frames': _rate(bus, 'rx_frames'),
+    (_, a), (_, b) = loop[0], loop[-1]
+    steps_run = float(b['steps']) - float(a['steps'])
+    late = (float(b.get('late_updates', 'nan')) - float(a.get('late_updates', 'nan'))) \
+        / steps_run if steps_run > 0 else math.nan
+    return {'rate': _rate(loop, 'steps'), 'frames': _rate(bus, 'rx_frames'), 'late': late,
             'p50': float(np.nanmedian(col('period_p50_ms'))),
             'p99': float(np.nanmax(col('period_p99_ms'))),
             'max': float(np.nanmax(col('period_max_ms'))),
@@ -386,14 +398,15 @@ def main() -> None:
     floor = results.get('floor', {}).get('rate', float('nan'))
     print(f'\n## Control loop, {args.seconds:g} s each, one run\n')
     print('| wiring | updates/s | vs floor | feedback frames/s | frames updated | period p50 / '
-          'p99 / max (ms) | latency p50 / p99 median window / p99 worst window (ms) | sample age '
-          'p50 / p99 (ms) | CAN thread / motors thread |')
-    print('|---|---|---|---|---|---|---|---|---|')
+          'p99 / max (ms) | latency p50 / p99 median window / p99 worst window (ms) | updates '
+          'later than 0.5 ms | sample age p50 / p99 (ms) | CAN thread / motors thread |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     for row, m in results.items():
         share = m['rate'] / m['frames'] if m['frames'] > 0 else float('nan')
         print(f"| {NAMES[row]} | {m['rate']:.0f} | {m['rate'] / floor:.2f}x | {m['frames']:.0f} "
               f"| {100 * share:.1f} % | {m['p50']:.2f} / {m['p99']:.2f} / {m['max']:.1f} | "
               f"{m['lat50']:.3f} / {m['lat99_median_window']:.3f} / {m['lat99']:.3f} | "
+              f"{100 * m['late']:.2f} % | "
               f"{m['age50']:.1f} / {m['age99']:.1f} | {m['threads']} |")
 
 

@@ -120,6 +120,41 @@ def test_topics_wiring_beside_a_driver_keeps_the_topics(suite):
         ctl.destroy_node()
 
 
+@pytest.mark.parametrize('wiring', ['local', 'topics'])
+def test_both_wirings_report_the_loop_on_diagnostics(suite, wiring):
+    """/diagnostics carries what the bench and users read: the rate, the period and the
+    latency percentiles, and the steps over the latency budget (late_updates, counted
+    since the start: at most the steps)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    context, driver = suite
+    ctl = SmcController(context=context, parameter_overrides=[
+        Parameter('wiring', value=wiring)])
+    listener = rclpy.create_node('diag_listener', context=context)
+    reports = []
+    listener.create_subscription(
+        DiagnosticArray, '/diagnostics', lambda msg: reports.extend(
+            {kv.key: kv.value for kv in s.values} for s in msg.status
+            if s.name == 'smc_controller: loop'), 10)
+    executor = SingleThreadedExecutor(context=context)
+    for node in (driver, ctl, listener):
+        executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        assert _until(lambda: any('rate_hz' in r for r in reports)), reports[-1:]
+        report = next(r for r in reports if 'rate_hz' in r)
+        for key in ('rate_hz', 'period_p50_ms', 'period_p99_ms', 'period_max_ms',
+                    'latency_p50_ms', 'latency_p99_ms', 'feedback_age_p99_ms'):
+            assert float(report[key]) > 0.0, (key, report)
+        assert float(report['period_p50_ms']) <= float(report['period_p99_ms']) \
+            <= float(report['period_max_ms'])
+        assert 0 <= int(report['late_updates']) <= int(report['steps'])
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        ctl.destroy_node()
+        listener.destroy_node()
+
+
 def test_local_wiring_without_a_driver_is_one_line():
     proc = subprocess.run([sys.executable, '-m', 'logspiral_ros', 'controller', '--ros-args',
                            '-p', 'wiring:=local'], cwd=ROOT, capture_output=True, text=True,

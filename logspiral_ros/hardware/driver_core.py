@@ -591,6 +591,23 @@ class Driver:
         with self.lock:
             return self.core.status(time.monotonic())
 
+    def state(self) -> dict:
+        """What motor/state says: enabled, level, per motor the reasons and, typed for
+        the controller, whether it is ``commandable``, its ``position_valid`` and
+        ``turn_gaps`` (the gaps so far across which the turn count was guessed)."""
+        statuses = self.status()
+        enabled = self.core.enabled
+        return {
+            'enabled': enabled,
+            'active': all(s.active for s in statuses),
+            'level': LEVEL_NAMES[max(s.level for s in statuses)],
+            'motors': {s.name: {
+                'level': LEVEL_NAMES[s.level], 'active': s.active, 'reasons': list(s.reasons),
+                'commandable': enabled and s.level != ERROR,
+                'position_valid': 'position_uncertain' not in s.reasons,
+                'turn_gaps': s.turn_gaps}
+                for s in statuses}}
+
     def sample(self) -> JointSample:
         with self.lock:
             motors = list(self.core.motors.values())

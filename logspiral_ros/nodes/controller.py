@@ -28,16 +28,13 @@ sample's arrival to the command written.
 """
 from __future__ import annotations
 
-import collections
 import json
 import math
 import sys
-import threading
 import time
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -52,11 +49,12 @@ from logspiral_ros.control.contact import ContactThresholds
 from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import (
     CONTACT, DEFAULT_GRIP_TENSION, DEFAULT_OBSERVER_BANDWIDTH, DEFAULT_OPENING_VELOCITY,
-    DEFAULT_TRAJECTORY, FREE_SPACE, GraspLoop, LoopSample)
+    DEFAULT_TRAJECTORY, FREE_SPACE, GraspLoop)
 from logspiral_ros.control.homing import HomingConfig
+from logspiral_ros.control.loop_runner import LoopRunner
 from logspiral_ros.control.smc import Gains, TensionLimits
 from logspiral_ros.control.supervisor import (
-    ON_FAULT, Decision, Event, EventThrottle, Supervisor, SupervisorConfig, parse_driver_state)
+    ON_FAULT, Event, EventThrottle, Supervisor, SupervisorConfig, parse_driver_state)
 from logspiral_ros.control.trajectory import Limits
 from logspiral_ros.hardware.driver_core import JointSample
 from logspiral_ros.ros.local import local_driver
@@ -157,7 +155,9 @@ def gains_from(p: Mapping[str, Any]) -> Gains:
 
 def supervisor_from(p: Mapping[str, Any]) -> Supervisor:
     """The supervised grasp loop the node runs, of its declared parameters ``p`` (the
-    table's defaults give the node's defaults): no ROS needed, for a loop elsewhere."""
+    table's defaults give the node's defaults), for a loop elsewhere too: ROS need not run
+    (this module imports rclpy, nothing starts it). The node's own cross-checks of the
+    values (``_declare``, ``_check_open_pose``) are not repeated here."""
     loop = GraspLoop(
         CurlPath(design_from(p)), gains_from(p),
         TensionLimits(p['tension_min_n'], p['tension_max_n']),
@@ -177,31 +177,6 @@ def supervisor_from(p: Mapping[str, Any]) -> Supervisor:
         diameter_max=p['diameter_max_m']),
         HomingConfig(tension=p['homing.tension_n'], speed=p['homing.speed_rad_s'],
                      timeout=p['homing.timeout_s']))
-
-
-class LoopStats:
-    """The last few thousand control steps: when each sample arrived (the rate is per second
-    of this clock), period (feedback stamps: the data's own time), feedback age at the
-    update (now - stamp), latency from the sample's arrival to the command written. In s."""
-
-    def __init__(self, size: int = 4000) -> None:
-        self.rows: collections.deque[tuple[float, float, float, float]] = \
-            collections.deque(maxlen=size)
-
-    def add(self, received: float, period: float, age: float, latency: float) -> None:
-        self.rows.append((received, period, age, latency))
-
-    def summary(self) -> dict[str, float]:
-        if len(self.rows) < 3:
-            return {}
-        a = np.array(self.rows)
-        span = a[-1, 0] - a[0, 0]
-        out = {'rate_hz': (len(a) - 1) / span if span > 0 else 0.0}
-        out['period_max_ms'] = 1e3 * float(a[1:, 1].max())
-        for i, name in ((1, 'period'), (2, 'feedback_age'), (3, 'latency')):
-            p50, p99 = np.percentile(a[1:, i], (50, 99))
-            out[f'{name}_p50_ms'], out[f'{name}_p99_ms'] = 1e3 * p50, 1e3 * p99
-        return out
 
 
 class SmcController(Node):
@@ -228,21 +203,17 @@ class SmcController(Node):
         self._check_open_pose()
         self._throttle = EventThrottle(1.0)     # one line per event kind per second
         self._homing_done = None                # Future while grasp/home waits
-        self.stats = LoopStats()
-        # the supervisor is shared by the CAN thread (local wiring) and the callbacks
-        self._lock = threading.Lock()
-        self._events: collections.deque[Event] = collections.deque(maxlen=1000)
-        # the newest (feedback stamp, sample), published by a timer
-        self._telemetry: tuple[float, LoopSample] | None = None
         self._pubs()
         self._driver = self._local_driver()
+        # the supervisor is shared by the CAN thread (local wiring) and the callbacks
+        self.runner = LoopRunner(self.sup, self._publish if self._driver is None
+                                 else self._write_local)
         if self._driver is None:
             self.cmd_pub = self.create_publisher(JointState, 'motor/command', 10)
             self.create_subscription(JointState, 'motor/joint_states', self._on_joint_state,
                                      _FEEDBACK_QOS)
             self.create_subscription(String, 'motor/state', self._on_motor_state, _LATCHED)
         else:
-            self._driver_status = None
             self._driver.attach_loop(self.p['motor_name'], self._on_local_sample)
         self.create_subscription(Float64, 'grasp/closure', self._on_closure, 10)
         self.create_subscription(Float64, 'grasp/diameter', self._on_diameter, 10)
@@ -277,7 +248,7 @@ class SmcController(Node):
         # Ranges were enforced by the descriptors before this runs (bad values are refused).
         # The lock: on the fast path the loop steps in the driver's CAN thread meanwhile.
         changed = False
-        with self._lock:
+        with self.runner.lock:
             for param in params:
                 if param.name in GAIN_PARAMS or param.name == 'feedback_timeout_s':
                     self.p[param.name] = float(param.value)
@@ -299,7 +270,7 @@ class SmcController(Node):
         self.estimate_pub = self.create_publisher(Bool, 'grasp/estimate_valid', 10)
 
     def _publish_status(self) -> None:
-        with self._lock:
+        with self.runner.lock:
             self.sup.status_changed = False
             status = dict(self.sup.status(),
                           estimate=CONTACT if self.loop.in_contact else FREE_SPACE)
@@ -321,7 +292,7 @@ class SmcController(Node):
         return driver
 
     def _publish_telemetry(self) -> None:
-        newest, self._telemetry = self._telemetry, None
+        newest = self.runner.take_telemetry()
         if newest is None:
             return
         # the time of the motor sample the step used (as motor/joint_states), not of this timer
@@ -337,7 +308,7 @@ class SmcController(Node):
 
     def _publish_diagnostics(self) -> None:
         running = self.sup.mode is not None
-        values = dict(self.stats.summary(), **self.sup.counts, running=running,
+        values = dict(self.runner.stats.summary(), **self.sup.counts, running=running,
                       repeated_samples=self.sup.counts['repeated'])
         status = DiagnosticStatus(
             level=DiagnosticStatus.OK if running else DiagnosticStatus.WARN,
@@ -359,16 +330,14 @@ class SmcController(Node):
         return self.sup.counts['repeated']
 
     def _on_closure(self, msg: Float64) -> None:
-        with self._lock:
-            self._after(self.sup.command_closure(msg.data))
+        self.runner.command(self.sup.command_closure, msg.data)
 
     def _on_diameter(self, msg: Float64) -> None:
-        with self._lock:
-            self._after(self.sup.command_diameter(msg.data))
+        self.runner.command(self.sup.command_diameter, msg.data)
 
     def _on_open(self, request: Trigger.Request, response: Trigger.Response):
-        with self._lock:
-            self._after(self.sup.open())
+        with self.runner.lock:
+            self.runner.events.extend(self.sup.open())
             response.success = self.sup.goal == 0.0
             response.message = 'opening (closure 0)' if response.success else self.sup.reason
         return response
@@ -379,8 +348,7 @@ class SmcController(Node):
             response.success, response.message = False, 'homing is already running'
             return response
         self._homing_done = Future()
-        with self._lock:
-            self._after(self.sup.start_homing(time.monotonic()))
+        self.runner.command(self.sup.start_homing, time.monotonic())
         try:
             await self._homing_done
             result = self.sup.homing_result
@@ -388,8 +356,7 @@ class SmcController(Node):
                 response.success, response.message = False, result.message
                 return response
             zero_ok, zero_text = await self._request_zero()
-            with self._lock:
-                self._after(self.sup.zero_set(zero_ok))
+            self.runner.command(self.sup.zero_set, zero_ok)
             response.success = zero_ok
             response.message = f'{result.message}; motor/set_zero: {zero_text}'
             return response
@@ -410,8 +377,7 @@ class SmcController(Node):
         except (ValueError, AttributeError, TypeError):
             self._log((Event('driver', 'motor/state: not the driver\'s JSON, ignored', True),))
             return
-        with self._lock:
-            self._after(self.sup.driver_state(status))
+        self.runner.command(self.sup.driver_state, status)
 
     def _on_joint_state(self, msg: JointState) -> None:
         received = time.monotonic()
@@ -421,61 +387,33 @@ class SmcController(Node):
             effort = float(msg.effort[i]) if len(msg.effort) > i else math.nan
         except (ValueError, IndexError):
             return
-        self._update(stamp_seconds(msg.header.stamp), received, angle, velocity, effort)
+        self.runner.sample(stamp_seconds(msg.header.stamp), received, angle, velocity, effort)
 
     def _on_local_sample(self, sample: JointSample, received: float) -> None:
         """The fast path: the driver's CAN receive thread, on each feedback frame."""
         i = sample.names.index(self.p['motor_name'])
-        self._update(sample.stamp, received, sample.position[i], sample.velocity[i],
-                     sample.effort[i])
-
-    def _update(self, stamp: float, received: float, angle: float, velocity: float,
-                effort: float) -> None:
-        with self._lock:
-            decision = self.sup.sample(stamp, received, angle, velocity, effort)
-            self._apply(decision)
-            if decision.sample is not None:
-                self._telemetry = (stamp, decision.sample)
-        if decision.action == 'step' and math.isfinite(decision.gap):
-            now = time.monotonic()
-            self.stats.add(received, decision.gap, time.time() - stamp, now - received)
+        self.runner.sample(sample.stamp, received, sample.position[i], sample.velocity[i],
+                           sample.effort[i])
 
     def _watchdog(self) -> None:
         status = None if self._driver is None else \
             parse_driver_state(self._driver.state(), self.p['motor_name'])   # driver's lock
-        with self._lock:
-            if status is not None:
-                if status != self._driver_status:
-                    self._driver_status = status
-                    self._after(self.sup.driver_state(status))
-            self._apply(self.sup.tick(time.monotonic()))
-            events = tuple(self._events)
-            self._events.clear()
-        self._log(events)
+        self._log(self.runner.watchdog(status))
         if self.sup.status_changed:
             self._publish_status()
         if self._homing_done is not None and self.sup.mode != 'homing' \
                 and not self._homing_done.done():
             self._homing_done.set_result(True)
 
-    def _apply(self, decision: Decision) -> None:
-        """Write the decision's command (the lock is held); telemetry, log lines and the
-        status go out from the timers, off the fast path."""
-        if decision.torque is not None:
-            name, torque = self.p['motor_name'], decision.torque
-            if self._driver is not None:
-                reason = self._driver.command_local([name], [torque])
-                if reason is not None:
-                    self._events.append(Event('rejected', f'the driver refused the command: '
-                                                          f'{reason}', True))
-            else:
-                cmd = JointState(name=[name], effort=[torque])
-                cmd.header.stamp = self.get_clock().now().to_msg()
-                self.cmd_pub.publish(cmd)
-        self._after(decision.events)
+    def _write_local(self, torque: float) -> str | None:
+        """The fast path's command: the driver's, in this thread (its refusal or None)."""
+        return self._driver.command_local([self.p['motor_name']], [torque])
 
-    def _after(self, events: tuple[Event, ...]) -> None:
-        self._events.extend(events)
+    def _publish(self, torque: float) -> None:
+        """Over topics: motor/command at once."""
+        cmd = JointState(name=[self.p['motor_name']], effort=[torque])
+        cmd.header.stamp = self.get_clock().now().to_msg()
+        self.cmd_pub.publish(cmd)
 
     def _log(self, events: tuple[Event, ...]) -> None:
         logger, now = self.get_logger(), time.monotonic()

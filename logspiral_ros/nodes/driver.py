@@ -34,7 +34,7 @@ from std_srvs.srv import SetBool, Trigger
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.realtime import DEFAULT_PRIORITY, PRIORITY_RANGE, scheduling
 from logspiral_ros.hardware.driver_core import (
-    LEVEL_NAMES, ConfigError, Driver, DriverConfig, JointSample, MotorConfig)
+    ConfigError, Driver, DriverConfig, JointSample, MotorConfig)
 from logspiral_ros.ros.local import register_driver, unregister_driver
 from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.params import Param, declare, gripper_table
@@ -222,21 +222,8 @@ class DriverNode(Node):
         return reason
 
     def state(self) -> dict:
-        """What motor/state says: enabled, level, per motor the reasons and, typed for
-        the controller, whether it is ``commandable``, its ``position_valid`` and
-        ``turn_gaps`` (the gaps so far across which the turn count was guessed)."""
-        statuses = self.driver.status()
-        enabled = self.driver.core.enabled
-        return {
-            'enabled': enabled,
-            'active': all(s.active for s in statuses),
-            'level': LEVEL_NAMES[max(s.level for s in statuses)],
-            'motors': {s.name: {
-                'level': LEVEL_NAMES[s.level], 'active': s.active, 'reasons': list(s.reasons),
-                'commandable': enabled and LEVEL_NAMES[s.level] != 'ERROR',
-                'position_valid': 'position_uncertain' not in s.reasons,
-                'turn_gaps': s.turn_gaps}
-                for s in statuses}}
+        """What motor/state says (:meth:`Driver.state`)."""
+        return self.driver.state()
 
     # --- ROS callbacks -------------------------------------------------------------
     def _on_feedback(self, name: str) -> None:

@@ -1,0 +1,119 @@
+"""The controller's read -> update -> write around one :class:`Supervisor`, without ROS.
+
+What runs on each motor sample (in the driver's CAN receive thread on the fast path, in a
+subscription callback over topics) and on the watchdog's tick; the decided torque goes to
+``write`` (the driver's command on the fast path, a ``motor/command`` message over topics).
+Log events and the newest telemetry sample wait here for the node's timers, so nothing on
+the sample's path publishes. One lock around the supervisor: the sample's thread and the
+node's callbacks share it. The clocks are injected (``LoopStats``' rows: receive time and
+latency on ``clock``, the sample's age on ``wall``, the feedback stamps' clock).
+"""
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from logspiral_ros.control.grasp_loop import LoopSample
+from logspiral_ros.control.supervisor import Decision, DriverStatus, Event, Supervisor
+
+
+# s: half the GM6020's 1 ms feedback period, the loop's latency budget
+LATE_S = 5e-4
+
+
+class LoopStats:
+    """The last few thousand control steps: when each sample arrived (the rate is per second
+    of this clock), period (feedback stamps: the data's own time), feedback age at the
+    update (now - stamp), latency from the sample's arrival to the command written. In s.
+    And since the start, ``late``: the steps whose latency exceeded ``LATE_S`` (with the
+    step count, a run's share over the budget, which no window's percentile gives)."""
+
+    def __init__(self, size: int = 4000) -> None:
+        self.rows: collections.deque[tuple[float, float, float, float]] = \
+            collections.deque(maxlen=size)
+        self.late = 0
+
+    def add(self, received: float, period: float, age: float, latency: float) -> None:
+        self.rows.append((received, period, age, latency))
+        if latency > LATE_S:
+            self.late += 1
+
+    def summary(self) -> dict[str, float]:
+        if len(self.rows) < 3:
+            return {'late_updates': self.late}
+        a = np.array(self.rows)
+        span = a[-1, 0] - a[0, 0]
+        out = {'rate_hz': (len(a) - 1) / span if span > 0 else 0.0, 'late_updates': self.late}
+        out['period_max_ms'] = 1e3 * float(a[1:, 1].max())
+        for i, name in ((1, 'period'), (2, 'feedback_age'), (3, 'latency')):
+            p50, p99 = np.percentile(a[1:, i], (50, 99))
+            out[f'{name}_p50_ms'], out[f'{name}_p99_ms'] = 1e3 * p50, 1e3 * p99
+        return out
+
+
+class LoopRunner:
+    """``sup`` stepped on samples, ticked by a watchdog; its torques to ``write(torque)``,
+    which returns the driver's refusal (a 'rejected' event) or None."""
+
+    def __init__(self, sup: Supervisor, write: Callable[[float], str | None],
+                 clock: Callable[[], float] = time.monotonic,
+                 wall: Callable[[], float] = time.time) -> None:
+        self.sup = sup
+        self.write = write
+        self.clock, self.wall = clock, wall
+        self.lock = threading.Lock()
+        self.stats = LoopStats()
+        self.events: collections.deque[Event] = collections.deque(maxlen=1000)
+        self._telemetry: tuple[float, LoopSample] | None = None   # (feedback stamp, sample)
+        self._driver: DriverStatus | None = None
+
+    def sample(self, stamp: float, received: float, angle: float, velocity: float,
+               effort: float) -> None:
+        """One motor sample (stamp: the frame's time; received: on ``clock``): a step and
+        its command written, or a skip or hold as the supervisor decides."""
+        with self.lock:
+            decision = self.sup.sample(stamp, received, angle, velocity, effort)
+            self._apply(decision)
+            if decision.sample is not None:
+                self._telemetry = (stamp, decision.sample)
+        if decision.action == 'step' and math.isfinite(decision.gap):
+            self.stats.add(received, decision.gap, self.wall() - stamp,
+                           self.clock() - received)
+
+    def watchdog(self, driver: DriverStatus | None = None) -> tuple[Event, ...]:
+        """The periodic tick (every few ms; now: ``clock`` once the lock is held, so no
+        sample is newer), with the driver's status when this side polls it (a changed one
+        is handed on); the events since the last call."""
+        with self.lock:
+            if driver is not None and driver != self._driver:
+                self._driver = driver
+                self.events.extend(self.sup.driver_state(driver))
+            self._apply(self.sup.tick(self.clock()))
+            events = tuple(self.events)
+            self.events.clear()
+        return events
+
+    def command(self, method: Callable[..., tuple[Event, ...]], *args: Any) -> None:
+        """A supervisor method that returns events (a command, a driver state), locked."""
+        with self.lock:
+            self.events.extend(method(*args))
+
+    def take_telemetry(self) -> tuple[float, LoopSample] | None:
+        """The newest (feedback stamp, loop sample) since the last call, if any."""
+        with self.lock:
+            newest, self._telemetry = self._telemetry, None
+        return newest
+
+    def _apply(self, decision: Decision) -> None:
+        if decision.torque is not None:
+            reason = self.write(decision.torque)
+            if reason is not None:
+                self.events.append(Event('rejected', f'the driver refused the command: '
+                                                     f'{reason}', True))
+        self.events.extend(decision.events)
