@@ -43,6 +43,19 @@ def kill_after(seconds: float, procs: Iterable[subprocess.Popen]) -> Iterator[No
         timer.cancel()
 
 
+@contextmanager
+def spinning(context: Context, *nodes) -> Iterator[SingleThreadedExecutor]:
+    """``nodes`` spun by one executor in a daemon thread for the block (shut down after)."""
+    executor = SingleThreadedExecutor(context=context)
+    for node in nodes:
+        executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    try:
+        yield executor
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+
+
 T = TypeVar('T')
 
 

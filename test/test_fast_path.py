@@ -13,7 +13,7 @@ from rclpy.parameter import Parameter
 
 from logspiral_ros.nodes.controller import SmcController
 from logspiral_ros.nodes.driver import DriverNode
-from ros_helpers import ROOT
+from ros_helpers import ROOT, spinning
 
 pytestmark = pytest.mark.ros
 
@@ -135,13 +135,9 @@ def test_both_wirings_report_the_loop_on_diagnostics(suite, wiring):
         DiagnosticArray, '/diagnostics', lambda msg: reports.extend(
             {kv.key: kv.value for kv in s.values} for s in msg.status
             if s.name == 'smc_controller: loop'), 10)
-    executor = SingleThreadedExecutor(context=context)
-    for node in (driver, ctl, listener):
-        executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
     try:
-        assert _until(lambda: any('rate_hz' in r for r in reports)), reports[-1:]
+        with spinning(context, driver, ctl, listener):
+            assert _until(lambda: any('rate_hz' in r for r in reports)), reports[-1:]
         report = next(r for r in reports if 'rate_hz' in r)
         for key in ('rate_hz', 'period_p50_ms', 'period_p99_ms', 'period_max_ms',
                     'latency_p50_ms', 'latency_p99_ms', 'feedback_age_p99_ms'):
@@ -150,7 +146,6 @@ def test_both_wirings_report_the_loop_on_diagnostics(suite, wiring):
             <= float(report['period_max_ms'])
         assert 0 <= int(report['late_updates']) <= int(report['steps'])
     finally:
-        executor.shutdown(timeout_sec=2.0)
         ctl.destroy_node()
         listener.destroy_node()
 
