@@ -327,11 +327,9 @@ def run_figures(loop: list[tuple[float, dict]], bus: list[tuple[float, dict]]) -
     if not inside:
         return dict(NO_FIGURES)
     col = lambda k: np.array([float(v.get(k, 'nan')) for v in inside])  # noqa: E731
-    (_, a), (_, b) = loop[0], loop[-1]
-    steps_run = float(b['steps']) - float(a['steps'])
-    late = (float(b.get('late_updates', 'nan')) - float(a.get('late_updates', 'nan'))) \
-        / steps_run if steps_run > 0 else math.nan
-    return {'rate': _rate(loop, 'steps'), 'frames': _rate(bus, 'rx_frames'), 'late': late,
+    rate = _rate(loop, 'steps')                 # > 0: a whole window's steps came since
+    return {'rate': rate, 'frames': _rate(bus, 'rx_frames'),
+            'late': _rate(loop, 'late_updates') / rate,
             'p50': float(np.nanmedian(col('period_p50_ms'))),
             'p99': float(np.nanmax(col('period_p99_ms'))),
             'max': float(np.nanmax(col('period_max_ms'))),

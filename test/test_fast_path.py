@@ -8,7 +8,6 @@ import time
 
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from logspiral_ros.nodes.controller import SmcController
@@ -55,27 +54,22 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
     driver.driver.on_feedback = counted_feedback
     driver.detach_loop(original_update)            # one controller per driver
     driver.attach_loop('gm6020', counted_update)
-    executor = SingleThreadedExecutor(context=context)
-    for node in (driver, ctl):
-        executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
     try:
-        assert ctl._driver is driver
-        assert _until(lambda: updates[0] > 200), ctl.sup.reason
-        counting[0] = False
-        before = driver.driver.status()[0]
-        # every frame the driver passed on ran the update (the frame in flight aside),
-        # in the CAN receive thread and nowhere else
-        assert abs(frames[0] - updates[0]) <= 1
-        assert threads == {driver.driver.canbus._thread.ident}
-        assert before.command is not None and before.command_age < 0.05
-        assert driver.count_publishers('motor/command') == 0      # no message on the way
-        subscribed = [t for t, _ in ctl.get_subscriber_names_and_types_by_node(
-            'smc_controller', '/')]
-        assert '/grasp/closure' in subscribed and '/motor/joint_states' not in subscribed
+        with spinning(context, driver, ctl):
+            assert ctl._driver is driver
+            assert _until(lambda: updates[0] > 200), ctl.sup.reason
+            counting[0] = False
+            before = driver.driver.status()[0]
+            # every frame the driver passed on ran the update (the frame in flight aside),
+            # in the CAN receive thread and nowhere else
+            assert abs(frames[0] - updates[0]) <= 1
+            assert threads == {driver.driver.canbus._thread.ident}
+            assert before.command is not None and before.command_age < 0.05
+            assert driver.count_publishers('motor/command') == 0      # no message on the way
+            subscribed = [t for t, _ in ctl.get_subscriber_names_and_types_by_node(
+                'smc_controller', '/')]
+            assert '/grasp/closure' in subscribed and '/motor/joint_states' not in subscribed
     finally:
-        executor.shutdown(timeout_sec=2.0)
         ctl.destroy_node()
 
 

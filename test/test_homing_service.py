@@ -1,16 +1,15 @@
 """grasp/home through the nodes: the controller on the driver's fast path homes the
 simulated gripper from a wrong zero and the driver's motor/set_zero puts the zero there."""
-import threading
 import time
 
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
 from logspiral_ros.nodes.controller import SmcController
 from logspiral_ros.nodes.driver import DriverNode
+from ros_helpers import spinning
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -26,30 +25,25 @@ def test_grasp_home_finds_the_zero_from_a_wrong_offset(offset):
     ctl = SmcController(context=context)
     client_node = rclpy.create_node('home_client', context=context)
     home = client_node.create_client(Trigger, 'grasp/home')
-    executor = SingleThreadedExecutor(context=context)
-    for node in (driver, ctl, client_node):
-        executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
     try:
-        assert home.wait_for_service(timeout_sec=10.0)
-        end = time.monotonic() + 10.0
-        while ctl.sup.mode is None and time.monotonic() < end:
-            time.sleep(0.01)       # polls the condition; nothing waits on the sleep
-        future = home.call_async(Trigger.Request())
-        end = time.monotonic() + 60.0
-        while not future.done() and time.monotonic() < end:
-            time.sleep(0.01)
-        reply = future.result()
-        assert reply is not None and reply.success, reply
-        # the joint position the driver now reports is the plant's true one (the offset
-        # itself may differ by whole turns: the encoder's turn count is the driver's own)
-        reported = driver.driver.status()[0].position
-        true = driver.rig.truth()[0].motor_angle      # 0 = straight, just taut
-        assert abs(reported - true) < 0.02, reply.message        # 0.5 mm of cable
-        assert 'position_uncertain' not in driver.driver.status()[0].reasons
+        with spinning(context, driver, ctl, client_node):
+            assert home.wait_for_service(timeout_sec=10.0)
+            end = time.monotonic() + 10.0
+            while ctl.sup.mode is None and time.monotonic() < end:
+                time.sleep(0.01)       # polls the condition; nothing waits on the sleep
+            future = home.call_async(Trigger.Request())
+            end = time.monotonic() + 60.0
+            while not future.done() and time.monotonic() < end:
+                time.sleep(0.01)
+            reply = future.result()
+            assert reply is not None and reply.success, reply
+            # the joint position the driver now reports is the plant's true one (the offset
+            # itself may differ by whole turns: the encoder's turn count is the driver's own)
+            reported = driver.driver.status()[0].position
+            true = driver.rig.truth()[0].motor_angle      # 0 = straight, just taut
+            assert abs(reported - true) < 0.02, reply.message        # 0.5 mm of cable
+            assert 'position_uncertain' not in driver.driver.status()[0].reasons
     finally:
-        executor.shutdown(timeout_sec=2.0)
         ctl.destroy_node()
         client_node.destroy_node()
         driver.stop_output()

@@ -45,11 +45,12 @@ class LoopStats:
             self.late += 1
 
     def summary(self) -> dict[str, float]:
+        out: dict[str, float] = {'late_updates': self.late}
         if len(self.rows) < 3:
-            return {'late_updates': self.late}
+            return out
         a = np.array(self.rows)
         span = a[-1, 0] - a[0, 0]
-        out = {'rate_hz': (len(a) - 1) / span if span > 0 else 0.0, 'late_updates': self.late}
+        out['rate_hz'] = (len(a) - 1) / span if span > 0 else 0.0
         out['period_max_ms'] = 1e3 * float(a[1:, 1].max())
         for i, name in ((1, 'period'), (2, 'feedback_age'), (3, 'latency')):
             p50, p99 = np.percentile(a[1:, i], (50, 99))
