@@ -18,7 +18,8 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 - noros: the fast path's code (the driver's ``Driver`` and the controller's
   ``LoopRunner``, their defaults) in a process that starts no ROS, against the fast row's
   rig: what the loop's thread gets on this machine when no publisher or executor shares
-  its interpreter (its reports, the same values, come as JSON lines on its stdout).
+  its interpreter (its reports, the same values, come as JSON lines on its stdout);
+- norosfifo: the same with its CAN thread under SCHED_FIFO 50 and the rig's motors at 49.
 
 Figures over the whole run, from the controller's and the driver's /diagnostics (1 Hz, each
 a summary of the controller's last 4000 steps): updates and feedback frames per second of the
@@ -31,11 +32,14 @@ longest period, p50s the median and p99s the worst of those windows (so the run'
 most that; the latency's p99 also the median window's); the floor's own rows are cut into
 windows of the same length, one starting every second. The period comes from the
 feedback stamps (the emulated world's clock, which lags the wall clock by up to 50 ms when
-the rig cannot keep real time), the latency from the sample's arrival to the command
-written, the sample's age at the update from the wall clock less its stamp (the world's lag
-plus the time the frame waited in the socket).
+the rig cannot keep real time), the latency from the frame's arrival (the kernel's stamp of
+its entry into the driver's socket; inproc: the read, python-can's virtual bus stamps
+nothing; topics: the message's receipt) to the command written, the sample's age at the
+update from the wall clock less its stamp (the world's lag plus the time the frame waited
+in the socket).
 
-    python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo inproc topics noros]
+    python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo inproc topics noros
+                                                  norosfifo]
 """
 from __future__ import annotations
 
@@ -132,22 +136,23 @@ def measure_floor(node, executor, seconds: float) -> dict:
 
 
 # --- the fast path's code in a process that runs no ROS ---------------------------------------
-def noros_role(channel: str, seconds: float) -> None:
+def noros_role(channel: str, seconds: float, priority: int = 0) -> None:
     """The fast path without ROS in its process: the driver node's ``Driver`` (its defaults)
     on the rig's socket bus, the controller's ``LoopRunner`` around its supervisor
     (``supervisor_from``, its defaults) on each feedback frame in the CAN thread, its
     watchdog every 10 ms with the driver's state, as the node runs them; the closure 0.6 /
     0.1 every 3 s, the switch interval and the frozen start-up heap of ``run_nodes``; rclpy
-    is imported (the tables) but never started, so nothing publishes. Every second one JSON
-    line: the controller's and the driver's report values (``LoopStats.summary``,
-    ``steps``, ``rx_frames``)."""
+    is imported (the tables) but never started, so nothing publishes. ``priority``: the CAN
+    thread's SCHED_FIFO (0: normal). Every second one JSON line: the controller's and the
+    driver's report values (``LoopStats.summary``, ``steps``, ``rx_frames``) and how the CAN
+    thread ran."""
     import gc
     import json
     from logspiral_ros.control.loop_runner import LoopRunner
     from logspiral_ros.control.supervisor import parse_driver_state
     from logspiral_ros.hardware.bus import feedback_filters
     from logspiral_ros.hardware.driver_core import Driver
-    from logspiral_ros.hardware.realtime import SWITCH_INTERVAL_S
+    from logspiral_ros.hardware.realtime import SWITCH_INTERVAL_S, scheduling
     from logspiral_ros.nodes.controller import SmcController, supervisor_from
     from logspiral_ros.nodes.driver import DriverNode, driver_config
     from logspiral_ros.ros.params import check_values
@@ -161,14 +166,14 @@ def noros_role(channel: str, seconds: float) -> None:
                                                      'bench')),
                         lambda torque: driver.command([name], [torque]))
 
-    def update(_motor: str) -> None:      # the controller's _on_local_sample
-        received = time.monotonic()
+    def update(_motor: str, arrival: float) -> None:   # the controller's _on_local_sample
         s = driver.sample()
         i = s.names.index(name)
-        runner.sample(s.stamp, received, s.position[i], s.velocity[i], s.effort[i])
+        runner.sample(s.stamp, arrival, s.position[i], s.velocity[i], s.effort[i])
     bus = SocketBus(rig_channel('/', channel), can_filters=feedback_filters(
         [m.motor_id for m in config.motors]))
-    driver = Driver(config, bus, output_rate=dp['output_rate_hz'], on_feedback=update)
+    driver = Driver(config, bus, output_rate=dp['output_rate_hz'], on_feedback=update,
+                    priority=priority)
     gc.freeze()
     driver.start()
     start = time.monotonic()
@@ -183,30 +188,33 @@ def noros_role(channel: str, seconds: float) -> None:
             runner.watchdog(parse_driver_state(driver.state(), name))
             if now >= next_report:
                 report = dict(runner.stats.summary(), steps=runner.sup.counts['steps'], t=now)
-                print(json.dumps([report, {'rx_frames': driver.canbus.stats.rx_frames}]),
-                      flush=True)
+                thread = scheduling(priority, driver.canbus.priority_error)
+                print(json.dumps([report, {'rx_frames': driver.canbus.stats.rx_frames},
+                                  thread]), flush=True)
                 next_report += 1.0
             time.sleep(0.01)
     finally:
         driver.shutdown()
 
 
-def measure_noros(seconds: float) -> dict:
-    """``noros_role`` against a ``sim_rig`` as the fast row's, its reports from its 200th
-    step on for ``seconds``, figured as the suite's (``run_figures``)."""
+def measure_noros(seconds: float, priority: int = 0) -> dict:
+    """``noros_role`` against a ``sim_rig`` as the fast row's (with ``priority``, the CAN
+    thread's SCHED_FIFO, the rig's motors one below, as the fifo row), its reports from its
+    200th step on for ``seconds``, figured as the suite's (``run_figures``)."""
     import json
     channel = f'bench-loop-{os.getpid()}-noros'
-    rig = _spawn('-m', 'logspiral_ros', 'sim_rig', '--ros-args', '-p', f'channel:={channel}')
+    rig = _spawn('-m', 'logspiral_ros', 'sim_rig', '--ros-args', '-p', f'channel:={channel}',
+                 *(['-p', f'sim.thread_priority:={priority - 1}'] if priority else []))
     role = subprocess.Popen(   # its stderr is the bench's: why it failed, if it does
         [sys.executable, __file__, '--role', 'noros', '--channel', channel,
-         '--seconds', str(seconds + 60)], cwd=ROOT, env=_env(), text=True,
+         '--seconds', str(seconds + 60), '--priority', str(priority)], cwd=ROOT, env=_env(), text=True,
         stdout=subprocess.PIPE)
     loop: list[tuple[float, dict]] = []
     bus: list[tuple[float, dict]] = []
-    first = time.monotonic()
+    first, thread = time.monotonic(), '?'
     try:
         for line in role.stdout:          # one a second while the role lives
-            report, counters = json.loads(line)
+            report, counters, thread = json.loads(line)
             if loop or report['steps'] > 200:
                 loop.append((report['t'], report))
                 bus.append((report['t'], counters))
@@ -223,7 +231,8 @@ def measure_noros(seconds: float) -> dict:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-    return dict(run_figures(loop, bus), threads='normal / normal')
+    rig_thread = f'SCHED_FIFO {priority - 1} asked' if priority else 'normal'
+    return dict(run_figures(loop, bus), threads=f'{thread} / {rig_thread}')
 
 
 # --- the suite ------------------------------------------------------------------------------
@@ -360,7 +369,8 @@ NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
          'fifo': 'fast path, CAN thread SCHED_FIFO 50, rig 49 (thread_priority)',
          'inproc': 'fast path, the rig inside the driver process',
          'topics': 'topics: driver and controller as 2 processes',
-         'noros': "the fast path's code in a process without ROS, the rig in its own"}
+         'noros': "the fast path's code in a process without ROS, the rig in its own",
+         'norosfifo': 'the same, CAN thread SCHED_FIFO 50, rig 49'}
 
 
 def main() -> None:
@@ -369,11 +379,12 @@ def main() -> None:
     ap.add_argument('--rows', nargs='+', choices=list(NAMES), default=list(NAMES))
     ap.add_argument('--role', choices=('pub', 'echo', 'noros'), help=argparse.SUPPRESS)
     ap.add_argument('--channel', help=argparse.SUPPRESS)
+    ap.add_argument('--priority', type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
     if args.role == 'noros':
-        noros_role(args.channel, args.seconds)
+        noros_role(args.channel, args.seconds, args.priority)
         return
     if args.role:
         floor_role(args.role, args.seconds)
@@ -389,6 +400,7 @@ def main() -> None:
         for row in args.rows:
             results[row] = measure_floor(node, executor, args.seconds) if row == 'floor' \
                 else measure_noros(args.seconds) if row == 'noros' \
+                else measure_noros(args.seconds, 50) if row == 'norosfifo' \
                 else measure_suite(node, executor, row, args.seconds)
             print(f'{row}: {results[row]}', file=sys.stderr, flush=True)
     finally:

@@ -9,7 +9,7 @@ import can
 import pytest
 
 from logspiral_ros.hardware import gm6020
-from logspiral_ros.hardware.bus import CanBus, SendResult, classify_error_frame
+from logspiral_ros.hardware.bus import ArrivedMessage, CanBus, SendResult, classify_error_frame
 from logspiral_ros.hardware.driver_core import (
     BusCheck, ConfigError, Driver, DriverConfig, MotorConfig)
 from logspiral_ros.hardware.emulator import GM6020Emulator, RotorLoad, sim_bus_pair
@@ -286,7 +286,8 @@ def test_frames_that_queued_count_for_the_turns_and_the_loop_resumes_on_the_newe
                                 timestamp=1000.0 + k * 1e-3))
     seen = []
     driver = Driver(DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True),
-                    driver_end, on_feedback=lambda name: seen.append(driver.sample().position[0]))
+                    driver_end,
+                    on_feedback=lambda name, _: seen.append(driver.sample().position[0]))
     try:
         driver.start(check_window=0)
         assert wait_for(lambda: driver.canbus.stats.rx_frames == 300)
@@ -304,13 +305,32 @@ def test_frames_that_queued_count_for_the_turns_and_the_loop_resumes_on_the_newe
         sender.shutdown()
 
 
+def test_a_frames_arrival_is_its_kernel_stamp_where_the_bus_has_one():
+    bus = can.Bus(interface='virtual', channel=f'bus-test-{next(_counter)}')
+    canbus = CanBus(bus, on_frame=lambda msg, now: None, on_error=lambda err, now: None)
+    try:
+        # python-can's virtual bus stamps nothing: the read is the arrival
+        assert canbus.arrival(can.Message(timestamp=5.0), 100.0) == 100.0
+        # the rig's socket: its kernel stamp, 20 ms before the read, on the read's clock
+        waited = ArrivedMessage(time.time() - 0.02, timestamp=5.0)
+        assert canbus.arrival(waited, 100.0) == pytest.approx(99.98, abs=2e-3)
+        # a stamp ahead of the wall clock (it stepped back): no later than the read
+        assert canbus.arrival(ArrivedMessage(time.time() + 10.0), 100.0) == 100.0
+        # SocketCAN's timestamp is the kernel's receive stamp
+        canbus._kernel_stamped = True
+        kernel = can.Message(timestamp=time.time() - 0.01)
+        assert canbus.arrival(kernel, 100.0) == pytest.approx(99.99, abs=2e-3)
+    finally:
+        bus.shutdown()
+
+
 def test_a_loop_slower_than_the_frames_runs_on_fresh_samples_not_on_a_growing_queue():
     # An update that takes 1.5 ms against 1 kHz frames (a starved process): run on every
     # queued frame in turn, the samples it sees fall 0.5 ms further behind every ms
     with driver_on_emulator() as (driver, emu, _):
         ages = []
 
-        def slow_loop(name):
+        def slow_loop(name, arrival):
             ages.append((emu.time, emu.clock() - driver.sample().stamp))
             time.sleep(0.0015)             # the slow update (not a synchronisation)
         driver.on_feedback = slow_loop

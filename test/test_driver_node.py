@@ -261,7 +261,7 @@ def test_a_signal_between_check_and_publish_is_not_an_error(tmp_path):
     node.joint_pub.publish = signal_first
     try:
         node._next_publish = 0.0
-        node._on_feedback(node.config.motors[0].name)   # must not raise
+        node._on_feedback(node.config.motors[0].name, time.monotonic())   # must not raise
         assert not context.ok()                           # the race really happened
     finally:
         node.stop_output()

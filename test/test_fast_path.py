@@ -43,9 +43,9 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
     frames, updates, threads, counting = [0], [0], set(), [True]
     original_update, original_feedback = ctl._on_local_sample, driver._on_feedback
 
-    def counted_feedback(name):            # the driver's CAN thread, every frame
+    def counted_feedback(name, arrival):   # the driver's CAN thread, every frame
         frames[0] += counting[0]
-        original_feedback(name)
+        original_feedback(name, arrival)
 
     def counted_update(sample, received):
         updates[0] += counting[0]

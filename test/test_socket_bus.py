@@ -5,6 +5,7 @@ import logging
 import os
 import socket
 import struct
+import threading
 import time
 
 import can
@@ -13,6 +14,7 @@ import pytest
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.bus import CAN_ERR_BUSOFF, classify_error_frame, feedback_filters
 from logspiral_ros.hardware.bus import command_filters
+from logspiral_ros.hardware.driver_core import Driver, DriverConfig, MotorConfig
 from logspiral_ros.sim.socket_bus import RigSocket, SocketBus, decode, encode
 
 pytestmark = pytest.mark.unit
@@ -91,6 +93,48 @@ def test_frames_carry_their_bus_time_not_the_time_they_were_read(pair):
     stamps = [driver.recv(timeout=1.0).timestamp for _ in sent]
     for (before, after), stamp in zip(sent, stamps):
         assert before <= stamp <= after < read_at - 0.05
+
+
+def test_frames_carry_the_kernels_arrival_stamp_beside_their_bus_time(pair):
+    # the rig's frames carry the world's clock; when each was queued to this socket is the
+    # kernel's stamp (what SocketCAN's timestamp is): where a latency starts
+    rig, driver = pair
+    before = time.time()
+    rig.send(_frame(0x205, timestamp=42.5))
+    after = time.time()
+    time.sleep(0.05)                       # the reader paused (the fault under test)
+    read_at = time.time()
+    msg = driver.recv(timeout=1.0)
+    assert msg.timestamp == 42.5
+    assert before <= msg.arrival <= after < read_at - 0.04
+
+
+def test_the_loop_is_told_when_its_frame_arrived_not_when_it_was_read(channel):
+    rig = RigSocket(channel, can_filters=command_filters())
+    bus = SocketBus(channel, can_filters=feedback_filters([1]))
+    _until_connected(rig)
+    calls, called = [], threading.Event()
+
+    def on_feedback(name: str, arrival: float) -> None:
+        calls.append((name, arrival, time.monotonic()))
+        called.set()
+    driver = Driver(DriverConfig(motors=(MotorConfig('m', 1),), start_enabled=True), bus,
+                    on_feedback=on_feedback)
+    try:
+        can_id, data = gm6020.encode_feedback(gm6020.Feedback(1, 100, 0, 0, 30))
+        before = time.monotonic()
+        rig.send(_frame(can_id, data, timestamp=42.5))
+        after = time.monotonic()
+        time.sleep(0.05)                   # the frame waits: the driver's thread not running
+        driver.start(check_window=0)
+        assert called.wait(2.0)
+        name, arrival, at = calls[0]
+        # on the monotonic clock (converted from the kernel's wall-clock stamp: 1 ms slack)
+        assert name == 'm' and before - 1e-3 <= arrival <= after + 1e-3
+        assert at - arrival >= 0.05
+    finally:
+        driver.shutdown()
+        rig.shutdown()
 
 
 def test_error_frames_pass_the_filters(pair):

@@ -17,6 +17,7 @@ contact and holds a tension; until the next command).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -34,19 +35,35 @@ CONTACT = 'contact'         # holding against an object: the free-space pose of 
 
 @dataclasses.dataclass(frozen=True)
 class LoopSample:
-    """Everything the paper plots (Figs. 14-16), one control period."""
+    """Everything the paper plots (Figs. 14-16), one control period. The tip positions are
+    computed when first read (the telemetry's rate, not every period: two spline
+    evaluations are a third of a step's cost)."""
 
     time: float
     p_ref: float
     v_ref: float
     p: float
     v: float
-    tip_ref: np.ndarray
-    tip: np.ndarray
-    tip_error: float       # m, signed distance between actual and reference tip (+ = ahead)
     smc: Output
     torque: float          # N*m on the motor shaft
     estimate: str = FREE_SPACE   # what p, v and tip mean (FREE_SPACE or CONTACT)
+    path: CurlPath | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    @functools.cached_property
+    def tip_ref(self) -> np.ndarray:
+        """m, the reference tip position in the base frame (x, y)."""
+        return self.path.tip_of_p(self.p_ref)
+
+    @functools.cached_property
+    def tip(self) -> np.ndarray:
+        """m, the tip position at the estimate p."""
+        return self.path.tip_of_p(self.p)
+
+    @functools.cached_property
+    def tip_error(self) -> float:
+        """m, signed distance between actual and reference tip (+ = ahead)."""
+        return math.copysign(float(np.linalg.norm(self.tip - self.tip_ref)),
+                             self.p - self.p_ref)
 
 
 class PathObserver:
@@ -296,8 +313,5 @@ class GraspLoop:
         else:
             out = self.smc.update(h, p_ref, v_ref, a_ref, p_c, v_c)
         self.tension = out.tension
-        tip_ref, tip = self.path.tip_of_p(p_ref), self.path.tip_of_p(p)
-        distance = float(np.linalg.norm(tip - tip_ref))
-        return LoopSample(t, p_ref, v_ref, p, v, tip_ref, tip,
-                          math.copysign(distance, p - p_ref), out, out.tension * self.radius,
-                          CONTACT if holding else FREE_SPACE)
+        return LoopSample(t, p_ref, v_ref, p, v, out, out.tension * self.radius,
+                          CONTACT if holding else FREE_SPACE, self.path)

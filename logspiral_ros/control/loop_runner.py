@@ -30,7 +30,9 @@ LATE_S = 5e-4
 class LoopStats:
     """The last few thousand control steps: when each sample arrived (the rate is per second
     of this clock), period (feedback stamps: the data's own time), feedback age at the
-    update (now - stamp), latency from the sample's arrival to the command written. In s.
+    update (now - stamp), latency from the sample's arrival (on the fast path the frame's
+    entry into the receive queue, over topics the message's receipt) to the command
+    written. In s.
     And since the start, ``late``: the steps whose latency exceeded ``LATE_S`` (with the
     step count, a run's share over the budget, which no window's percentile gives)."""
 
@@ -76,8 +78,8 @@ class LoopRunner:
 
     def sample(self, stamp: float, received: float, angle: float, velocity: float,
                effort: float) -> None:
-        """One motor sample (stamp: the frame's time; received: on ``clock``): a step and
-        its command written, or a skip or hold as the supervisor decides."""
+        """One motor sample (stamp: the frame's time; received: its arrival, on ``clock``): a
+        step and its command written, or a skip or hold as the supervisor decides."""
         with self.lock:
             decision = self.sup.sample(stamp, received, angle, velocity, effort)
             self._apply(decision)

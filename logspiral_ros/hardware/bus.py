@@ -154,6 +154,28 @@ def open_bus(interface: str, channel: str, bitrate: int, motor_ids: Iterable[int
                    can_filters=feedback_filters(motor_ids), receive_own_messages=False)
 
 
+class ArrivedMessage(can.Message):
+    """A frame whose ``timestamp`` is its bus time on another clock (the simulated rig's
+    world), with ``arrival``: the wall-clock time the kernel put it into this socket's
+    receive queue (what SocketCAN's own timestamp is)."""
+
+    __slots__ = ('arrival',)
+
+    def __init__(self, arrival: float, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.arrival = arrival
+
+
+def _kernel_stamped(bus: can.BusABC) -> bool:
+    """python-can's SocketCAN bus stamps every frame with the kernel's receive time
+    (SO_TIMESTAMPNS)."""
+    try:
+        from can.interfaces.socketcan import SocketcanBus
+    except ImportError:               # not Linux
+        return False
+    return isinstance(bus, SocketcanBus)
+
+
 def is_buffer_full(err: can.CanError) -> bool:
     return getattr(err, 'error_code', None) == errno.ENOBUFS or 'buffer full' in str(err).lower()
 
@@ -166,7 +188,8 @@ class CanBus:
     Batches: after a frame the thread reads, without waiting, what else the socket holds
     (frames that queued while it was away: a stall of the process, a slow callback), then
     dispatches them in order (the tick still runs on time between them).
-    :attr:`newest_stamp` is the newest bus time in the batch, so ``on_frame`` can tell a
+    :meth:`arrival` is when a frame entered the receive queue, for the latency of what
+    answers it. :attr:`newest_stamp` is the newest bus time in the batch, so ``on_frame`` can tell a
     frame that is already history (a loop run on each queued frame in turn acts on the
     past, and one slower than the frames never catches up)."""
 
@@ -188,6 +211,19 @@ class CanBus:
         self._next_tick = 0.0
         self.native_id: int | None = None   # of the receive thread, for CPU accounting
         self._last_callback_log = -math.inf
+        self._kernel_stamped = _kernel_stamped(bus)
+
+    def arrival(self, msg: can.Message, now: float) -> float:
+        """When ``msg`` entered the receive queue, on the clock of ``now`` (its read): the
+        kernel's receive stamp where the bus gives one (SocketCAN's timestamp, the rig
+        socket's ``arrival``), else ``now`` (python-can's virtual bus: the in-process rig,
+        whose queue wait is then not counted)."""
+        stamp = getattr(msg, 'arrival', None)
+        if stamp is None and self._kernel_stamped:
+            stamp = msg.timestamp
+        if not stamp:
+            return now
+        return now - max(0.0, time.time() - stamp)   # a wall-clock step: at most the read
 
     def start(self) -> None:
         """Start the receive thread; returns once it runs (under its priority, or

@@ -457,7 +457,8 @@ class Driver:
     at once. One lock covers computing AND sending a frame, so a frame computed earlier
     can never be sent after one computed later.
 
-    ``on_feedback(name)`` runs after each feedback frame is applied, except for frames
+    ``on_feedback(name, arrival)`` runs after each feedback frame is applied (arrival: when
+    the frame entered the receive queue, monotonic s: :meth:`CanBus.arrival`), except for frames
     that queued more than ``LOOP_WINDOW`` behind the newest one read (:class:`CanBus`
     batches): those count for the turn count and the timeouts only, so after a stall the
     loop resumes on the present instead of replaying the past frame by frame.
@@ -478,7 +479,8 @@ class Driver:
     ERROR_FAULTS = {'bus_off', 'tx_passive'}   # set by error frames
 
     def __init__(self, config: DriverConfig, bus: can.BusABC, output_rate: float = 500.0,
-                 on_feedback: Callable[[str], None] | None = None, priority: int = 0) -> None:
+                 on_feedback: Callable[[str, float], None] | None = None,
+                 priority: int = 0) -> None:
         self.core = DriverCore(config)
         self.lock = threading.Lock()
         self.on_feedback = on_feedback
@@ -521,7 +523,7 @@ class Driver:
         if self._history(msg):
             self.history_frames += 1
         elif self.on_feedback is not None:
-            self.on_feedback(name)
+            self.on_feedback(name, self.canbus.arrival(msg, now))
 
     def _history(self, msg: can.Message) -> bool:
         """Queued more than LOOP_WINDOW (bus time) behind a frame already read."""

@@ -390,7 +390,9 @@ class SmcController(Node):
         self.runner.sample(stamp_seconds(msg.header.stamp), received, angle, velocity, effort)
 
     def _on_local_sample(self, sample: JointSample, received: float) -> None:
-        """The fast path: the driver's CAN receive thread, on each feedback frame."""
+        """The fast path: the driver's CAN receive thread, on each feedback frame (received:
+        when the frame entered the receive queue, so the latency counts the wait for this
+        thread and the interpreter)."""
         i = sample.names.index(self.p['motor_name'])
         self.runner.sample(sample.stamp, received, sample.position[i], sample.velocity[i],
                            sample.effort[i])

@@ -17,7 +17,8 @@ nothing leaves the machine).
 - :class:`SocketBus`: a driver's end, a :class:`can.BusABC` like SocketCAN's: kernel-like
   receive filters (error frames bypass them), a send that never blocks (a full buffer is
   ENOBUFS), every frame with its bus time (frames that waited in the socket while the
-  reader was paused keep their 1 ms spacing). It connects when the rig is there and
+  reader was paused keep their 1 ms spacing) and, as ``arrival``, the kernel's stamp of
+  when it was queued to this socket (SocketCAN's receive stamp: where a latency starts). It connects when the rig is there and
   reconnects when it returns; while there is no rig nothing is received and every send
   raises :class:`can.CanOperationError` (the driver sees a bus failure: no feedback, failed
   sends) and one line says so on the ``logging`` logger of this module.
@@ -33,14 +34,16 @@ import struct
 import time
 
 import can
+from can.interfaces.socketcan.constants import SO_TIMESTAMPNS
 
-from logspiral_ros.hardware.bus import kernel_match
+from logspiral_ros.hardware.bus import ArrivedMessage, kernel_match
 
 LOG = logging.getLogger(__name__)
 
 _FRAME = struct.Struct('=IB3x8sd')       # linux/can.h struct can_frame (16 bytes), bus time
 _CREDS = struct.Struct('3i')             # struct ucred: pid, uid, gid (SO_PEERCRED)
 _EFF_FLAG, _RTR_FLAG, _ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
+_STAMP = struct.Struct('=qq')            # struct timespec (s, ns) of SO_TIMESTAMPNS
 RECONNECT_PERIOD = 0.05                  # s between two connection attempts without a rig
 
 
@@ -57,15 +60,28 @@ def encode(msg: can.Message) -> bytes:
     return _FRAME.pack(can_id, msg.dlc, bytes(msg.data), msg.timestamp or time.time())
 
 
-def decode(datagram: bytes, channel: str) -> can.Message:
+def decode(datagram: bytes, channel: str, arrival: float | None = None) -> can.Message:
+    """The frame; with ``arrival`` (its kernel receive stamp) an ArrivedMessage."""
     can_id, dlc, data, timestamp = _FRAME.unpack(datagram)
     is_error = bool(can_id & _ERR_FLAG)
     extended = bool(can_id & _EFF_FLAG)
-    return can.Message(
-        timestamp=timestamp, channel=channel, is_error_frame=is_error,
-        arbitration_id=can_id & (0x1FFFFFFF if extended or is_error else 0x7FF),
-        is_extended_id=extended, is_remote_frame=bool(can_id & _RTR_FLAG),
-        dlc=dlc, data=data[:min(dlc, 8)])
+    fields = dict(timestamp=timestamp, channel=channel, is_error_frame=is_error,
+                  arbitration_id=can_id & (0x1FFFFFFF if extended or is_error else 0x7FF),
+                  is_extended_id=extended, is_remote_frame=bool(can_id & _RTR_FLAG),
+                  dlc=dlc, data=data[:min(dlc, 8)])
+    return can.Message(**fields) if arrival is None else ArrivedMessage(arrival, **fields)
+
+
+_STAMP_SPACE = socket.CMSG_SPACE(_STAMP.size)
+
+
+def _kernel_stamp(ancillary: list[tuple[int, int, bytes]]) -> float | None:
+    """The wall-clock time of SO_TIMESTAMPNS's control message, if there is one."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _STAMP.size:
+            seconds, nanoseconds = _STAMP.unpack_from(data)
+            return seconds + nanoseconds * 1e-9
+    return None
 
 
 def _send_now(sock: socket.socket, datagram: bytes) -> None:
@@ -90,6 +106,8 @@ class SocketBus(can.BusABC):
             return False
         self._next_attempt = now + RECONNECT_PERIOD
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        # the kernel stamps each datagram as it is queued to us: the frame's arrival
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         try:
             sock.connect(address(self._name))
         except OSError:
@@ -141,7 +159,7 @@ class SocketBus(can.BusABC):
             if not ready:
                 return None, True
             try:
-                datagram = sock.recv(_FRAME.size)
+                datagram, ancillary, _, _ = sock.recvmsg(_FRAME.size, _STAMP_SPACE)
             except OSError as err:
                 datagram, why = b'', err.strerror or str(err)
             else:
@@ -151,7 +169,7 @@ class SocketBus(can.BusABC):
                 # flags the loss and every send fails until the rig is back
                 self._lost(why)
                 continue
-            msg = decode(datagram, self._name)
+            msg = decode(datagram, self._name, _kernel_stamp(ancillary))
             if msg.is_error_frame or kernel_match(self._filters, msg):
                 return msg, True
             if deadline is not None and time.monotonic() >= deadline:
