@@ -166,10 +166,11 @@ def noros_role(channel: str, seconds: float, priority: int = 0) -> None:
                                                      'bench')),
                         lambda torque: driver.command([name], [torque]))
 
-    def update(_motor: str, arrival: float) -> None:   # the controller's _on_local_sample
+    def update(_motor: str, arrival: float) -> None:   # the nodes' _on_feedback + update
+        received = time.monotonic()
         s = driver.sample()
         i = s.names.index(name)
-        runner.sample(s.stamp, arrival, s.position[i], s.velocity[i], s.effort[i])
+        runner.sample(s.stamp, received, s.position[i], s.velocity[i], s.effort[i], arrival)
     bus = SocketBus(rig_channel('/', channel), can_filters=feedback_filters(
         [m.motor_id for m in config.motors]))
     driver = Driver(config, bus, output_rate=dp['output_rate_hz'], on_feedback=update,
@@ -207,8 +208,8 @@ def measure_noros(seconds: float, priority: int = 0) -> dict:
                  *(['-p', f'sim.thread_priority:={priority - 1}'] if priority else []))
     role = subprocess.Popen(   # its stderr is the bench's: why it failed, if it does
         [sys.executable, __file__, '--role', 'noros', '--channel', channel,
-         '--seconds', str(seconds + 60), '--priority', str(priority)], cwd=ROOT, env=_env(), text=True,
-        stdout=subprocess.PIPE)
+         '--seconds', str(seconds + 60), '--priority', str(priority)],
+        cwd=ROOT, env=_env(), text=True, stdout=subprocess.PIPE)
     loop: list[tuple[float, dict]] = []
     bus: list[tuple[float, dict]] = []
     first, thread = time.monotonic(), '?'

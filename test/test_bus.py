@@ -4,12 +4,14 @@ import contextlib
 import math
 import re
 import time
+import unittest.mock
 
 import can
 import pytest
 
 from logspiral_ros.hardware import gm6020
-from logspiral_ros.hardware.bus import ArrivedMessage, CanBus, SendResult, classify_error_frame
+from logspiral_ros.hardware.bus import (
+    ArrivedMessage, CanBus, SendResult, _kernel_stamped, classify_error_frame)
 from logspiral_ros.hardware.driver_core import (
     BusCheck, ConfigError, Driver, DriverConfig, MotorConfig)
 from logspiral_ros.hardware.emulator import GM6020Emulator, RotorLoad, sim_bus_pair
@@ -306,20 +308,25 @@ def test_frames_that_queued_count_for_the_turns_and_the_loop_resumes_on_the_newe
 
 
 def test_a_frames_arrival_is_its_kernel_stamp_where_the_bus_has_one():
+    from can.interfaces.socketcan import SocketcanBus
     bus = can.Bus(interface='virtual', channel=f'bus-test-{next(_counter)}')
-    canbus = CanBus(bus, on_frame=lambda msg, now: None, on_error=lambda err, now: None)
+    # the two clocks read together, 1 ms after the frame's read at monotonic 100.000
+    canbus = CanBus(bus, on_frame=lambda msg, now: None, on_error=lambda err, now: None,
+                    clocks=lambda: (100.001, 5000.0))
     try:
         # python-can's virtual bus stamps nothing: the read is the arrival
+        assert not _kernel_stamped(bus)
         assert canbus.arrival(can.Message(timestamp=5.0), 100.0) == 100.0
-        # the rig's socket: its kernel stamp, 20 ms before the read, on the read's clock
-        waited = ArrivedMessage(time.time() - 0.02, timestamp=5.0)
-        assert canbus.arrival(waited, 100.0) == pytest.approx(99.98, abs=2e-3)
+        # the rig's socket: its kernel stamp, 20 ms old, on the monotonic clock
+        waited = ArrivedMessage(5000.0 - 0.02, timestamp=5.0)
+        assert canbus.arrival(waited, 100.0) == pytest.approx(99.981, abs=1e-9)
         # a stamp ahead of the wall clock (it stepped back): no later than the read
-        assert canbus.arrival(ArrivedMessage(time.time() + 10.0), 100.0) == 100.0
+        assert canbus.arrival(ArrivedMessage(5010.0), 100.0) == 100.0
         # SocketCAN's timestamp is the kernel's receive stamp
+        assert _kernel_stamped(unittest.mock.Mock(spec=SocketcanBus))
         canbus._kernel_stamped = True
-        kernel = can.Message(timestamp=time.time() - 0.01)
-        assert canbus.arrival(kernel, 100.0) == pytest.approx(99.99, abs=2e-3)
+        kernel = can.Message(timestamp=5000.0 - 0.01)
+        assert canbus.arrival(kernel, 100.0) == pytest.approx(99.991, abs=1e-9)
     finally:
         bus.shutdown()
 

@@ -41,16 +41,19 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
     context, driver = suite
     ctl = SmcController(context=context)
     frames, updates, threads, counting = [0], [0], set(), [True]
+    read_before_arrival = []
     original_update, original_feedback = ctl._on_local_sample, driver._on_feedback
 
     def counted_feedback(name, arrival):   # the driver's CAN thread, every frame
         frames[0] += counting[0]
         original_feedback(name, arrival)
 
-    def counted_update(sample, received):
+    def counted_update(sample, received, arrival):
         updates[0] += counting[0]
         threads.add(threading.get_ident())
-        original_update(sample, received)
+        if arrival > received:                    # the frame must arrive before its read
+            read_before_arrival.append((received, arrival))
+        original_update(sample, received, arrival)
     driver.driver.on_feedback = counted_feedback
     driver.detach_loop(original_update)            # one controller per driver
     driver.attach_loop('gm6020', counted_update)
@@ -64,6 +67,7 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
             # in the CAN receive thread and nowhere else
             assert abs(frames[0] - updates[0]) <= 1
             assert threads == {driver.driver.canbus._thread.ident}
+            assert read_before_arrival == []
             assert before.command is not None and before.command_age < 0.05
             assert driver.count_publishers('motor/command') == 0      # no message on the way
             subscribed = [t for t, _ in ctl.get_subscriber_names_and_types_by_node(
@@ -80,7 +84,7 @@ def test_detach_waits_for_the_update_in_flight(suite):
     entered, release, finished, detached = (threading.Event() for _ in range(4))
     calls = []
 
-    def update(sample, received):
+    def update(sample, received, arrival):
         calls.append(received)
         entered.set()
         release.wait(10.0)

@@ -56,6 +56,17 @@ def test_every_step_writes_its_torque_and_is_timed_on_the_given_clocks(path):
     assert len(runner.stats.rows) == 49 and summary['late_updates'] == 0
 
 
+def test_the_latency_starts_at_the_frames_arrival_the_supervision_at_its_read(path):
+    runner, clocks, _ = rig(path)
+    for _ in range(20):               # each frame 0.4 ms in the receive queue before its read
+        clocks.advance(H - 2e-4 if runner.sup.counts['steps'] else H)
+        read, stamp = clocks.mono, clocks.wall - 3e-4
+        runner.sample(stamp, read, 0.2, 0.0, 0.0, arrival=read - 4e-4)
+    assert runner.stats.summary()['latency_p50_ms'] == pytest.approx(0.6, abs=1e-6)
+    # the stamps are judged against the read (d = read - stamp), as without an arrival
+    assert runner.sup.clock.lag == pytest.approx(read - stamp, abs=1e-6)
+
+
 def test_late_updates_count_the_steps_over_half_a_period_since_the_start():
     stats = LoopStats(size=2)                       # the window forgets, the count does not
     for latency in (4e-4, 6e-4, 5e-4, 5.1e-4, 1e-4):

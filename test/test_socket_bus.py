@@ -195,6 +195,9 @@ def test_rig_gone_is_a_bus_failure_with_one_line_then_back(channel, caplog):
                 break
         driver.send(_frame(0x1FE))
         assert rig.recv(timeout=1.0).arbitration_id == 0x1FE
+        before = time.time()
+        rig.send(_frame(0x205, timestamp=42.5))
+        assert before <= driver.recv(timeout=1.0).arrival <= time.time()   # stamped again
     finally:
         driver.shutdown()
         rig.shutdown()

@@ -36,8 +36,7 @@ CONTACT = 'contact'         # holding against an object: the free-space pose of 
 @dataclasses.dataclass(frozen=True)
 class LoopSample:
     """Everything the paper plots (Figs. 14-16), one control period. The tip positions are
-    computed when first read (the telemetry's rate, not every period: two spline
-    evaluations are a third of a step's cost)."""
+    computed when first read (at the telemetry's rate, not in every period's update)."""
 
     time: float
     p_ref: float
@@ -47,7 +46,7 @@ class LoopSample:
     smc: Output
     torque: float          # N*m on the motor shaft
     estimate: str = FREE_SPACE   # what p, v and tip mean (FREE_SPACE or CONTACT)
-    path: CurlPath | None = dataclasses.field(default=None, repr=False, compare=False)
+    path: CurlPath = dataclasses.field(kw_only=True, repr=False, compare=False)
 
     @functools.cached_property
     def tip_ref(self) -> np.ndarray:
@@ -314,4 +313,4 @@ class GraspLoop:
             out = self.smc.update(h, p_ref, v_ref, a_ref, p_c, v_c)
         self.tension = out.tension
         return LoopSample(t, p_ref, v_ref, p, v, out, out.tension * self.radius,
-                          CONTACT if holding else FREE_SPACE, self.path)
+                          CONTACT if holding else FREE_SPACE, path=self.path)

@@ -77,17 +77,19 @@ class LoopRunner:
         self._driver: DriverStatus | None = None
 
     def sample(self, stamp: float, received: float, angle: float, velocity: float,
-               effort: float) -> None:
-        """One motor sample (stamp: the frame's time; received: its arrival, on ``clock``): a
-        step and its command written, or a skip or hold as the supervisor decides."""
+               effort: float, arrival: float | None = None) -> None:
+        """One motor sample (stamp: the frame's time; received: when this side got it, the
+        supervision's clock; arrival: when the frame entered the receive queue, where the
+        latency starts, default ``received``; both on ``clock``): a step and its command
+        written, or a skip or hold as the supervisor decides."""
         with self.lock:
             decision = self.sup.sample(stamp, received, angle, velocity, effort)
             self._apply(decision)
             if decision.sample is not None:
                 self._telemetry = (stamp, decision.sample)
         if decision.action == 'step' and math.isfinite(decision.gap):
-            self.stats.add(received, decision.gap, self.wall() - stamp,
-                           self.clock() - received)
+            start = received if arrival is None else arrival
+            self.stats.add(received, decision.gap, self.wall() - stamp, self.clock() - start)
 
     def watchdog(self, driver: DriverStatus | None = None) -> tuple[Event, ...]:
         """The periodic tick (every few ms; now: ``clock`` once the lock is held, so no

@@ -189,15 +189,18 @@ class CanBus:
     (frames that queued while it was away: a stall of the process, a slow callback), then
     dispatches them in order (the tick still runs on time between them).
     :meth:`arrival` is when a frame entered the receive queue, for the latency of what
-    answers it. :attr:`newest_stamp` is the newest bus time in the batch, so ``on_frame`` can tell a
-    frame that is already history (a loop run on each queued frame in turn acts on the
+    answers it. :attr:`newest_stamp` is the newest bus time in the batch, so ``on_frame``
+    can tell a frame that is already history (a loop run on each queued frame in turn acts on the
     past, and one slower than the frames never catches up)."""
 
     def __init__(self, bus: can.BusABC, on_frame: Callable[[can.Message, float], None],
                  on_error: Callable[[ErrorFrame, float], None],
                  on_tick: Callable[[float], None] | None = None,
-                 tick_period: float = 0.002, priority: int = 0) -> None:
+                 tick_period: float = 0.002, priority: int = 0,
+                 clocks: Callable[[], tuple[float, float]] = lambda: (time.monotonic(),
+                                                                      time.time())) -> None:
         self.bus = bus
+        self.clocks = clocks                 # (monotonic, wall clock) read together
         self.priority = priority             # SCHED_FIFO of the receive thread; 0 = normal
         self.priority_error: str | None = None
         self._started = threading.Event()
@@ -214,16 +217,17 @@ class CanBus:
         self._kernel_stamped = _kernel_stamped(bus)
 
     def arrival(self, msg: can.Message, now: float) -> float:
-        """When ``msg`` entered the receive queue, on the clock of ``now`` (its read): the
-        kernel's receive stamp where the bus gives one (SocketCAN's timestamp, the rig
-        socket's ``arrival``), else ``now`` (python-can's virtual bus: the in-process rig,
-        whose queue wait is then not counted)."""
+        """When ``msg`` entered the receive queue, on the monotonic clock, at most ``now``
+        (its read): the kernel's receive stamp where the bus gives one (SocketCAN's
+        timestamp, the rig socket's ``arrival``), else ``now`` (python-can's virtual bus:
+        the in-process rig, whose queue wait is then not counted)."""
         stamp = getattr(msg, 'arrival', None)
         if stamp is None and self._kernel_stamped:
             stamp = msg.timestamp
         if not stamp:
             return now
-        return now - max(0.0, time.time() - stamp)   # a wall-clock step: at most the read
+        mono, wall = self.clocks()          # the stamp's age on the wall clock, now
+        return min(now, mono - (wall - stamp))  # a wall-clock step: at most the read
 
     def start(self) -> None:
         """Start the receive thread; returns once it runs (under its priority, or

@@ -389,13 +389,12 @@ class SmcController(Node):
             return
         self.runner.sample(stamp_seconds(msg.header.stamp), received, angle, velocity, effort)
 
-    def _on_local_sample(self, sample: JointSample, received: float) -> None:
-        """The fast path: the driver's CAN receive thread, on each feedback frame (received:
-        when the frame entered the receive queue, so the latency counts the wait for this
-        thread and the interpreter)."""
+    def _on_local_sample(self, sample: JointSample, received: float, arrival: float) -> None:
+        """The fast path: the driver's CAN receive thread, on each feedback frame (the
+        latency from its arrival: the wait for this thread and the interpreter count)."""
         i = sample.names.index(self.p['motor_name'])
         self.runner.sample(sample.stamp, received, sample.position[i], sample.velocity[i],
-                           sample.effort[i])
+                           sample.effort[i], arrival)
 
     def _watchdog(self) -> None:
         status = None if self._driver is None else \

@@ -194,11 +194,12 @@ class DriverNode(Node):
         super().destroy_node()
 
     # --- the in-process fast path ---------------------------------------------------
-    def attach_loop(self, motor: str, update: Callable[[JointSample, float], None]) -> None:
-        """``update(sample, received)`` runs in the CAN receive thread on every feedback
-        frame of ``motor`` (but those queued behind newer ones: ``Driver.LOOP_WINDOW``),
-        before anything is published (received: monotonic s, when the frame entered the
-        receive queue)."""
+    def attach_loop(self, motor: str,
+                    update: Callable[[JointSample, float, float], None]) -> None:
+        """``update(sample, received, arrival)`` runs in the CAN receive thread on every
+        feedback frame of ``motor`` (but those queued behind newer ones:
+        ``Driver.LOOP_WINDOW``), before anything is published (monotonic s: received, its
+        read; arrival, when it entered the receive queue, the read with ``interface: sim``)."""
         if motor not in [m.name for m in self.config.motors]:
             raise ConfigError(f'motor_name: the driver has no motor {motor[:64]!r}; allowed: '
                               + ', '.join(m.name for m in self.config.motors))
@@ -208,7 +209,7 @@ class DriverNode(Node):
                                   'path; allowed here: topics')
             self._fast = (motor, update)
 
-    def detach_loop(self, update: Callable[[JointSample, float], None]) -> None:
+    def detach_loop(self, update: Callable[[JointSample, float, float], None]) -> None:
         """After it returns ``update`` runs no more (one in flight is waited for): the
         controller that detaches may then be destroyed."""
         with self._fast_lock:
@@ -228,11 +229,13 @@ class DriverNode(Node):
 
     # --- ROS callbacks -------------------------------------------------------------
     def _on_feedback(self, name: str, arrival: float) -> None:
+        now = time.monotonic()
         with self._fast_lock:
             fast = self._fast
             if fast is not None and fast[0] == name:
                 try:
-                    fast[1](self.driver.sample(), arrival)   # read -> update -> write, here
+                    # read -> update -> write, in this thread
+                    fast[1](self.driver.sample(), now, arrival)
                 except Exception:  # noqa: BLE001 - the samples must still go out (logged once)
                     self._fast_failures += 1
                     if self._fast_failures == 1:
@@ -242,7 +245,6 @@ class DriverNode(Node):
         # Publish on a fixed schedule (no drift) once every motor has reported, or after
         # two periods, so one silent motor does not stop the others'. Half a feedback
         # period (0.5 ms) of tolerance: at 1 kHz every frame is published.
-        now = time.monotonic()
         with self._publish_lock:
             self._updated.add(name)
             complete = len(self._updated) == len(self.config.motors)

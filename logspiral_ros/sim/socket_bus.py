@@ -18,10 +18,11 @@ nothing leaves the machine).
   receive filters (error frames bypass them), a send that never blocks (a full buffer is
   ENOBUFS), every frame with its bus time (frames that waited in the socket while the
   reader was paused keep their 1 ms spacing) and, as ``arrival``, the kernel's stamp of
-  when it was queued to this socket (SocketCAN's receive stamp: where a latency starts). It connects when the rig is there and
-  reconnects when it returns; while there is no rig nothing is received and every send
-  raises :class:`can.CanOperationError` (the driver sees a bus failure: no feedback, failed
-  sends) and one line says so on the ``logging`` logger of this module.
+  when it was queued to this socket (SocketCAN's receive stamp: where a latency starts).
+  It connects when the rig is there and reconnects when it returns; while there is no rig
+  nothing is received and every send raises :class:`can.CanOperationError` (the driver
+  sees a bus failure: no feedback, failed sends) and one line says so on the ``logging``
+  logger of this module.
 """
 from __future__ import annotations
 
@@ -43,7 +44,7 @@ LOG = logging.getLogger(__name__)
 _FRAME = struct.Struct('=IB3x8sd')       # linux/can.h struct can_frame (16 bytes), bus time
 _CREDS = struct.Struct('3i')             # struct ucred: pid, uid, gid (SO_PEERCRED)
 _EFF_FLAG, _RTR_FLAG, _ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
-_STAMP = struct.Struct('=qq')            # struct timespec (s, ns) of SO_TIMESTAMPNS
+_STAMP = struct.Struct('@ll')            # struct timespec (s, ns) of SO_TIMESTAMPNS
 RECONNECT_PERIOD = 0.05                  # s between two connection attempts without a rig
 
 
@@ -106,8 +107,10 @@ class SocketBus(can.BusABC):
             return False
         self._next_attempt = now + RECONNECT_PERIOD
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        # the kernel stamps each datagram as it is queued to us: the frame's arrival
-        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        try:   # the kernel stamps each datagram as it is queued to us: the frame's arrival
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except OSError:                     # no stamps: the latency starts at the read
+            pass
         try:
             sock.connect(address(self._name))
         except OSError:
