@@ -80,7 +80,7 @@ class LoopRunner:
                effort: float, arrival: float | None = None) -> None:
         """One motor sample (stamp: the frame's time; received: when this side got it, the
         supervision's clock; arrival: when the frame entered the receive queue, where the
-        latency starts, default ``received``; both on ``clock``): a step and its command
+        latency starts, default ``received``; all on ``clock``): a step and its command
         written, or a skip or hold as the supervisor decides."""
         with self.lock:
             decision = self.sup.sample(stamp, received, angle, velocity, effort)
