@@ -23,8 +23,9 @@ Service ``grasp/home`` (Trigger) homes the real gripper and calls the driver's
 false while the loop holds against a detected object, when tip, error and tip_velocity are
 the free-space pose of the measured cable, not the gripper's shape), ``grasp/status``
 (String JSON, latched; ``estimate``: ``free_space`` or ``contact``, the same fact);
-``/diagnostics`` (1 Hz): achieved rate, period p50/p99/max, feedback age, latency from the
-sample's arrival to the command written.
+``/diagnostics`` (1 Hz): achieved rate, period p50/p99/max, feedback age, latency to the
+command written from the frame's arrival (on the fast path its kernel receive stamp; over
+topics the message's receipt).
 """
 from __future__ import annotations
 
