@@ -62,6 +62,26 @@ def test_samples_further_apart_than_a_step_still_follow(nominal_run):
 
 
 @pytest.mark.unit
+def test_samples_a_starved_node_passes_80_ms_apart_still_follow_the_curl(nominal_run):
+    """Every 80th sample (the kinematics node starved of CPU): the drum's reference follows
+    the curve through the samples' angles and velocities, the tip stays on the plant's
+    (a straight line between the angles leads it by mm during the 1 s curl)."""
+    design, _, run = nominal_run
+    sparse, times, joints = DynamicEstimator(design), [], []
+    for k in range(0, run.time.size, 80):
+        times.append(float(run.time[k]))
+        joints.append(sparse.update(times[-1], float(run.angle[k]), float(run.velocity[k]),
+                                    float(run.effort[k])))
+    times, tips = np.array(times), batch_tip(design, np.array(joints))
+    true_tips = batch_tip(design, run.joints)
+    keep = (times >= run.joint_time[0]) & (times <= run.joint_time[-1])
+    truth = np.c_[np.interp(times[keep], run.joint_time, true_tips[:, 0]),
+                  np.interp(times[keep], run.joint_time, true_tips[:, 1])]
+    assert sparse.restarts == 1
+    assert np.linalg.norm(tips[keep] - truth, axis=1).max() < 0.5e-3
+
+
+@pytest.mark.unit
 def test_a_gap_or_time_going_back_restarts_at_the_quasi_static_pose():
     design = derive(NOMINAL)
     estimator, reference = DynamicEstimator(design), JointEstimator(design)

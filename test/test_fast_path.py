@@ -40,16 +40,16 @@ def _until(done, timeout: float = 20.0) -> bool:
 def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
     context, driver = suite
     ctl = SmcController(context=context)
-    frames, updates, threads, counting = [0], [0], set(), [True]
+    fed, seen, threads = [0], [], set()
     read_before_arrival = []
     original_update, original_feedback = ctl._on_local_sample, driver._on_feedback
 
-    def counted_feedback(name, arrival):   # the driver's CAN thread, every frame
-        frames[0] += counting[0]
+    def counted_feedback(name, arrival):   # the driver's CAN thread, every frame passed on
+        fed[0] += 1
         original_feedback(name, arrival)
 
     def counted_update(sample, received, arrival):
-        updates[0] += counting[0]
+        seen.append(fed[0])                       # the frame this update runs on
         threads.add(threading.get_ident())
         if arrival > received:                    # the frame must arrive before its read
             read_before_arrival.append((received, arrival))
@@ -60,12 +60,12 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
     try:
         with spinning(context, driver, ctl):
             assert ctl._driver is driver
-            assert _until(lambda: updates[0] > 200), ctl.sup.reason
-            counting[0] = False
+            assert _until(lambda: len(seen) > 200), ctl.sup.reason
             before = driver.driver.status()[0]
-            # every frame the driver passed on ran the update (the frame in flight aside),
+            updated = list(seen)
+            # every frame the driver passed on since the first update ran the update, once,
             # in the CAN receive thread and nowhere else
-            assert abs(frames[0] - updates[0]) <= 1
+            assert [b - a for a, b in zip(updated, updated[1:])] == [1] * (len(updated) - 1)
             assert threads == {driver.driver.canbus._thread.ident}
             assert read_before_arrival == []
             assert before.command is not None and before.command_age < 0.05

@@ -1,6 +1,7 @@
 """kinematics node: poses against Pinocchio's FK; the motor-only estimate against the
-simulator's ground truth (driver sim/joint_states), at rest and during a 1 s curl."""
+simulator's ground truth (sim_rig's sim/joint_states), at rest and during a 1 s curl."""
 import math
+import os
 import threading
 
 import numpy as np
@@ -16,14 +17,14 @@ from sensor_msgs.msg import JointState
 from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import PinocchioFK, batch_tip
 from logspiral_ros.nodes.kinematics import KinematicsNode
-from ros_helpers import ROOT, Recorder, sim_driver_file, start_node, stop_nodes
+from ros_helpers import ROOT, Recorder, start_node, stop_nodes
 
 pytestmark = pytest.mark.ros
 
 # Bounds of the motor-only (dynamic, the default) estimate's tip error (README, kinematics:
-# 265 mm of tip travel in 1 s). The curl's are loose: on a loaded machine the emulator's
-# simulated time falls behind the wall-clock stamps the estimator integrates (measured up
-# to 7.8 / 2.5 mm then, 0.3-1.6 / 0.14-0.31 mm otherwise).
+# 265 mm of tip travel in 1 s). The curl's are loose: on a loaded machine the kinematics node
+# runs on samples far apart and the world may lose lag (measured with two CPU-bound
+# processes beside it up to 6.7 / 2.6 mm, 0.2-1.1 / 0.07-0.16 mm otherwise).
 REST_TIP_M = 0.3e-3
 CURL_TIP_MAX_M, CURL_TIP_RMS_M = 12e-3, 4e-3
 
@@ -153,13 +154,20 @@ def smooth_ramp(t0: float, duration: float, a: float, b: float):
     return torque
 
 
-def test_motor_estimate_against_ground_truth(tmp_path):
+def test_motor_estimate_against_ground_truth():
     design = load_design()
     rec = Recorder('estimator_test')
     rec.record(JointState, 'joint_states')
     rec.record(JointState, 'sim/joint_states')
     source = TorqueSource(rec.node)
-    procs = [start_node('driver', ROOT / 'config/driver_sim.yaml', sim_driver_file(tmp_path)),
+    # the world in its own process, as bringup runs it: the driver's process would also
+    # carry it, and a world that falls behind the wall clock loses the lag (its stamps
+    # jump while the plant stands), which the estimator integrates as time that passed
+    channel = f'estimator-{os.getpid()}'
+    procs = [start_node('sim_rig', ROOT / 'config/gripper.yaml',
+                        args=('-p', f'channel:={channel}')),
+             start_node('driver', ROOT / 'config/gripper.yaml',
+                        args=('-p', 'interface:=rig', '-p', f'channel:={channel}')),
              start_node('kinematics', ROOT / 'config/kinematics.yaml')]
     clock = rec.node.get_clock()
     now = lambda: clock.now().nanoseconds * 1e-9  # noqa: E731
@@ -192,8 +200,10 @@ def test_motor_estimate_against_ground_truth(tmp_path):
           f'1 s curl max {curl.max() * 1e3:.3f} mm rms {np.sqrt(np.mean(curl ** 2)) * 1e3:.3f}'
           f' mm (n={curl.size}); tip travel {travel * 1e3:.0f} mm')
     assert travel > 0.05                                  # the curl did move the tip
-    assert quiet.size >= 20 and quiet.max() < REST_TIP_M
-    assert curl.size >= 20 and curl.max() < CURL_TIP_MAX_M
+    # a node starved of CPU publishes at a fraction of its 50 Hz (the estimate between its
+    # samples is the estimator's test_estimator)
+    assert quiet.size >= 10 and quiet.max() < REST_TIP_M
+    assert curl.size >= 10 and curl.max() < CURL_TIP_MAX_M
     assert np.sqrt(np.mean(curl ** 2)) < CURL_TIP_RMS_M
 
 

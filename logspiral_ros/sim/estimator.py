@@ -16,7 +16,9 @@ feed-forward torque does the work and the correction is small, so the chain's la
 ringing are the truth's; with wrong parameters the drum still tracks the measured angle,
 and the shape is off by what the parameters are off. The correction is explicit per
 1 ms substep (w_o h well below 2). Between two samples further apart than a substep the
-reference angle and velocity are interpolated linearly, the torque held.
+reference angle and velocity follow the cubic Hermite curve through both samples' angles and
+velocities (a node starved of CPU passes samples tens of ms apart during a curl: a straight
+line between the angles would lead the drum off the curve the motor took), the torque held.
 
 The estimate starts (and restarts after a gap in the samples, a jump of the angle or a
 non-finite state) from the quasi-static estimate at rest.
@@ -26,6 +28,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.interpolate import CubicHermiteSpline
 
 from logspiral_ros.control.curl_path import JointEstimator
 from logspiral_ros.model.design import Design
@@ -88,11 +91,8 @@ class DynamicEstimator:
         h = (time - last[0]) / steps
         plant = self.plant
         try:
-            for k in range(steps):
-                # the reference at the start of this substep: the correction is explicit
-                u = k / steps
-                angle = last[1] + u * (motor_angle - last[1])
-                velocity = last[2] + u * (motor_velocity - last[2])
+            for angle, velocity in self._reference(last, time, motor_angle, motor_velocity,
+                                                   steps):
                 plant.step(h, motor_torque + self.gain * (angle - plant.theta)
                            + self.damping * (velocity - plant.omega))
         except PlantError:
@@ -102,3 +102,13 @@ class DynamicEstimator:
                                 f'model drum {plant.theta - motor_angle:+.3f} rad off')
         self._last = (time, motor_angle, motor_velocity)
         return plant.q.copy()
+
+    @staticmethod
+    def _reference(last: tuple[float, float, float], time: float, angle: float,
+                   velocity: float, steps: int) -> list[tuple[float, float]]:
+        """(angle, velocity) at the start of each substep (the correction is explicit)."""
+        if steps == 1:
+            return [last[1:]]
+        curve = CubicHermiteSpline([last[0], time], [last[1], angle], [last[2], velocity])
+        starts = np.linspace(last[0], time, steps, endpoint=False)
+        return list(zip(curve(starts).tolist(), curve(starts, 1).tolist()))
