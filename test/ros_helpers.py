@@ -31,6 +31,17 @@ def fifo_allowed() -> bool:
     return result[0]
 
 
+def until(done: Callable[[], bool], timeout: float, poll: float = 0.005) -> bool:
+    """Poll ``done`` until it holds or ``timeout`` s pass; whether it held (the sleep only
+    paces the polls: nothing waits on it)."""
+    end = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > end:
+            return done()
+        time.sleep(poll)
+    return True
+
+
 @contextmanager
 def kill_after(seconds: float, procs: Iterable[subprocess.Popen]) -> Iterator[None]:
     """Kill ``procs`` (read when the time is up: a list may grow) if the block is still
@@ -49,11 +60,14 @@ def spinning(context: Context, *nodes) -> Iterator[SingleThreadedExecutor]:
     executor = SingleThreadedExecutor(context=context)
     for node in nodes:
         executor.add_node(node)
-    threading.Thread(target=executor.spin, daemon=True).start()
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
     try:
         yield executor
     finally:
         executor.shutdown(timeout_sec=2.0)
+        # out of the wait set before a node is destroyed (see Recorder.close)
+        thread.join(timeout=10.0)
 
 
 T = TypeVar('T')

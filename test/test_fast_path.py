@@ -4,7 +4,6 @@ import os
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 import rclpy
@@ -12,7 +11,7 @@ from rclpy.parameter import Parameter
 
 from logspiral_ros.nodes.controller import SmcController
 from logspiral_ros.nodes.driver import DriverNode
-from ros_helpers import ROOT, spinning
+from ros_helpers import ROOT, spinning, until
 
 pytestmark = pytest.mark.ros
 
@@ -28,13 +27,6 @@ def suite():
     driver.stop_output()
     driver.destroy_node()
     rclpy.try_shutdown(context=context)
-
-
-def _until(done, timeout: float = 20.0) -> bool:
-    end = time.monotonic() + timeout
-    while not done() and time.monotonic() < end:
-        time.sleep(0.01)            # polls the condition; nothing waits on the sleep
-    return done()
 
 
 def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
@@ -60,7 +52,7 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
     try:
         with spinning(context, driver, ctl):
             assert ctl._driver is driver
-            assert _until(lambda: len(seen) > 200), ctl.sup.reason
+            assert until(lambda: len(seen) > 200, 20.0), ctl.sup.reason
             before = driver.driver.status()[0]
             updated = list(seen)
             # every frame the driver passed on since the first update ran the update, once,
@@ -102,7 +94,7 @@ def test_detach_waits_for_the_update_in_flight(suite):
     detacher.join()
     count = len(calls)
     frames = driver.driver.canbus.stats.rx_frames
-    assert _until(lambda: driver.driver.canbus.stats.rx_frames > frames + 20)
+    assert until(lambda: driver.driver.canbus.stats.rx_frames > frames + 20, 20.0)
     assert len(calls) == count                 # and none after it returned
 
 
@@ -135,7 +127,7 @@ def test_both_wirings_report_the_loop_on_diagnostics(suite, wiring):
             if s.name == 'smc_controller: loop'), 10)
     try:
         with spinning(context, driver, ctl, listener):
-            assert _until(lambda: any('rate_hz' in r for r in reports)), reports[-1:]
+            assert until(lambda: any('rate_hz' in r for r in reports), 20.0), reports[-1:]
         report = next(r for r in reports if 'rate_hz' in r)
         for key in ('rate_hz', 'period_p50_ms', 'period_p99_ms', 'period_max_ms',
                     'latency_p50_ms', 'latency_p99_ms', 'feedback_age_p99_ms'):

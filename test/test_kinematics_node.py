@@ -10,14 +10,13 @@ import pytest
 import rclpy
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import PinocchioFK, batch_tip
 from logspiral_ros.nodes.kinematics import KinematicsNode
-from ros_helpers import ROOT, Recorder, start_node, stop_nodes
+from ros_helpers import ROOT, Recorder, spinning, start_node, stop_nodes
 
 pytestmark = pytest.mark.ros
 
@@ -62,22 +61,16 @@ def test_poses_equal_pinocchio_fk_for_the_same_joints():
     pub = probe.create_publisher(JointState, 'sim/joint_states', 10)
     probe.create_timer(0.01, lambda: pub.publish(JointState(
         name=[names[i] for i in order], position=[float(q[i]) for i in order])))
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(probe)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    def ready():
+        j = got.get('joints')
+        return j is not None and np.allclose(j.position, q) and 'poses' in got \
+            and got['poses'].header.stamp == j.header.stamp and \
+            got.get('tip') is not None and got['tip'].header.stamp == j.header.stamp
     try:
-        def ready():
-            j = got.get('joints')
-            return j is not None and np.allclose(j.position, q) and 'poses' in got \
-                and got['poses'].header.stamp == j.header.stamp and \
-                got.get('tip') is not None and got['tip'].header.stamp == j.header.stamp
-        with cond:
+        with spinning(context, node, probe), cond:
             assert cond.wait_for(ready, 15.0)
             poses, tip, joints = got['poses'], got['tip'], got['joints']
     finally:
-        executor.shutdown()
         node.destroy_node()
         probe.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -15,7 +15,6 @@ import threading
 
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message, serialize_message
@@ -25,7 +24,7 @@ from std_msgs.msg import Float64, String
 from logspiral_ros.executables import BRINGUP
 from logspiral_ros.nodes.bringup import node_class
 from logspiral_ros.nodes.recorder import message_class
-from ros_helpers import ROOT, sim_driver_file
+from ros_helpers import ROOT, sim_driver_file, spinning
 from test_record_replay import snapshot_count, start, wait_for_count, wait_line, wait_until
 
 pytestmark = pytest.mark.ros
@@ -116,38 +115,32 @@ def test_every_message_of_a_closed_loop_run_is_in_the_bag(tmp_path, monkeypatch)
     driver = nodes[0]
     commander = rclpy.create_node('commander', namespace=NS, context=context)
     closure = commander.create_publisher(Float64, 'grasp/closure', 10)
-    executor = SingleThreadedExecutor(context=context)
-    for node in [*nodes, commander]:
-        executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
     bag = tmp_path / 'run'
     recorder = start('record', '-o', str(bag), '--namespace', NS, '--rescan-period', '0.1',
                      '--flush-period', '0.1')
     try:
-        wait_line(recorder, 'record: ready')
-        wait_until(lambda: _recorder_matched(commander, gate), 30, 'recorder on every topic')
-        with gate.lock:
-            gate.open = True
-        status = f'/{NS}/grasp/status'
-        wait_until(lambda: gate.count(f'/{NS}/motor/joint_states') > 200, 20, 'feedback')
-        wait_until(lambda: gate.last_status(status).get('running'), 20, 'controller running')
-        closure.publish(Float64(data=1.0))
-        wait_until(lambda: gate.count(f'/{NS}/grasp/tip') > 300, 30, 'the curl')
-        with gate.lock:
-            gate.open = False
-            sent = {t: list(v) for t, v in gate.sent.items() if v}
-        total = sum(map(len, sent.values()))
-        wait_for_count(lambda: snapshot_count(bag), total, 'messages flushed')
+        with spinning(context, *nodes, commander):
+            wait_line(recorder, 'record: ready')
+            wait_until(lambda: _recorder_matched(commander, gate), 30, 'recorder on every topic')
+            with gate.lock:
+                gate.open = True
+            status = f'/{NS}/grasp/status'
+            wait_until(lambda: gate.count(f'/{NS}/motor/joint_states') > 200, 20, 'feedback')
+            wait_until(lambda: gate.last_status(status).get('running'), 20, 'controller running')
+            closure.publish(Float64(data=1.0))
+            wait_until(lambda: gate.count(f'/{NS}/grasp/tip') > 300, 30, 'the curl')
+            with gate.lock:
+                gate.open = False
+                sent = {t: list(v) for t, v in gate.sent.items() if v}
+            total = sum(map(len, sent.values()))
+            wait_for_count(lambda: snapshot_count(bag), total, 'messages flushed')
     finally:
         recorder.send_signal(signal.SIGINT)
         assert recorder.wait(20) == 0
-        executor.shutdown(timeout_sec=1.0)
         driver.stop_output()
         for node in [commander, *reversed(nodes)]:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
-        spinner.join(timeout=5)
     # decoded with rclpy on both sides: the wire's CDR (in the bag) aligns differently from
     # rclpy's serialize_message, so equal messages need not be equal bytes
     recorded, types = _bag_bytes(bag)

@@ -21,7 +21,6 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.interfaces import QosDurability, QosReliability
@@ -29,7 +28,7 @@ from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
-from ros_helpers import one_line_error, run_exe
+from ros_helpers import one_line_error, run_exe, spinning, until
 
 from logspiral_ros.nodes.recorder import BagRecorder
 from logspiral_ros.tools.bag_ros import bag_qos
@@ -46,11 +45,8 @@ pytestmark = pytest.mark.ros
 
 
 def wait_until(cond, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f'timed out waiting for {what}')
-        time.sleep(0.005)
+    if not until(cond, timeout):
+        raise AssertionError(f'timed out waiting for {what}')
 
 
 def wait_for_count(count, target: int, what: str, stall: float = 20.0,
@@ -81,15 +77,10 @@ def ros():
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node('record_replay_test', context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
-    yield node
-    executor.shutdown()
+    with spinning(ctx, node):
+        yield node
     node.destroy_node()
     rclpy.shutdown(context=ctx)
-    thread.join(timeout=5)
 
 
 def start(exe: str, *args: str) -> subprocess.Popen:
@@ -343,16 +334,11 @@ def test_in_process_recorder_captures_latched(ros, tmp_path):
     latched.publish(String(data='urdf'))
     rclpy.init()  # the recorder in this process, on the default context
     try:
-        executor = SingleThreadedExecutor()
         recorder = BagRecorder(str(tmp_path / 'bag'), namespace='inproc',
                                rescan_period_s=0.05)
-        executor.add_node(recorder)
-        thread = threading.Thread(target=executor.spin, daemon=True)
-        thread.start()
-        wait_until(lambda: recorder.counts.get('/inproc/robot_description') == 1, 20,
-                   'latched message recorded')
-        executor.shutdown()
-        thread.join(5)
+        with spinning(rclpy.get_default_context(), recorder):
+            wait_until(lambda: recorder.counts.get('/inproc/robot_description') == 1, 20,
+                       'latched message recorded')
         recorder.close()
         recorder.destroy_node()
     finally:

@@ -4,14 +4,13 @@ world's child process ends with the rig."""
 import os
 import signal
 import subprocess
-import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
 
-from ros_helpers import ROOT, Recorder, fifo_allowed, kill_after, start_node
+from ros_helpers import ROOT, Recorder, fifo_allowed, kill_after, start_node, until
 
 pytestmark = pytest.mark.ros
 
@@ -28,16 +27,13 @@ def _children(pid: int) -> list[int]:
 
 def _gone(pid: int, timeout: float) -> bool:
     """The process ``pid`` no longer exists (polled until ``timeout``)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
+    def ended() -> bool:
         try:
             with open(f'/proc/{pid}/stat') as f:
-                if f.read().split(') ')[-1][0] == 'Z':
-                    return True             # ended, its parent not yet reaped it
+                return f.read().split(') ')[-1][0] == 'Z'   # ended, its parent not yet reaped it
         except FileNotFoundError:
             return True
-        time.sleep(0.05)                    # polls the condition; nothing waits on it
-    return False
+    return until(ended, timeout, poll=0.05)
 
 
 def _driver() -> subprocess.Popen:
@@ -92,7 +88,8 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
         can_thread = next(d[bus][1] for _, d in probe.snapshot('diagnostics')
                           if bus in d)['can_thread']
         assert (values['motors_thread'], can_thread) == ('normal', 'normal')
-        assert _fifo_threads(rig.pid) == _fifo_threads(world_pid) == _fifo_threads(driver.pid) == []
+        assert _fifo_threads(rig.pid) == _fifo_threads(world_pid) \
+            == _fifo_threads(driver.pid) == []
     finally:
         probe.close()
         for proc in procs[1:] + procs[:1]:   # the driver first: its zeros reach the rig
