@@ -16,6 +16,10 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile
+from rclpy.serialization import deserialize_message
+from rosbags.rosbag2 import Reader
+
+from logspiral_ros.tools.bag import read_metadata
 
 ROOT = Path(__file__).resolve().parents[1]
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -187,3 +191,16 @@ def one_line_error(proc: subprocess.CompletedProcess) -> str:
     assert 'Traceback' not in proc.stderr, proc.stderr
     assert proc.stderr.count('\n') == 1, proc.stderr
     return proc.stderr
+
+
+def snapshot_count(bag: Path) -> int:
+    """The messages a bag's metadata counts (0 before its first snapshot)."""
+    meta = read_metadata(bag) or {}
+    return meta.get('rosbag2_bagfile_information', {}).get('message_count', 0)
+
+
+def decoded(bag: Path, topic: str, cls) -> list:
+    """Messages of one topic with rclpy's deserializer, read with plain rosbags."""
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [deserialize_message(data, cls) for _, _, data in reader.messages(conns)]

@@ -24,8 +24,8 @@ from std_msgs.msg import Float64, String
 from logspiral_ros.executables import BRINGUP
 from logspiral_ros.nodes.bringup import node_class
 from logspiral_ros.nodes.recorder import message_class
-from ros_helpers import ROOT, sim_driver_file, spinning
-from test_record_replay import snapshot_count, start, wait_for_count, wait_line, wait_until
+from ros_helpers import ROOT, sim_driver_file, snapshot_count, spinning
+from test_record_replay import start, wait_for_count, wait_line, wait_until
 
 pytestmark = pytest.mark.ros
 

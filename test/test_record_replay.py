@@ -22,13 +22,12 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import serialize_message
 from rosbags.interfaces import QosDurability, QosReliability
-from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
-from ros_helpers import one_line_error, run_exe, spinning, until
+from ros_helpers import decoded, one_line_error, run_exe, snapshot_count, spinning, until
 
 from logspiral_ros.nodes.recorder import BagRecorder
 from logspiral_ros.tools.bag_ros import bag_qos
@@ -103,18 +102,6 @@ def wait_line(proc: subprocess.Popen, prefix: str, timeout: float = 20.0) -> str
     t.join(timeout)
     assert found, f'{prefix!r} not printed; stderr: {proc.stderr.read() if proc.poll() else ""}'
     return found[0]
-
-
-def snapshot_count(bag: Path) -> int:
-    meta = read_metadata(bag) or {}
-    return meta.get('rosbag2_bagfile_information', {}).get('message_count', 0)
-
-
-def decoded(bag: Path, topic: str, cls) -> list:
-    """Messages of one topic with rclpy's deserializer, read with plain rosbags."""
-    with Reader(bag) as reader:
-        conns = [c for c in reader.connections if c.topic == topic]
-        return [deserialize_message(data, cls) for _, _, data in reader.messages(conns)]
 
 
 # --- pure parts ----------------------------------------------------------------------

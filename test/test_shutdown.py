@@ -10,7 +10,13 @@ import time
 
 import pytest
 
-from ros_helpers import ROOT, kill_after, sim_driver_file
+from rclpy.qos import QoSProfile
+from rclpy.serialization import serialize_message
+from std_msgs.msg import Float64
+
+from logspiral_ros.tools.bag import BagWriter
+from logspiral_ros.tools.bag_ros import bag_qos
+from ros_helpers import ROOT, decoded, kill_after, sim_driver_file, snapshot_count, until
 
 pytestmark = pytest.mark.ros
 
@@ -39,6 +45,20 @@ def _wait_ready(proc: subprocess.Popen, needle: str) -> list[str]:
     raise AssertionError(f'exited before it was ready: {"".join(lines)}')
 
 
+def _ctrl_c_until_gone(group: int, procs, signals: int = 3000) -> None:
+    """The terminal's Ctrl-C to process group ``group``, then repeated ones until every one
+    of ``procs`` is gone, so that one lands in each phase of their clean-up (bounded: about
+    a millisecond apart)."""
+    for _ in range(signals):
+        if all(p.poll() is not None for p in procs):
+            return
+        try:
+            os.killpg(group, signal.SIGINT)
+        except ProcessLookupError:
+            return
+        time.sleep(0.001)     # paces the injected signals; nothing waits on it
+
+
 def test_ctrl_c_twice_to_the_process_group_ends_every_node_cleanly(tmp_path):
     driver = _start('driver', 0, '--params-file', str(ROOT / 'config/driver_sim.yaml'),
                     '--params-file', str(sim_driver_file(tmp_path)))
@@ -51,16 +71,7 @@ def test_ctrl_c_twice_to_the_process_group_ends_every_node_cleanly(tmp_path):
         try:
             logs = {exe: _wait_ready(p, READY[exe]) for exe, p in procs.items()}
         finally:
-            # The terminal's Ctrl-C, then repeated ones until every node is gone, so that one
-            # lands in each phase of the clean-up (bounded: 3000 signals, about 3 s).
-            for _ in range(3000):
-                if all(p.poll() is not None for p in procs.values()):
-                    break
-                try:
-                    os.killpg(driver.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    break
-                time.sleep(0.001)     # paces the injected signals; nothing waits on it
+            _ctrl_c_until_gone(driver.pid, procs.values())
             for exe, p in procs.items():
                 _, rest = p.communicate(timeout=30)
                 logs[exe] = ''.join(logs.get(exe, [])) + rest
@@ -68,3 +79,78 @@ def test_ctrl_c_twice_to_the_process_group_ends_every_node_cleanly(tmp_path):
         assert p.returncode == 0, (exe, logs[exe])
         assert 'Traceback' not in logs[exe] and 'KeyboardInterrupt' not in logs[exe], logs[exe]
     assert 'zero frames sent on 0x1FE' in logs['driver']
+
+
+def test_ctrl_c_twice_ends_record_and_replay_cleanly_with_a_readable_bag(tmp_path):
+    """The bag tools under the same signals: replay between two messages (its schedule's
+    wait), record while it writes; both exit 0 without a traceback, and the bag record
+    wrote is closed (its metadata counts what it holds)."""
+    source, recorded = tmp_path / 'source', tmp_path / 'recorded'
+    with BagWriter(source) as writer:           # 20 s of a 100 Hz counter
+        x = writer.add_topic('/x', 'std_msgs/msg/Float64', [bag_qos(QoSProfile(depth=10))])
+        for i in range(2000):
+            writer.write(x, 10**9 + i * 10**7, serialize_message(Float64(data=float(i))))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED='1')
+
+    def start(group: int, *args: str) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, '-m', 'logspiral_ros', *args], cwd=ROOT,
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, process_group=group, preexec_fn=_foreground_child)
+    record = start(0, 'record', '-o', str(recorded), '--namespace', 'sig', '--flush-period',
+                   '0.1')
+    replay = start(record.pid, 'replay', str(source), '--namespace', 'sig')
+    procs = {'record': (record, 'record: ready'), 'replay': (replay, 'replay: playing')}
+    logs = {}
+    with kill_after(90.0, [record, replay]):
+        try:
+            for name, (proc, ready) in procs.items():
+                lines = []
+                for line in proc.stdout:         # blocks until the tool says it runs
+                    lines.append(line)
+                    if line.startswith(ready):
+                        break
+                logs[name] = ''.join(lines)
+            assert until(lambda: snapshot_count(recorded) > 50, 30.0), 'nothing recorded'
+        finally:
+            _ctrl_c_until_gone(record.pid, [record, replay])
+            for name, (proc, _) in procs.items():
+                out, err = proc.communicate(timeout=30)
+                logs[name] = logs.get(name, '') + out + err
+    for name, (proc, _) in procs.items():
+        assert proc.returncode == 0, (name, logs[name])
+        assert 'Traceback' not in logs[name] and 'KeyboardInterrupt' not in logs[name], logs
+    counted = snapshot_count(recorded)
+    assert counted > 50 and counted == sum(1 for _ in decoded(recorded, '/sig/x', Float64))
+
+
+def test_ctrl_c_ends_the_demo_with_one_line_and_no_process_left(tmp_path):
+    """The demo in a terminal: Ctrl-C (and more of them) while the suite runs stops every
+    process it started, closes the bag, says so in one line, exit 130; no traceback."""
+    demo = subprocess.Popen(
+        [sys.executable, '-m', 'logspiral_ros', 'demo', '--out', str(tmp_path / 'demo')],
+        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED='1'),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, process_group=0,
+        preexec_fn=_foreground_child)
+    lines = []
+    with kill_after(120.0, [demo]):
+        try:
+            for line in demo.stdout:          # the suite runs: it closed, it holds
+                lines.append(line)
+                if '] closed ' in line:
+                    break
+        finally:
+            _ctrl_c_until_gone(demo.pid, [demo], signals=1000)
+            out, err = demo.communicate(timeout=60)
+
+    def group_gone() -> bool:
+        try:
+            os.killpg(demo.pid, 0)
+        except ProcessLookupError:
+            return True
+        return False
+    assert '] closed ' in ''.join(lines), ''.join(lines) + out + err
+    assert demo.returncode == 130, err
+    assert err.strip().splitlines()[-1].startswith('demo: interrupted'), err
+    assert 'Traceback' not in err and 'KeyboardInterrupt' not in err, err
+    assert until(group_gone, 10.0), 'a process of the suite outlived the demo'
+    assert snapshot_count(tmp_path / 'demo' / 'bag') > 0       # closed: its metadata counts

@@ -21,10 +21,12 @@ from pathlib import Path
 import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rosbags.rosbag2 import ReaderError
 
-from logspiral_ros.ros.runtime import split_args
+from logspiral_ros.ros.runtime import (
+    ignore_late_signals, quiet_repeat_signals, spin_quietly, split_args)
 from logspiral_ros.tools.bag import (
     BagSummary, bag_summary, play_schedule, read_raw, reconcile_qos, select)
 from logspiral_ros.tools.bag_ros import message_class, rclpy_qos
@@ -59,6 +61,7 @@ class BagPlayer(Node):
                 choice = choice._replace(depth=1)  # latched: the last value only
             self._pubs[topic] = self.create_publisher(cls, prefix + topic, rclpy_qos(choice))
         self.published = 0
+        self.stopped = threading.Event()    # set when the executor ends (a signal)
 
     @property
     def topics(self) -> list[str]:
@@ -82,10 +85,7 @@ class BagPlayer(Node):
             for offset, msg in schedule:
                 if origin is None:  # after the bag is open: opening takes ~0.1 s
                     origin = time.monotonic() - offset
-                delay = origin + offset - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                if not rclpy.ok(context=self.context):
+                if self.stopped.wait(origin + offset - time.monotonic()):
                     break
                 self._pubs[msg.topic].publish(msg.data)
                 self.published += 1
@@ -148,10 +148,12 @@ def main(args: list[str] | None = None) -> int:
     if opts.info:
         print_info(summary)
         return 0
+    quiet_repeat_signals()          # Ctrl-C and launch's second SIGINT end the play
     rclpy.init(args=['replay'] + argv)
     player = None
     executor = SingleThreadedExecutor()
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner = threading.Thread(target=lambda: (spin_quietly(executor), player.stopped.set()),
+                               daemon=True)
     try:
         player = BagPlayer(opts.bag, opts.topics, opts.namespace)
         executor.add_node(player)
@@ -164,6 +166,9 @@ def main(args: list[str] | None = None) -> int:
         print(f'replay: done, {player.published} messages', flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        if rclpy.ok():                    # not the context a signal ended: a real fault
+            raise
     except (OSError, ReaderError) as err:
         print(f'replay: {_one_line(err)}', file=sys.stderr)
         return 1
@@ -174,6 +179,7 @@ def main(args: list[str] | None = None) -> int:
         if player is not None:
             player.destroy_node()
         rclpy.try_shutdown()
+        ignore_late_signals()
     return 0
 
 

@@ -60,7 +60,8 @@ def node_args(prog: str, doc: str, tables: Sequence[Sequence[Param]],
     return full
 
 
-def _quiet_repeat_signals() -> None:
+def quiet_repeat_signals() -> None:
+    """Before rclpy.init: SIGINT only ends the context (rclpy's handler), never raises."""
     # rclpy's own handler shuts the context down and then calls the Python-level handler
     # it replaced: the default one raises KeyboardInterrupt, which a second SIGINT (launch
     # forwards one after the terminal's) delivers in the middle of the clean-up. Ours does
@@ -68,13 +69,33 @@ def _quiet_repeat_signals() -> None:
     signal.signal(signal.SIGINT, lambda signum, frame: None)
 
 
+def ignore_late_signals() -> None:
+    """The very last step of an exit: a late second signal must not turn the exit code into
+    "killed by SIGINT" while the interpreter finalises (rclpy's shutdown restores the
+    default handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def spin_quietly(executor: SingleThreadedExecutor) -> None:
+    """``executor.spin()`` for a thread of its own: returns when a signal (or the owner's
+    shutdown) ends it, without a traceback in that thread."""
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except _rclpy.RCLError:
+        if rclpy.ok(context=executor.context):      # not the context a signal ended
+            raise
+
+
 def build_frozen(create: Callable[[], Iterable[Node]], add: Callable[[Node], object]) -> None:
     """``add`` every node ``create`` yields, with the garbage collector paused, then move
     everything built so far into the collector's permanent generation (gc.freeze). A full
     collection over the startup heap (pinocchio models, path tables, rclpy) holds the GIL
     for a tenth of a second or more (README, benchmarks): the driver's CAN thread, running
-    from the first node on, misses that many frames, and a gap with the rotor moving leaves the position uncertain. Frozen, later
-    collections scan only what the loops allocate since."""
+    from the first node on, misses that many frames, and a gap with the rotor moving leaves
+    the position uncertain. Frozen, later collections scan only what the loops allocate
+    since."""
     gc.disable()
     try:
         for node in create():
@@ -92,7 +113,7 @@ def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
     ``config_errors``) is one line on stderr and exit code 1. SIGINT/SIGTERM end it with
     0, also while the nodes are being built or a callback publishes; ``on_exit`` runs for
     every node built, last first."""
-    _quiet_repeat_signals()
+    quiet_repeat_signals()
     sys.setswitchinterval(SWITCH_INTERVAL_S)      # the driver's CAN thread: 1 kHz
     rclpy.init(args=args)
     executor = SingleThreadedExecutor()   # before the nodes: a signal may end the context
@@ -123,9 +144,7 @@ def _clean_up(executor: SingleThreadedExecutor) -> contextlib.ExitStack:
     failing clean-up of another node must not keep it from zeroing the motor); their
     errors chain onto the one that ended the run, if any."""
     steps = contextlib.ExitStack()
-    # The very last: a late second signal must not turn the exit code into "killed by
-    # SIGINT" while the interpreter finalises (it restores SIG_DFL).
-    steps.callback(signal.signal, signal.SIGINT, signal.SIG_IGN)
+    steps.callback(ignore_late_signals)
     steps.callback(rclpy.try_shutdown)
     steps.callback(executor.shutdown, timeout_sec=1.0)
     return steps

@@ -233,14 +233,29 @@ def _fmt(value: float | None, scale: float, unit: str, digits: int) -> str:
     return '-' if value is None else f'{value * scale:.{digits}f} {unit}'
 
 
+def _interrupt_once(signum, frame) -> None:
+    # The first Ctrl-C ends the sequence; the suite's clean-up (every process stopped, the
+    # rig last, the bag closed) then runs to its end whatever follows: a terminal sends the
+    # signal to the whole group, launch forwards another, an impatient user presses again.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
+    signal.signal(signal.SIGINT, _interrupt_once)
     try:
         summary = run(args)
     except (DesignError, ValueError, TimeoutError, RuntimeError, OSError, ReaderError,
             AnyReaderError) as err:   # RuntimeError: a suite process stopped
         print(f'demo: error: {err}', file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        if sys.stdout.isatty():
+            print()                   # below the progress line
+        print(f'demo: interrupted; the suite is stopped, the bag so far in {args.out}/bag, '
+              'no plots or summary', file=sys.stderr)
+        return 130
     f = _fmt
     print(f"closed in {summary['closed_after_s']:.2f} s"
           f"{' (contact felt from the motor current)' if summary['contact_detected'] else ''}"
