@@ -211,3 +211,28 @@ def test_repeated_samples_are_not_new_steps(h):
     finally:
         h.driver.feeding.set()
     assert h.wait(lambda: h.ctl.steps > steps + 10)         # the fresh ones still run
+
+
+def test_grasp_open_answers_what_it_did():
+    """grasp/open: success while the loop runs; refused, saying why, while homing."""
+    from std_srvs.srv import Trigger
+    harness = Harness()
+    try:
+        assert harness.running()
+        client = harness.node.create_client(Trigger, 'grasp/open')
+        assert client.wait_for_service(timeout_sec=10.0)
+
+        def call() -> Trigger.Response:
+            done = threading.Event()
+            future = client.call_async(Trigger.Request())
+            future.add_done_callback(lambda _: done.set())
+            assert done.wait(10.0)
+            return future.result()
+        opened = call()
+        assert (opened.success, opened.message) == (True, 'opening (closure 0)')
+        assert harness.ctl.sup.goal == 0.0
+        harness.ctl.runner.command(harness.ctl.sup.start_homing)
+        refused = call()
+        assert not refused.success and refused.message == 'grasp/open: ignored while homing'
+    finally:
+        harness.close()

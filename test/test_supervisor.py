@@ -462,7 +462,7 @@ def test_homing_finds_the_zero_from_wrong_offsets(path, design, start_rad, offse
     plant.reset(motor_angle=start_rad)          # slack (< 0), just taut, or curled a little
     rig = Rig(make(path), plant, offset)        # measured = true + offset (lost turns too)
     rig.run(0.01)
-    rig.sup.start_homing(MONO + rig.k * H)
+    rig.sup.start_homing()
     for _ in range(100):
         rig.run(0.1)
         if rig.sup.mode != 'homing':
@@ -480,7 +480,7 @@ def test_homing_finds_the_zero_from_wrong_offsets(path, design, start_rad, offse
 def test_homing_without_effort_fails_cleanly(path):
     sup = make(path)
     feed(sup, 0, 2)
-    sup.start_homing(MONO)
+    sup.start_homing()
     d = sup.sample(WALL + 2 * H, MONO + 2 * H, 1.0, 0.0, math.nan)
     assert not sup.homing_result.success and 'effort' in sup.homing_result.message
     assert d.action == 'step' and sup.mode != 'homing'

@@ -104,10 +104,14 @@ class LoopRunner:
             self.events.clear()
         return events
 
-    def command(self, method: Callable[..., tuple[Event, ...]], *args: Any) -> None:
-        """A supervisor method that returns events (a command, a driver state), locked."""
+    def command(self, method: Callable[..., tuple[Event, ...]], *args: Any
+                ) -> tuple[Event, ...]:
+        """A supervisor method that returns events (a command, a driver state), locked;
+        its events (queued for the node's timers too)."""
         with self.lock:
-            self.events.extend(method(*args))
+            events = method(*args)
+            self.events.extend(events)
+        return events
 
     def take_telemetry(self) -> tuple[float, LoopSample] | None:
         """The newest (feedback stamp, loop sample) since the last call, if any."""

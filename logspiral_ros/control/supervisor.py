@@ -258,7 +258,7 @@ class Supervisor:
     def open(self) -> tuple[Event, ...]:
         return self._set_goal(0.0, 'grasp/open')
 
-    def start_homing(self, now: float) -> tuple[Event, ...]:
+    def start_homing(self) -> tuple[Event, ...]:
         """Start homing on the next sample (ends any hold and goal)."""
         self.homing = Homing(self.path, self.homing_config, self.loop.cable_stiffness)
         self.homing_result = None

@@ -337,10 +337,9 @@ class SmcController(Node):
         self.runner.command(self.sup.command_diameter, msg.data)
 
     def _on_open(self, request: Trigger.Request, response: Trigger.Response):
-        with self.runner.lock:
-            self.runner.events.extend(self.sup.open())
-            response.success = self.sup.goal == 0.0
-            response.message = 'opening (closure 0)' if response.success else self.sup.reason
+        refused = [e.message for e in self.runner.command(self.sup.open) if e.warning]
+        response.success = not refused
+        response.message = refused[0] if refused else 'opening (closure 0)'
         return response
 
     async def _on_home(self, request: Trigger.Request, response: Trigger.Response):
@@ -349,7 +348,7 @@ class SmcController(Node):
             response.success, response.message = False, 'homing is already running'
             return response
         self._homing_done = Future()
-        self.runner.command(self.sup.start_homing, time.monotonic())
+        self.runner.command(self.sup.start_homing)
         try:
             await self._homing_done
             result = self.sup.homing_result
