@@ -2,6 +2,8 @@
 on simulated grippers with known (perturbed) truths."""
 import json
 import math
+import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,3 +212,29 @@ def test_a_bag_of_the_record_node_with_absolute_topic_names_reads(tmp_path):
     assert read.duration == ex.duration
     assert np.allclose(record.angle, angles) and np.allclose(record.effort, 0.01 * np.arange(150))
     assert np.allclose(record.time, 1e-3 * np.arange(150))      # from the profile's start
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('during', ['simulation', 'bag'])
+def test_ctrl_c_in_model_excite_is_one_line_and_leaves_no_half_bag(tmp_path, monkeypatch,
+                                                                   capsys, during):
+    import logspiral_ros.sim.excite as sim_excite
+    import logspiral_ros.tools.excite as tools_excite
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    def half_written(record, excitation, design, path, *args):
+        (Path(path) / 'partial_0.mcap').parent.mkdir(parents=True)
+        (Path(path) / 'partial_0.mcap').write_bytes(b'\x89MCAP0\r\n')
+        raise KeyboardInterrupt
+    if during == 'simulation':
+        monkeypatch.setattr(sim_excite, 'run_excitation', interrupted)
+    else:
+        monkeypatch.setattr(sim_excite, 'run_excitation',
+                            lambda *a: types.SimpleNamespace(stop_reason=''))
+        monkeypatch.setattr(tools_excite, 'write_bag', half_written)
+    bag = tmp_path / 'bag'
+    assert model_cli.main(['excite', '-o', str(bag)]) == 130
+    assert capsys.readouterr().err.strip().splitlines()[-1] == 'model: interrupted'
+    assert not bag.exists()

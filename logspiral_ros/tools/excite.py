@@ -19,6 +19,7 @@ from logspiral_ros.model.design import (
 from logspiral_ros.sim.excite import Record
 from logspiral_ros.sim.plant import plant_options_from_dict
 from logspiral_ros.tools.bag import BagWriter, jazzy_typestore, read_messages
+from logspiral_ros.tools.outputs import write_atomic
 
 MOTOR_TOPIC, COMMAND_TOPIC, PROFILE_TOPIC = 'motor/joint_states', 'motor/command', \
     'excitation/profile'
@@ -157,14 +158,9 @@ def identified_document(params, estimate, source: str) -> tuple[str, dict]:
 
 def write_identified(path: str | Path, params, estimate, source: str) -> Path:
     """Write atomically (a half-written file never replaces a good one)."""
-    import os
-    import yaml
     header, document = identified_document(params, estimate, source)
-    path = Path(path)
-    tmp = path.with_name(path.name + '.tmp')
-    tmp.write_text(header + yaml.safe_dump(document, sort_keys=False))
-    os.replace(tmp, path)
-    return path
+    text = header + yaml.safe_dump(document, sort_keys=False)
+    return write_atomic(path, lambda tmp: tmp.write_text(text))
 
 
 def plot_identification(estimate, record: Record, out_dir: str | Path) -> list[Path]:
@@ -185,8 +181,8 @@ def plot_identification(estimate, record: Record, out_dir: str | Path) -> list[P
     axes[1].set(xlabel='time (s)', ylabel='torque from current (N m)')
     for ax in axes:
         ax.grid(True, alpha=0.3)
-    paths.append(out / 'identify_time.png')
-    fig.savefig(paths[-1], dpi=110, bbox_inches='tight')
+    paths.append(write_atomic(out / 'identify_time.png',
+                              lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches='tight')))
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for slide, name in ((1.0, 'curl (ramp up)'), (-1.0, 'uncurl (ramp down)')):
@@ -196,7 +192,7 @@ def plot_identification(estimate, record: Record, out_dir: str | Path) -> list[P
     ax.set(xlabel='drum tension (N)', ylabel='motor angle (rad)', title='hysteresis loop')
     ax.grid(True, alpha=0.3)
     ax.legend(loc='lower right', fontsize=8)
-    paths.append(out / 'identify_hysteresis.png')
-    fig.savefig(paths[-1], dpi=110, bbox_inches='tight')
+    paths.append(write_atomic(out / 'identify_hysteresis.png',
+                              lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches='tight')))
     plt.close(fig)
     return paths

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 
 import numpy as np
@@ -279,7 +280,12 @@ def _cmd_excite(args: argparse.Namespace) -> None:
     record = run_excitation(design, excitation, options)
     if record.stop_reason:
         print(f'excite: stopped: {record.stop_reason}', file=sys.stderr)
-    print(f'wrote {write_bag(record, excitation, design, args.output)}')
+    try:
+        written = write_bag(record, excitation, design, args.output)
+    except BaseException:     # a failed or interrupted write leaves no half bag behind
+        shutil.rmtree(args.output, ignore_errors=True)
+        raise
+    print(f'wrote {written}')
 
 
 def _cmd_identify(args: argparse.Namespace) -> None:
@@ -392,6 +398,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as err:   # writing failed after the checks (disk full, a race)
         print(f'model: error: {" ".join(str(err).split())}', file=sys.stderr)
         return 1
+    except KeyboardInterrupt:   # Ctrl-C: files are written whole (write_atomic) or not at all
+        print('model: interrupted', file=sys.stderr)
+        return 130
     return 0
 
 
