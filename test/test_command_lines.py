@@ -17,7 +17,10 @@ def bad_yaml(tmp_path_factory):
 
 
 @pytest.mark.parametrize('ros_args, says', [
-    (['-p'], 'trailing -p'), (['-p', 'foo'], "'-p foo'"), (['-p', 'channel:='], 'channel:='),
+    (['-p'], 'trailing -p'),
+    (['-p', 'foo'], "cannot parse '-p foo': expected -p NAME:=VALUE"),
+    (['-r', 'foo'], "cannot parse '-r foo': expected -r FROM:=TO"),
+    (['-p', 'channel:='], 'channel:='),
     (['--params-file', '/nonexistent.yaml'], '/nonexistent.yaml'), (['-r'], 'trailing -r'),
 ])
 def test_malformed_ros_arguments_are_one_line(ros_args, says):
@@ -50,7 +53,11 @@ def test_help_is_usage_and_the_parameters_exit_0(exe):
     ('kinematics', ['-p', 'publish_rate:=10.0'], 'did you mean publish_rate_hz?'),
     ('kinematics', ['-p', 'source_topic:=bad topic!'], 'source_topic: allowed a valid ROS'),
     ('driver', ['-p', 'motor.zero_offsets_rad:=[.nan]'], 'motor.zero_offsets_rad: allowed'),
-    ('controller', ['-p', 'smc.ks_n:=15'], 'write it with a decimal point'),
+    ('controller', ['-p', 'smc.ks_n:=15'],
+     'smc.ks_n: 15 is an integer, the parameter a float: write 15.0 (allowed a finite'),
+    # out of range: the range alone (15.0 would not help)
+    ('controller', ['-p', 'smc.ks_n:=999'], 'smc.ks_n: allowed a finite number in [0, 200], '
+     'got 999'),
     ('bringup', ['-p', 'smc.kss_n:=15.0'], 'unknown parameter of any node'),
     ('driver', ['-p', 'interface:=sim', '-p', 'plant.max_substep_s:=0.0'], 'plant: '),
     # a minimum tension the straight body cannot hold: 'open' would be a curl

@@ -54,7 +54,7 @@ def test_only_the_simulated_worlds_warnings_count_and_they_sum_up():
     assert world_summary([]) is None
     assert world_summary([(0.5, 0.9, 40.0), (1.5, 0.41, 287.0)]) == (
         'behind real time in 2 one-second windows after the close: 327 ms of lag lost in '
-        'all, the slowest 0.41x real time (the second before 1.50 s)')
+        'all, the slowest 0.41x real time (in the second ending 1.50 s after the close)')
 
 
 @pytest.mark.ros

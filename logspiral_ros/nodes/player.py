@@ -104,10 +104,10 @@ class BagPlayer(Node):
 def _parse(argv: list[str]) -> argparse.Namespace:
     ap = OneLineParser(prog='replay', description=__doc__.split('\n')[0])
     ap.add_argument('bag')
-    ap.add_argument('-r', '--rate', type=float, default=1.0, help='time factor, > 0')
+    ap.add_argument('-r', '--rate', type=float, default=1.0, help='time factor, > 0 (default %(default)s)')
     ap.add_argument('--topics', nargs='+', default=None, help='topic names or patterns')
     ap.add_argument('-l', '--loop', action='store_true')
-    ap.add_argument('--start-offset', type=float, default=0.0, help='s into the bag, >= 0')
+    ap.add_argument('--start-offset', type=float, default=0.0, help='s into the bag, >= 0 (default %(default)s)')
     ap.add_argument('--namespace', default='', help='prefix every topic with /NS')
     ap.add_argument('--wait-for-subscribers', action='store_true',
                     help='start once every topic has a subscriber')

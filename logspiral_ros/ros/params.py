@@ -98,10 +98,12 @@ def _scalar(param: Param, kind: str, value: Any) -> Any:
         ok = param.range[0] <= value <= param.range[1]
     if ok and param.choices:
         ok = value in param.choices
+    if not ok and kind == 'float' and isinstance(value, int) and not isinstance(value, bool) \
+            and (param.range is None or param.range[0] <= value <= param.range[1]):
+        raise ParamError(f'{param.name}: {value} is an integer, the parameter a float: write '
+                         f'{value}.0 (allowed {param.allowed()})')
     if not ok:
-        hint = ' (an integer: write it with a decimal point)' \
-            if kind == 'float' and isinstance(value, int) and not isinstance(value, bool) else ''
-        raise ParamError(f'{param.name}: allowed {param.allowed()}, got {_short(value)}{hint}')
+        raise ParamError(f'{param.name}: allowed {param.allowed()}, got {_short(value)}')
     if param.rule is not None:
         try:
             param.rule(value)

@@ -23,11 +23,21 @@ from logspiral_ros.ros.params import Param, ParamError, help_table
 from logspiral_ros.tools.cli import OneLineParser
 
 
+# rcl's parser says where its lexer stopped; a user needs the form that was expected
+_RULE_FORMS = {'parameter override': "-p NAME:=VALUE, the value YAML (e.g. -p gain:=2.0)",
+               'remap': '-r FROM:=TO (e.g. -r __ns:=/left)'}
+
+
 def ros_args_error(err: Exception) -> str:
-    """rcl's argument error without its source locations, on one line."""
+    """rcl's argument error without its source locations, on one line; a rule it could not
+    parse with the form it expects instead of the lexer's detail."""
     text = str(err).split('arguments: ', 1)[-1]
     text = re.sub(r',? at /\S+:\d+', '', text).replace(' Error: error not set', '')
-    return ' '.join(text.split()).rstrip('.')
+    text = ' '.join(text.split()).rstrip('.')
+    rule = re.match(r"Couldn't parse (parameter override|remap) rule: '(.*)'\. Error: ", text)
+    if rule:
+        return f'cannot parse {rule.group(2)!r}: expected {_RULE_FORMS[rule.group(1)]}'
+    return text
 
 
 def split_args(prog: str, argv: Sequence[str]) -> tuple[list[str], list[str]]:

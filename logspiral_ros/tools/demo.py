@@ -40,9 +40,9 @@ NAMESPACE = 'demo'
 def parse(argv: list[str]) -> argparse.Namespace:
     parser = OneLineParser(prog='demo', description=__doc__.split('\n\n')[0])
     parser.add_argument('--diameter', type=float, default=0.04,
-                        help='object diameter in m (0.02-0.06)')
-    parser.add_argument('--out', default='out/demo', help='output folder (replaced)')
-    parser.add_argument('--hold', type=float, default=2.0, help='hold time in s (0.5-20)')
+                        help='object diameter in m (0.02-0.06, default %(default)s)')
+    parser.add_argument('--out', default='out/demo', help='output folder, replaced (default %(default)s)')
+    parser.add_argument('--hold', type=float, default=2.0, help='hold time in s (0.5-20, default %(default)s)')
     parser.add_argument('--wiring', choices=('local', 'topics'), default='local',
                         help='local: driver + controller in one process (the fast path, '
                         'default); topics: every node a process')

@@ -51,7 +51,7 @@ def world_summary(windows: list[tuple[float, float, float]]) -> str | None:
     lost = sum(w[2] for w in windows)
     return (f'behind real time in {len(windows)} one-second windows after the close: '
             f'{lost:.0f} ms of lag lost in all, the slowest {slowest:.2f}x real time '
-            f'(the second before {at:.2f} s)')
+            f'(in the second ending {at:.2f} s after the close)')
 
 
 def fault_line(before: dict, after: dict) -> str | None:
