@@ -105,6 +105,7 @@ class Harness:
 
     def close(self) -> None:
         self.executor.shutdown()
+        self.thread.join(timeout=10.0)    # out of the wait set before the nodes go
         self.ctl.destroy_node()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
@@ -231,8 +232,9 @@ def test_grasp_open_answers_what_it_did():
         opened = call()
         assert (opened.success, opened.message) == (True, 'opening (closure 0)')
         assert harness.ctl.sup.goal == 0.0
+        # homing ends on a feedback gap, which a loaded machine makes: answered at once
         harness.ctl.runner.command(harness.ctl.sup.start_homing)
-        refused = call()
+        refused = harness.ctl._on_open(Trigger.Request(), Trigger.Response())
         assert not refused.success and refused.message == 'grasp/open: ignored while homing'
     finally:
         harness.close()

@@ -115,6 +115,7 @@ class Probe:
 
     def close(self):
         self.executor.shutdown()
+        self.thread.join(timeout=10.0)    # out of the wait set before the node goes
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 

@@ -16,14 +16,15 @@ from sensor_msgs.msg import JointState
 from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import PinocchioFK, batch_tip
 from logspiral_ros.nodes.kinematics import KinematicsNode
-from ros_helpers import ROOT, Recorder, spinning, start_node, stop_nodes
+from ros_helpers import ROOT, Recorder, fifo_allowed, spinning, start_node, stop_nodes
 
 pytestmark = pytest.mark.ros
 
 # Bounds of the motor-only (dynamic, the default) estimate's tip error (README, kinematics:
 # 265 mm of tip travel in 1 s). The curl's are loose: on a loaded machine the kinematics node
 # runs on samples far apart and the world may lose lag (measured with two CPU-bound
-# processes beside it up to 6.7 / 2.6 mm, 0.2-1.1 / 0.07-0.16 mm otherwise).
+# processes beside it up to 6.7 / 2.6 mm, 0.2-1.1 / 0.07-0.16 mm otherwise; with the
+# world's motors under FIFO as below, beside two: 1.6-6.0 / 0.7-2.3 mm).
 REST_TIP_M = 0.3e-3
 CURL_TIP_MAX_M, CURL_TIP_RMS_M = 12e-3, 4e-3
 
@@ -156,9 +157,12 @@ def test_motor_estimate_against_ground_truth():
     # the world in its own process, as bringup runs it: the driver's process would also
     # carry it, and a world that falls behind the wall clock loses the lag (its stamps
     # jump while the plant stands), which the estimator integrates as time that passed
+    # and its motors under SCHED_FIFO where allowed: a real motor keeps its time whatever
+    # the host does, and the estimator is compared with one
     channel = f'estimator-{os.getpid()}'
+    fifo = ('-p', 'sim.thread_priority:=50') if fifo_allowed() else ()
     procs = [start_node('sim_rig', ROOT / 'config/gripper.yaml',
-                        args=('-p', f'channel:={channel}')),
+                        args=('-p', f'channel:={channel}', *fifo)),
              start_node('driver', ROOT / 'config/gripper.yaml',
                         args=('-p', 'interface:=rig', '-p', f'channel:={channel}')),
              start_node('kinematics', ROOT / 'config/kinematics.yaml')]
@@ -193,10 +197,10 @@ def test_motor_estimate_against_ground_truth():
           f'1 s curl max {curl.max() * 1e3:.3f} mm rms {np.sqrt(np.mean(curl ** 2)) * 1e3:.3f}'
           f' mm (n={curl.size}); tip travel {travel * 1e3:.0f} mm')
     assert travel > 0.05                                  # the curl did move the tip
-    # a node starved of CPU publishes at a fraction of its 50 Hz (the estimate between its
-    # samples is the estimator's test_estimator)
-    assert quiet.size >= 10 and quiet.max() < REST_TIP_M
-    assert curl.size >= 10 and curl.max() < CURL_TIP_MAX_M
+    # a node starved of CPU publishes at a fraction of its 50 Hz (10-20 estimates a second
+    # beside two CPU-bound processes; the estimate between its samples: test_estimator)
+    assert quiet.size >= 8 and quiet.max() < REST_TIP_M
+    assert curl.size >= 8 and curl.max() < CURL_TIP_MAX_M
     assert np.sqrt(np.mean(curl ** 2)) < CURL_TIP_RMS_M
 
 
