@@ -53,6 +53,8 @@ def test_help_is_usage_and_the_parameters_exit_0(exe):
     ('kinematics', ['-p', 'publish_rate:=10.0'], 'did you mean publish_rate_hz?'),
     ('kinematics', ['-p', 'source_topic:=bad topic!'], 'source_topic: allowed a valid ROS'),
     ('driver', ['-p', 'motor.zero_offsets_rad:=[.nan]'], 'motor.zero_offsets_rad: allowed'),
+    ('driver', ['-p', 'motor.zero_offsets_rad:=[0]'],
+     'motor.zero_offsets_rad: [0] holds integers, the parameter floats: write [0.0]'),
     ('controller', ['-p', 'smc.ks_n:=15'],
      'smc.ks_n: 15 is an integer, the parameter a float: write 15.0 (allowed a finite'),
     # out of range: the range alone (15.0 would not help)

@@ -232,9 +232,13 @@ def test_grasp_open_answers_what_it_did():
         opened = call()
         assert (opened.success, opened.message) == (True, 'opening (closure 0)')
         assert harness.ctl.sup.goal == 0.0
-        # homing ends on a feedback gap, which a loaded machine makes: answered at once
-        harness.ctl.runner.command(harness.ctl.sup.start_homing)
-        refused = harness.ctl._on_open(Trigger.Request(), Trigger.Response())
+        # homing ends on a feedback gap, which a loaded machine makes: asked at once, and
+        # again if a gap ended it in between (then open was accepted: a goal, homing again)
+        for _ in range(5):
+            harness.ctl.runner.command(harness.ctl.sup.start_homing)
+            refused = harness.ctl._on_open(Trigger.Request(), Trigger.Response())
+            if not refused.success:
+                break
         assert not refused.success and refused.message == 'grasp/open: ignored while homing'
     finally:
         harness.close()

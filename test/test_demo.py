@@ -71,3 +71,38 @@ def test_the_demo_niced_kinematics_is_the_node_itself_and_ends_on_sigint():
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+class _Proc:
+    """A process stand-in for demo.stop_all: its first wait may be cut by a Ctrl-C."""
+
+    def __init__(self, name: str, log: list, interrupt: bool = False) -> None:
+        self.name, self.log, self.interrupt, self.ended = name, log, interrupt, False
+
+    def poll(self):
+        return 0 if self.ended else None
+
+    def send_signal(self, sig) -> None:
+        self.log.append((self.name, sig))
+
+    def wait(self, timeout=None):
+        if self.interrupt:
+            self.interrupt = False
+            raise KeyboardInterrupt
+        self.ended = True
+        return 0
+
+    def kill(self) -> None:
+        self.log.append((self.name, 'kill'))
+
+
+@pytest.mark.unit
+def test_a_ctrl_c_while_the_suite_stops_stops_it_all_then_ends_the_demo():
+    log = []
+    procs = [_Proc('recorder', log), _Proc('kinematics', log, interrupt=True),
+             _Proc('rig', log)]
+    with pytest.raises(KeyboardInterrupt):
+        demo.stop_all(procs)
+    assert all(p.ended for p in procs)                    # every one waited for, in order
+    # the interrupted one asked again (another SIGINT: a node ends on any of them)
+    assert [name for name, _ in log] == ['recorder', 'kinematics', 'kinematics', 'rig']

@@ -80,6 +80,31 @@ recorder.BagRecorder._scan = scan
 sys.exit(recorder.main(['-o', {bag!r}, '--topics', '/probe/none']))
 '''
 
+# Ctrl-C while rcl starts, before rclpy has its signal handler
+EARLY_SIGNAL = '''
+import os
+import signal
+import rclpy
+from rclpy.node import Node
+from logspiral_ros.ros import runtime
+
+real_init = rclpy.init
+
+def init(*args, **kwargs):
+    os.kill(os.getpid(), signal.SIGINT)
+    real_init(*args, **kwargs)
+
+rclpy.init = init
+built = []
+
+def create():
+    built.append(Node('probe'))
+    yield built[-1]
+
+code = runtime.run_nodes(create, 'probe', ['probe'])
+print('built', len(built), 'code', code, flush=True)
+'''
+
 
 def _run(script: str, shut_down: bool, **fields) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, '-c', script.format(shut_down=shut_down, **fields)],
@@ -124,3 +149,11 @@ def test_a_signal_while_the_recorder_is_built_closes_its_bag(tmp_path):
     proc = _run(RECORDER_BUILT, shut_down=False, bag=str(bag))
     assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
     assert bag.exists() and not needs_recovery(bag)
+
+
+def test_a_signal_while_rcl_starts_ends_the_run_before_any_node():
+    """rclpy installs its handler after rcl_init, which can take a while: a Ctrl-C then
+    must not be lost (the node would run on as if none came)."""
+    proc = _run(EARLY_SIGNAL, shut_down=False)
+    assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
+    assert proc.stdout.strip() == 'built 0 code 0', proc.stdout

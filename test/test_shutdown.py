@@ -12,6 +12,7 @@ import pytest
 
 from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import Reader
 from std_msgs.msg import Float64
 
 from logspiral_ros.tools.bag import BagWriter
@@ -86,10 +87,10 @@ def test_ctrl_c_twice_ends_record_and_replay_cleanly_with_a_readable_bag(tmp_pat
     wait), record while it writes; both exit 0 without a traceback, and the bag record
     wrote is closed (its metadata counts what it holds)."""
     source, recorded = tmp_path / 'source', tmp_path / 'recorded'
-    with BagWriter(source) as writer:           # 20 s of a 100 Hz counter
+    with BagWriter(source) as writer:   # 300 s of a 10 Hz counter: longer than the test may
         x = writer.add_topic('/x', 'std_msgs/msg/Float64', [bag_qos(QoSProfile(depth=10))])
-        for i in range(2000):
-            writer.write(x, 10**9 + i * 10**7, serialize_message(Float64(data=float(i))))
+        for i in range(3000):
+            writer.write(x, 10**9 + i * 10**8, serialize_message(Float64(data=float(i))))
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED='1')
 
     def start(group: int, *args: str) -> subprocess.Popen:
@@ -110,7 +111,7 @@ def test_ctrl_c_twice_ends_record_and_replay_cleanly_with_a_readable_bag(tmp_pat
                     if line.startswith(ready):
                         break
                 logs[name] = ''.join(lines)
-            assert until(lambda: snapshot_count(recorded) > 50, 30.0), 'nothing recorded'
+            assert until(lambda: snapshot_count(recorded) > 10, 30.0), 'nothing recorded'
         finally:
             _ctrl_c_until_gone(record.pid, [record, replay])
             for name, (proc, _) in procs.items():
@@ -119,8 +120,11 @@ def test_ctrl_c_twice_ends_record_and_replay_cleanly_with_a_readable_bag(tmp_pat
     for name, (proc, _) in procs.items():
         assert proc.returncode == 0, (name, logs[name])
         assert 'Traceback' not in logs[name] and 'KeyboardInterrupt' not in logs[name], logs
+    # ended by the signals, not by the bag's end (a replay that ignored them would be
+    # killed by kill_after, or say done after 3000)
+    assert 'replay: interrupted after' in logs['replay'] and 'done' not in logs['replay']
     counted = snapshot_count(recorded)
-    assert counted > 50 and counted == sum(1 for _ in decoded(recorded, '/sig/x', Float64))
+    assert counted > 10 and counted == sum(1 for _ in decoded(recorded, '/sig/x', Float64))
 
 
 def test_ctrl_c_ends_the_demo_with_one_line_and_no_process_left(tmp_path):
@@ -153,4 +157,6 @@ def test_ctrl_c_ends_the_demo_with_one_line_and_no_process_left(tmp_path):
     assert err.strip().splitlines()[-1].startswith('demo: interrupted'), err
     assert 'Traceback' not in err and 'KeyboardInterrupt' not in err, err
     assert until(group_gone, 10.0), 'a process of the suite outlived the demo'
-    assert snapshot_count(tmp_path / 'demo' / 'bag') > 0       # closed: its metadata counts
+    bag = tmp_path / 'demo' / 'bag'
+    with Reader(bag) as reader:          # closed: it opens, and its metadata counts it all
+        assert 0 < snapshot_count(bag) == sum(1 for _ in reader.messages())

@@ -20,13 +20,13 @@ from pathlib import Path
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosbags.rosbag2 import ReaderError
 
 from logspiral_ros.ros.runtime import (
-    ignore_late_signals, quiet_repeat_signals, spin_quietly, split_args)
+    ends_on_signal, ignore_late_signals, init_unless_signalled, quiet_repeat_signals,
+    spin_quietly, split_args)
 from logspiral_ros.tools.bag import (
     BagSummary, bag_summary, play_schedule, read_raw, reconcile_qos, select)
 from logspiral_ros.tools.bag_ros import message_class, rclpy_qos
@@ -87,8 +87,11 @@ class BagPlayer(Node):
                     origin = time.monotonic() - offset
                 if self.stopped.wait(origin + offset - time.monotonic()):
                     break
-                self._pubs[msg.topic].publish(msg.data)
-                self.published += 1
+                with ends_on_signal(self.context):   # a signal may end it mid-publish
+                    self._pubs[msg.topic].publish(msg.data)
+                    self.published += 1
+                if not rclpy.ok(context=self.context):
+                    break
                 last = offset
             if not loop or origin is None:
                 break
@@ -104,10 +107,12 @@ class BagPlayer(Node):
 def _parse(argv: list[str]) -> argparse.Namespace:
     ap = OneLineParser(prog='replay', description=__doc__.split('\n')[0])
     ap.add_argument('bag')
-    ap.add_argument('-r', '--rate', type=float, default=1.0, help='time factor, > 0 (default %(default)s)')
+    ap.add_argument('-r', '--rate', type=float, default=1.0,
+                    help='time factor, > 0 (default %(default)s)')
     ap.add_argument('--topics', nargs='+', default=None, help='topic names or patterns')
     ap.add_argument('-l', '--loop', action='store_true')
-    ap.add_argument('--start-offset', type=float, default=0.0, help='s into the bag, >= 0 (default %(default)s)')
+    ap.add_argument('--start-offset', type=float, default=0.0,
+                    help='s into the bag, >= 0 (default %(default)s)')
     ap.add_argument('--namespace', default='', help='prefix every topic with /NS')
     ap.add_argument('--wait-for-subscribers', action='store_true',
                     help='start once every topic has a subscriber')
@@ -149,38 +154,49 @@ def main(args: list[str] | None = None) -> int:
         print_info(summary)
         return 0
     quiet_repeat_signals()          # Ctrl-C and launch's second SIGINT end the play
-    rclpy.init(args=['replay'] + argv)
-    player = None
-    executor = SingleThreadedExecutor()
-    spinner = threading.Thread(target=lambda: (spin_quietly(executor), player.stopped.set()),
-                               daemon=True)
+    if not init_unless_signalled(['replay'] + argv):
+        print('replay: interrupted after 0 messages', flush=True)
+        return 0
+    player = executor = spinner = None
     try:
-        player = BagPlayer(opts.bag, opts.topics, opts.namespace)
-        executor.add_node(player)
-        spinner.start()
-        if opts.wait_for_subscribers and not player.wait_for_subscribers(opts.wait_timeout):
-            print('replay: not every topic has a subscriber, playing anyway', file=sys.stderr)
-        print(f'replay: playing {len(player.topics)} topic(s) from {opts.bag}', flush=True)
-        player.play(opts.rate, opts.start_offset, opts.loop)
-        player.wait_acked()
-        print(f'replay: done, {player.published} messages', flush=True)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except _rclpy.RCLError:
-        if rclpy.ok():                    # not the context a signal ended: a real fault
-            raise
+        with ends_on_signal():
+            executor = SingleThreadedExecutor()
+            player = BagPlayer(opts.bag, opts.topics, opts.namespace)
+            executor.add_node(player)
+            spinner = threading.Thread(
+                target=lambda: (spin_quietly(executor), player.stopped.set()), daemon=True)
+            spinner.start()
+            _play(player, opts)
     except (OSError, ReaderError) as err:
         print(f'replay: {_one_line(err)}', file=sys.stderr)
         return 1
     finally:
-        executor.shutdown()  # stop the spinner before the node goes away
-        if spinner.is_alive():
+        if executor is not None:
+            executor.shutdown()  # stop the spinner before the node goes away
+        if spinner is not None and spinner.is_alive():
             spinner.join(5)
         if player is not None:
             player.destroy_node()
         rclpy.try_shutdown()
         ignore_late_signals()
     return 0
+
+
+def _play(player: BagPlayer, opts: argparse.Namespace) -> None:
+    """Wait for subscribers if asked, play, say how it ended."""
+    def running() -> bool:       # not ended by a signal (the spinner ends with it)
+        return rclpy.ok(context=player.context) and not player.stopped.is_set()
+    if opts.wait_for_subscribers and not player.wait_for_subscribers(opts.wait_timeout) \
+            and running():
+        print('replay: not every topic has a subscriber, playing anyway', file=sys.stderr)
+    if running():
+        print(f'replay: playing {len(player.topics)} topic(s) from {opts.bag}', flush=True)
+        player.play(opts.rate, opts.start_offset, opts.loop)
+    if not running():
+        print(f'replay: interrupted after {player.published} messages', flush=True)
+        return
+    player.wait_acked()
+    print(f'replay: done, {player.published} messages', flush=True)
 
 
 def _one_line(err: Exception) -> str:

@@ -84,6 +84,28 @@ def _short(value: Any, limit: int = 60) -> str:
     return text if len(text) <= limit else text[:limit] + f'... ({len(text)} characters)'
 
 
+def _an_allowed_integer(param: Param, kind: str, value: Any) -> bool:
+    """An integer given for a float whose value as a float would be allowed."""
+    if kind != 'float' or not isinstance(value, int) or isinstance(value, bool):
+        return False
+    if param.range is not None and not param.range[0] <= value <= param.range[1]:
+        return False
+    try:
+        if param.rule is not None:
+            param.rule(float(value))
+    except ValueError:
+        return False
+    return True
+
+
+def _allowed(param: Param, kind: str, value: Any) -> bool:
+    try:
+        _scalar(param, kind, value)
+    except ParamError:
+        return False
+    return True
+
+
 def _scalar(param: Param, kind: str, value: Any) -> Any:
     """The value converted to ``kind``, or raise ParamError."""
     ok = {'bool': isinstance(value, bool),
@@ -98,8 +120,7 @@ def _scalar(param: Param, kind: str, value: Any) -> Any:
         ok = param.range[0] <= value <= param.range[1]
     if ok and param.choices:
         ok = value in param.choices
-    if not ok and kind == 'float' and isinstance(value, int) and not isinstance(value, bool) \
-            and (param.range is None or param.range[0] <= value <= param.range[1]):
+    if not ok and _an_allowed_integer(param, kind, value):
         raise ParamError(f'{param.name}: {value} is an integer, the parameter a float: write '
                          f'{value}.0 (allowed {param.allowed()})')
     if not ok:
@@ -121,6 +142,13 @@ def check(param: Param, value: Any, topic_check: Callable[[str], None] | None = 
         try:
             return [_scalar(param, kind, v) for v in value]
         except ParamError:
+            integers = [_an_allowed_integer(param, kind, v) for v in value]
+            if any(integers) and all(i or _allowed(param, kind, v)
+                                     for i, v in zip(integers, value)):
+                fixed = [float(v) for v in value]
+                raise ParamError(f'{param.name}: {_short(list(value))} holds integers, the '
+                                 f'parameter floats: write {_short(fixed)} (allowed '
+                                 f'{param.allowed()})') from None
             raise ParamError(f'{param.name}: allowed {param.allowed()}, '
                              f'got {_short(list(value))}') from None
     if param.kind == 'topic':

@@ -10,9 +10,12 @@ import gc
 import re
 import signal
 import sys
-from collections.abc import Callable, Iterable, Sequence
+import threading
+from collections.abc import Callable, Iterable, Iterator, Sequence
 
 import rclpy
+from rclpy.context import Context
+from rclpy.exceptions import NotInitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -70,32 +73,57 @@ def node_args(prog: str, doc: str, tables: Sequence[Sequence[Param]],
     return full
 
 
+_SIGNALLED = threading.Event()     # a SIGINT came (quiet_repeat_signals' handler)
+
+
 def quiet_repeat_signals() -> None:
-    """Before rclpy.init: SIGINT only ends the context (rclpy's handler), never raises."""
+    """Before rclpy.init: SIGINT only ends the context (rclpy's handler), never raises; one
+    before rclpy's handler exists is remembered (:func:`init_unless_signalled`)."""
     # rclpy's own handler shuts the context down and then calls the Python-level handler
     # it replaced: the default one raises KeyboardInterrupt, which a second SIGINT (launch
-    # forwards one after the terminal's) delivers in the middle of the clean-up. Ours does
-    # nothing: rclpy's handler alone ends the executor.
-    signal.signal(signal.SIGINT, lambda signum, frame: None)
+    # forwards one after the terminal's) delivers in the middle of the clean-up. Ours only
+    # takes note: rclpy's handler alone ends the executor.
+    _SIGNALLED.clear()
+    signal.signal(signal.SIGINT, lambda signum, frame: _SIGNALLED.set())
+
+
+def init_unless_signalled(args: list[str]) -> bool:
+    """rclpy.init; False, the context shut down again, if a SIGINT came while rcl started
+    (before rclpy installs its handler, which would have ended it): nothing is to run."""
+    rclpy.init(args=args)
+    if _SIGNALLED.is_set():
+        rclpy.try_shutdown()
+        ignore_late_signals()
+        return False
+    return True
 
 
 def ignore_late_signals() -> None:
     """The very last step of an exit: a late second signal must not turn the exit code into
-    "killed by SIGINT" while the interpreter finalises (rclpy's shutdown restores the
-    default handler)."""
+    "killed by SIGINT" while the interpreter finalises (CPython resets the signals Python
+    handles to their default then)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def ends_on_signal(context: Context | None = None) -> Iterator[None]:
+    """The block ended by a signal is a normal end: KeyboardInterrupt, the executor's
+    ExternalShutdownException, and rclpy's errors (RCLError, NotInitializedException) once
+    the signal shut ``context`` down; with it still up they are raised."""
+    try:
+        yield
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (_rclpy.RCLError, NotInitializedException):
+        if rclpy.ok(context=context):           # not the context a signal ended: a fault
+            raise
 
 
 def spin_quietly(executor: SingleThreadedExecutor) -> None:
     """``executor.spin()`` for a thread of its own: returns when a signal (or the owner's
     shutdown) ends it, without a traceback in that thread."""
-    try:
+    with ends_on_signal(executor.context):
         executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except _rclpy.RCLError:
-        if rclpy.ok(context=executor.context):      # not the context a signal ended
-            raise
 
 
 def build_frozen(create: Callable[[], Iterable[Node]], add: Callable[[Node], object]) -> None:
@@ -125,7 +153,8 @@ def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
     every node built, last first."""
     quiet_repeat_signals()
     sys.setswitchinterval(SWITCH_INTERVAL_S)      # the driver's CAN thread: 1 kHz
-    rclpy.init(args=args)
+    if not init_unless_signalled(args):
+        return 0
     executor = SingleThreadedExecutor()   # before the nodes: a signal may end the context
     code = 0
     with _clean_up(executor) as clean_up:
@@ -134,16 +163,12 @@ def run_nodes(create: Callable[[], Iterable[Node]], name: str, args: list[str],
             clean_up.callback(on_exit, node)
             executor.add_node(node)
         try:
-            build_frozen(create, add)
-            executor.spin()
+            with ends_on_signal():
+                build_frozen(create, add)
+                executor.spin()
         except (ParamError, *config_errors) as err:
             print(f'{name}: {" ".join(str(err).split())}', file=sys.stderr)   # one line
             code = 1
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except _rclpy.RCLError:
-            if rclpy.ok():                    # not the context a signal ended: a real fault
-                raise
     return code
 
 

@@ -41,8 +41,10 @@ def parse(argv: list[str]) -> argparse.Namespace:
     parser = OneLineParser(prog='demo', description=__doc__.split('\n\n')[0])
     parser.add_argument('--diameter', type=float, default=0.04,
                         help='object diameter in m (0.02-0.06, default %(default)s)')
-    parser.add_argument('--out', default='out/demo', help='output folder, replaced (default %(default)s)')
-    parser.add_argument('--hold', type=float, default=2.0, help='hold time in s (0.5-20, default %(default)s)')
+    parser.add_argument('--out', default='out/demo',
+                        help='output folder, replaced (default %(default)s)')
+    parser.add_argument('--hold', type=float, default=2.0,
+                        help='hold time in s (0.5-20, default %(default)s)')
     parser.add_argument('--wiring', choices=('local', 'topics'), default='local',
                         help='local: driver + controller in one process (the fast path, '
                         'default); topics: every node a process')
@@ -94,8 +96,29 @@ def spawn_suite(rig_args: list[str], driver_args: list[str], wiring: str
                 ) -> list[subprocess.Popen]:
     """As launch/bringup.launch.py starts it: the simulated rig (first, stopped last: the
     driver's zeros reach it), driver and controller (:func:`spawn_gripper`), kinematics."""
-    return [_spawn('sim_rig', *ros_args('sim_rig'), *rig_args),
-            *spawn_gripper(driver_args, wiring), _spawn('kinematics', *ros_args('kinematics'))]
+    started = []
+    try:       # a Ctrl-C between two: the ones started are stopped, not left behind
+        started.append(_spawn('sim_rig', *ros_args('sim_rig'), *rig_args))
+        started += spawn_gripper(driver_args, wiring)
+        started.append(_spawn('kinematics', *ros_args('kinematics')))
+    except BaseException:
+        stop_all(started)
+        raise
+    return started
+
+
+def stop_all(procs: list[subprocess.Popen]) -> None:
+    """Stop ``procs`` in order, each waited for; a Ctrl-C meanwhile (the first one: the
+    demo ignores the rest) is raised after the last."""
+    interrupted = False
+    for proc in procs:
+        try:
+            _stop(proc)
+        except KeyboardInterrupt:
+            interrupted = True
+            _stop(proc)
+    if interrupted:
+        raise KeyboardInterrupt
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
@@ -208,8 +231,7 @@ def grasp_sequence(diameter: float, hold: float, wiring: str, bag: Path | None,
             step = float(np.linalg.norm(commander.final_reference - commander.initial_tip))
             return phases, commander.hold_grasp, commander.contact, step
     finally:
-        for proc in [*recorder, *reversed(suite)]:   # the rig last: the driver zeroes the motor
-            _stop(proc)
+        stop_all([*recorder, *reversed(suite)])   # the rig last: the driver zeroes the motor
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -241,21 +263,7 @@ def _interrupt_once(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse(sys.argv[1:] if argv is None else argv)
-    signal.signal(signal.SIGINT, _interrupt_once)
-    try:
-        summary = run(args)
-    except (DesignError, ValueError, TimeoutError, RuntimeError, OSError, ReaderError,
-            AnyReaderError) as err:   # RuntimeError: a suite process stopped
-        print(f'demo: error: {err}', file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        if sys.stdout.isatty():
-            print()                   # below the progress line
-        print(f'demo: interrupted; the suite is stopped, the bag so far in {args.out}/bag, '
-              'no plots or summary', file=sys.stderr)
-        return 130
+def _report(summary: dict, out: str) -> None:
     f = _fmt
     print(f"closed in {summary['closed_after_s']:.2f} s"
           f"{' (contact felt from the motor current)' if summary['contact_detected'] else ''}"
@@ -269,7 +277,24 @@ def main(argv: list[str] | None = None) -> int:
     print(f"grasp held: {'yes' if summary['grasp_held'] else 'no'} "
           f"({grasp.get('contacts', 0)} segments on the object, hold tension "
           f"{_fmt(summary['hold_tension_n'], 1, 'N', 2)})")
-    print(f'wrote {args.out}/summary.json, {len(summary["plots"])} plots and the bag')
+    print(f'wrote {out}/summary.json, {len(summary["plots"])} plots and the bag')
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(sys.argv[1:] if argv is None else argv)
+    signal.signal(signal.SIGINT, _interrupt_once)
+    try:
+        _report(run(args), args.out)
+    except (DesignError, ValueError, TimeoutError, RuntimeError, OSError, ReaderError,
+            AnyReaderError) as err:   # RuntimeError: a suite process stopped
+        print(f'demo: error: {err}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        if sys.stdout.isatty():
+            print()                   # below the progress line
+        print(f'demo: interrupted; the suite is stopped, the bag so far in {args.out}/bag, '
+              'no plots or summary', file=sys.stderr)
+        return 130
     return 0
 
 
