@@ -1,7 +1,5 @@
 """grasp/home through the nodes: the controller on the driver's fast path homes the
 simulated gripper from a wrong zero and the driver's motor/set_zero puts the zero there."""
-import time
-
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
@@ -9,7 +7,7 @@ from std_srvs.srv import Trigger
 
 from logspiral_ros.nodes.controller import SmcController
 from logspiral_ros.nodes.driver import DriverNode
-from ros_helpers import spinning
+from ros_helpers import spinning, until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -28,14 +26,15 @@ def test_grasp_home_finds_the_zero_from_a_wrong_offset(offset):
     try:
         with spinning(context, driver, ctl, client_node):
             assert home.wait_for_service(timeout_sec=10.0)
-            end = time.monotonic() + 10.0
-            while ctl.sup.mode is None and time.monotonic() < end:
-                time.sleep(0.01)       # polls the condition; nothing waits on the sleep
-            future = home.call_async(Trigger.Request())
-            end = time.monotonic() + 60.0
-            while not future.done() and time.monotonic() < end:
-                time.sleep(0.01)
-            reply = future.result()
+            until(lambda: ctl.sup.mode is not None, 10.0)
+            # a host stall over feedback_timeout_s aborts the homing, as it must (this
+            # process also runs the rig): asked again then, up to twice
+            for _ in range(3):
+                future = home.call_async(Trigger.Request())
+                assert until(future.done, 60.0), 'grasp/home did not answer'
+                reply = future.result()
+                if reply.success or 'feedback gap' not in reply.message:
+                    break
             assert reply is not None and reply.success, reply
             # the joint position the driver now reports is the plant's true one (the offset
             # itself may differ by whole turns: the encoder's turn count is the driver's own)

@@ -403,7 +403,8 @@ def test_replay_latches_transient_local(ros, tmp_path):
     bag = tmp_path / 'bag'
     _timed_bag(bag, 300)
     got = _receive(ros, '/lt/x')
-    proc = start('replay', str(bag), '--namespace', 'lt', '--rate', '0.5')
+    # looping: however long discovery takes, the counter keeps coming
+    proc = start('replay', str(bag), '--namespace', 'lt', '--rate', '0.5', '--loop')
     try:
         wait_until(lambda: len(got) >= 10, 30, 'replay running')
         # Subscribed after the description went out: transient-local still delivers it.
