@@ -10,7 +10,6 @@ import gc
 import re
 import signal
 import sys
-import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
 
 import rclpy
@@ -73,7 +72,14 @@ def node_args(prog: str, doc: str, tables: Sequence[Sequence[Param]],
     return full
 
 
-_SIGNALLED = threading.Event()     # a SIGINT came (quiet_repeat_signals' handler)
+_signalled = False     # a SIGINT came (quiet_repeat_signals' handler)
+
+
+def _note_signal(signum: int, frame: object) -> None:
+    # One store and nothing else: a handler that calls into a lock (threading.Event.set)
+    # is re-entered by the next signal of a storm mid-call, down to a RecursionError.
+    global _signalled
+    _signalled = True
 
 
 def quiet_repeat_signals() -> None:
@@ -83,15 +89,16 @@ def quiet_repeat_signals() -> None:
     # it replaced: the default one raises KeyboardInterrupt, which a second SIGINT (launch
     # forwards one after the terminal's) delivers in the middle of the clean-up. Ours only
     # takes note: rclpy's handler alone ends the executor.
-    _SIGNALLED.clear()
-    signal.signal(signal.SIGINT, lambda signum, frame: _SIGNALLED.set())
+    global _signalled
+    _signalled = False
+    signal.signal(signal.SIGINT, _note_signal)
 
 
 def init_unless_signalled(args: list[str]) -> bool:
     """rclpy.init; False, the context shut down again, if a SIGINT came while rcl started
     (before rclpy installs its handler, which would have ended it): nothing is to run."""
     rclpy.init(args=args)
-    if _SIGNALLED.is_set():
+    if _signalled:
         rclpy.try_shutdown()
         ignore_late_signals()
         return False
