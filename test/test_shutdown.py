@@ -29,17 +29,24 @@ def _foreground_child() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def _start(exe: str, group: int, *args: str) -> subprocess.Popen:
+def _popen(group: int, *argv: str, stdout=subprocess.PIPE) -> subprocess.Popen:
+    """``python -m logspiral_ros ARGV`` in process group ``group`` (0: a new one, led by it)
+    as a terminal's foreground job would run it."""
     return subprocess.Popen(
-        [sys.executable, '-m', 'logspiral_ros', exe, '--ros-args', *args], cwd=ROOT,
-        env=dict(os.environ, PYTHONPATH=str(ROOT)), stdout=subprocess.DEVNULL,
+        [sys.executable, '-m', 'logspiral_ros', *argv], cwd=ROOT,
+        env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED='1'), stdout=stdout,
         stderr=subprocess.PIPE, text=True, process_group=group,
         preexec_fn=_foreground_child)
 
 
-def _wait_ready(proc: subprocess.Popen, needle: str) -> list[str]:
+def _start(exe: str, group: int, *args: str) -> subprocess.Popen:
+    return _popen(group, exe, '--ros-args', *args, stdout=subprocess.DEVNULL)
+
+
+def _wait_ready(stream, needle: str) -> list[str]:
+    """The lines of ``stream`` up to the one that says ``needle`` (the process runs)."""
     lines = []
-    for line in proc.stderr:            # blocks until the node logs that it runs
+    for line in stream:                 # blocks until the process says it runs
         lines.append(line)
         if needle in line:
             return lines
@@ -70,7 +77,7 @@ def test_ctrl_c_twice_to_the_process_group_ends_every_node_cleanly(tmp_path):
     # a node that hangs before it is ready must not hang the suite: killed after 90 s
     with kill_after(90.0, procs.values()):
         try:
-            logs = {exe: _wait_ready(p, READY[exe]) for exe, p in procs.items()}
+            logs = {exe: _wait_ready(p.stderr, READY[exe]) for exe, p in procs.items()}
         finally:
             _ctrl_c_until_gone(driver.pid, procs.values())
             for exe, p in procs.items():
@@ -91,26 +98,15 @@ def test_ctrl_c_twice_ends_record_and_replay_cleanly_with_a_readable_bag(tmp_pat
         x = writer.add_topic('/x', 'std_msgs/msg/Float64', [bag_qos(QoSProfile(depth=10))])
         for i in range(3000):
             writer.write(x, 10**9 + i * 10**8, serialize_message(Float64(data=float(i))))
-    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED='1')
-
-    def start(group: int, *args: str) -> subprocess.Popen:
-        return subprocess.Popen([sys.executable, '-m', 'logspiral_ros', *args], cwd=ROOT,
-                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True, process_group=group, preexec_fn=_foreground_child)
-    record = start(0, 'record', '-o', str(recorded), '--namespace', 'sig', '--flush-period',
-                   '0.1')
-    replay = start(record.pid, 'replay', str(source), '--namespace', 'sig')
+    record = _popen(0, 'record', '-o', str(recorded), '--namespace', 'sig', '--flush-period',
+                    '0.1')
+    replay = _popen(record.pid, 'replay', str(source), '--namespace', 'sig')
     procs = {'record': (record, 'record: ready'), 'replay': (replay, 'replay: playing')}
     logs = {}
     with kill_after(90.0, [record, replay]):
         try:
             for name, (proc, ready) in procs.items():
-                lines = []
-                for line in proc.stdout:         # blocks until the tool says it runs
-                    lines.append(line)
-                    if line.startswith(ready):
-                        break
-                logs[name] = ''.join(lines)
+                logs[name] = ''.join(_wait_ready(proc.stdout, ready))
             assert until(lambda: snapshot_count(recorded) > 10, 30.0), 'nothing recorded'
         finally:
             _ctrl_c_until_gone(record.pid, [record, replay])
@@ -130,18 +126,11 @@ def test_ctrl_c_twice_ends_record_and_replay_cleanly_with_a_readable_bag(tmp_pat
 def test_ctrl_c_ends_the_demo_with_one_line_and_no_process_left(tmp_path):
     """The demo in a terminal: Ctrl-C (and more of them) while the suite runs stops every
     process it started, closes the bag, says so in one line, exit 130; no traceback."""
-    demo = subprocess.Popen(
-        [sys.executable, '-m', 'logspiral_ros', 'demo', '--out', str(tmp_path / 'demo')],
-        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED='1'),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, process_group=0,
-        preexec_fn=_foreground_child)
+    demo = _popen(0, 'demo', '--out', str(tmp_path / 'demo'))
     lines = []
     with kill_after(120.0, [demo]):
         try:
-            for line in demo.stdout:          # the suite runs: it closed, it holds
-                lines.append(line)
-                if '] closed ' in line:
-                    break
+            lines = _wait_ready(demo.stdout, '] closed ')   # it closed, it holds
         finally:
             _ctrl_c_until_gone(demo.pid, [demo], signals=1000)
             out, err = demo.communicate(timeout=60)
