@@ -7,8 +7,9 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
   command per sample (what any loop that crosses processes is bounded by);
 - fast path: ``sim_rig`` + ``bringup --rig --nodes driver controller`` (simulated gripper,
   no object; as the launch file and the demo start it, with their defaults): the
-  controller's update runs in the driver's CAN thread on each feedback frame (normal
-  scheduling, the simulated suite's default);
+  controller's update runs on each feedback frame in the CAN thread of the driver's loop
+  process (a child without ROS that owns the bus; normal scheduling, the simulated
+  suite's default);
 - object: the same with the movable 40 mm object laid on the level-mounted gripper;
 - fifo: the fast path with the CAN thread under SCHED_FIFO 50 (``thread_priority``, the
   default with a real motor) and the rig's motors at 49 (``sim.thread_priority``), where
@@ -17,8 +18,8 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 - topics: driver and controller as two processes (motor/joint_states -> motor/command);
 - noros: the fast path's code (the driver's ``Driver`` and the controller's
   ``LoopRunner``, their defaults) in a process that starts no ROS, against the fast row's
-  rig: what the loop's thread gets on this machine when no publisher or executor shares
-  its interpreter (its reports, the same values, come as JSON lines on its stdout);
+  rig: the loop process without the parent that relays to it (its reports, the same
+  values, come as JSON lines on its stdout);
 - norosfifo: the same with its CAN thread under SCHED_FIFO 50 and the rig's motors at 49.
 
 Figures over the whole run, from the controller's and the driver's /diagnostics (1 Hz, each
@@ -184,7 +185,7 @@ def noros_role(channel: str, seconds: float, priority: int = 0) -> None:
             if next_closure == math.inf and runner.sup.counts['steps'] > 200:
                 next_closure = now            # the parent measures from here, as the suite's
             if now >= next_closure:
-                runner.command(runner.sup.command_closure, (0.6, 0.1)[k % 2])
+                runner.command('command_closure', (0.6, 0.1)[k % 2])
                 next_closure, k = next_closure + 3.0, k + 1
             runner.watchdog(parse_driver_state(driver.state(), name))
             if now >= next_report:
@@ -365,10 +366,11 @@ def _spin_until(executor, done, timeout: float) -> None:
 
 
 NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
-         'fast': 'fast path: driver + controller in one process, the rig in its own',
+         'fast': 'fast path: driver + controller nodes in one process, the loop in the '
+                 "driver's loop process, the rig in its own",
          'object': 'fast path, movable 40 mm object held',
          'fifo': 'fast path, CAN thread SCHED_FIFO 50, rig 49 (thread_priority)',
-         'inproc': 'fast path, the rig inside the driver process',
+         'inproc': "fast path, the rig and the loop inside the nodes' process (interface sim)",
          'topics': 'topics: driver and controller as 2 processes',
          'noros': "the fast path's code in a process without ROS, the rig in its own",
          'norosfifo': 'the same, CAN thread SCHED_FIFO 50, rig 49'}

@@ -35,6 +35,24 @@ def fifo_allowed() -> bool:
     return result[0]
 
 
+def children(pid: int) -> list[int]:
+    """The processes ``pid`` started (the rig's world, the driver's loop process)."""
+    kids = []
+    for task in os.listdir(f'/proc/{pid}/task'):
+        with open(f'/proc/{pid}/task/{task}/children') as f:
+            kids += [int(k) for k in f.read().split()]
+    return kids
+
+
+def ended(pid: int) -> bool:
+    """The process ``pid`` no longer runs (gone, or ended and not yet reaped)."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(') ', 1)[-1][0] == 'Z'
+    except FileNotFoundError:
+        return True
+
+
 def until(done: Callable[[], bool], timeout: float, poll: float = 0.005) -> bool:
     """Poll ``done`` until it holds or ``timeout`` s pass; whether it held (the sleep only
     paces the polls: nothing waits on it)."""

@@ -235,7 +235,7 @@ def test_grasp_open_answers_what_it_did():
         # homing ends on a feedback gap, which a loaded machine makes: asked at once, and
         # again if a gap ended it in between (then open was accepted: a goal, homing again)
         for _ in range(5):
-            harness.ctl.runner.command(harness.ctl.sup.start_homing)
+            harness.ctl.runner.command('start_homing')
             refused = harness.ctl._on_open(Trigger.Request(), Trigger.Response())
             if not refused.success:
                 break

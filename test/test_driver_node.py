@@ -351,7 +351,7 @@ def test_bus_diagnostic_counts_error_frames_in_process():
             deadline = time.monotonic() + 5
             while node.driver.canbus.stats.error_frames < 3 and time.monotonic() < deadline:
                 time.sleep(0.005)
-            values = {kv.key: kv.value for kv in node._bus_diag().values}
+            values = {kv.key: kv.value for kv in node._bus_diag(node.driver.diagnostics()[1]).values}
             assert (values['bus_errors'], values['rx_overflows'], values['error_passive_events'],
                     values['error_state']) == ('1', '1', '1', 'passive')
         finally:

@@ -34,7 +34,7 @@ def test_the_update_runs_on_every_feedback_frame_and_commands_the_driver(suite):
     ctl = SmcController(context=context)
     fed, seen, threads = [0], [], set()
     read_before_arrival = []
-    original_update, original_feedback = ctl._on_local_sample, driver._on_feedback
+    original_update, original_feedback = driver._fast[1], driver._on_feedback
 
     def counted_feedback(name, arrival):   # the driver's CAN thread, every frame passed on
         fed[0] += 1

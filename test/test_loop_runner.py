@@ -41,7 +41,7 @@ def feed(runner, clocks, n, angle=0.2):
 
 def test_every_step_writes_its_torque_and_is_timed_on_the_given_clocks(path):
     runner, clocks, written = rig(path)
-    runner.command(runner.sup.command_closure, 0.5)
+    runner.command('command_closure', 0.5)
     feed(runner, clocks, 50)
     assert runner.sup.counts['steps'] == 50 and len(written) == 50
     stamp, sample = runner.take_telemetry()
@@ -105,7 +105,7 @@ def test_a_driver_that_cannot_be_commanded_stops_the_writes_until_it_can(path):
 
 def test_commands_events_reach_the_watchdog_and_skipped_samples_are_not_steps(path):
     runner, clocks, written = rig(path)
-    runner.command(runner.sup.command_closure, 2.0)           # out of [0, 1]: refused
+    runner.command('command_closure', 2.0)           # out of [0, 1]: refused
     assert any(e.warning and '2.0' in e.message for e in runner.watchdog())
     feed(runner, clocks, 5)
     rows, steps = len(runner.stats.rows), len(written)
@@ -119,7 +119,7 @@ def test_commands_events_reach_the_watchdog_and_skipped_samples_are_not_steps(pa
 
 def test_feedback_that_stops_faults_on_the_watchdog(path):
     runner, clocks, written = rig(path)
-    runner.command(runner.sup.command_closure, 0.5)
+    runner.command('command_closure', 0.5)
     feed(runner, clocks, 10)
     clocks.advance(0.2)                                      # beyond feedback_timeout 0.1 s
     events = runner.watchdog()

@@ -10,30 +10,17 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
 
-from ros_helpers import ROOT, Recorder, fifo_allowed, kill_after, start_node, until
+from ros_helpers import (
+    ROOT, Recorder, children, ended, fifo_allowed, kill_after, start_node, until)
 
 pytestmark = pytest.mark.ros
 
 NS = f'/rig_test_{os.getpid()}'
 
 
-def _children(pid: int) -> list[int]:
-    kids = []
-    for task in os.listdir(f'/proc/{pid}/task'):
-        with open(f'/proc/{pid}/task/{task}/children') as f:
-            kids += [int(k) for k in f.read().split()]
-    return kids
-
-
 def _gone(pid: int, timeout: float) -> bool:
     """The process ``pid`` no longer exists (polled until ``timeout``)."""
-    def ended() -> bool:
-        try:
-            with open(f'/proc/{pid}/stat') as f:
-                return f.read().split(') ')[-1][0] == 'Z'   # ended, its parent not yet reaped it
-        except FileNotFoundError:
-            return True
-    return until(ended, timeout, poll=0.05)
+    return until(lambda: ended(pid), timeout, poll=0.05)
 
 
 def _driver() -> subprocess.Popen:
@@ -60,7 +47,7 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
     procs = [rig, driver]
     try:
         assert probe.wait(lambda: len(probe.rows['motor']) > 50, 60), 'no feedback via the rig'
-        (world_pid,) = _children(rig.pid)  # the world's process: motors, plant, socket
+        (world_pid,) = children(rig.pid)  # the world's process: motors, plant, socket
         driver.kill()                      # a crash: no zeros, no goodbye
         driver.wait()
         first += driver.stderr.read()
@@ -88,8 +75,9 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
         can_thread = next(d[bus][1] for _, d in probe.snapshot('diagnostics')
                           if bus in d)['can_thread']
         assert (values['motors_thread'], can_thread) == ('normal', 'normal')
+        (loop_pid,) = children(driver.pid)     # the driver's loop process: its CAN thread
         assert _fifo_threads(rig.pid) == _fifo_threads(world_pid) \
-            == _fifo_threads(driver.pid) == []
+            == _fifo_threads(driver.pid) == _fifo_threads(loop_pid) == []
     finally:
         probe.close()
         for proc in procs[1:] + procs[:1]:   # the driver first: its zeros reach the rig
@@ -135,7 +123,7 @@ def test_a_killed_rig_takes_its_world_along():
     """SIGKILL (no clean-up runs): the world's process ends at the end of its pipe, and
     the channel is free for the next rig."""
     rig = _inertia_rig('rig-killed')
-    (world_pid,) = _children(rig.pid)
+    (world_pid,) = children(rig.pid)
     rig.kill()
     rig.wait()
     assert _gone(world_pid, 10.0), "the world's process outlived its killed node"
@@ -146,7 +134,7 @@ def test_a_killed_rig_takes_its_world_along():
 
 def test_a_killed_world_ends_its_rig_with_one_line():
     rig = _inertia_rig('world-killed')
-    (world_pid,) = _children(rig.pid)
+    (world_pid,) = children(rig.pid)
     os.kill(world_pid, signal.SIGKILL)
     assert rig.wait(30) == 1                        # at its next request (the 1 Hz clock)
     assert rig.stderr.read().strip().splitlines()[-1:] == [
@@ -183,9 +171,10 @@ def test_each_process_runs_at_its_own_priority():
                 while needle not in line:
                     line = proc.stderr.readline()
                     assert line, f'{proc.args[3]} ended before it ran'
-        (world,) = _children(rig.pid)
+        (world,) = children(rig.pid)
         assert _fifo_threads(rig.pid) == [] and _fifo_threads(world) == [7]
-        assert _fifo_threads(driver.pid) == [9]
+        (loop,) = children(driver.pid)        # the CAN thread is in the loop process
+        assert _fifo_threads(driver.pid) == [] and _fifo_threads(loop) == [9]
     finally:
         for proc in reversed(procs):         # the driver first: its zeros reach the rig
             if proc.poll() is None:

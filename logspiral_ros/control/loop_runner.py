@@ -19,7 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from logspiral_ros.control.grasp_loop import LoopSample
+from logspiral_ros.control.grasp_loop import CONTACT, FREE_SPACE, LoopSample
+from logspiral_ros.control.homing import HomingResult
+from logspiral_ros.control.smc import Gains
 from logspiral_ros.control.supervisor import Decision, DriverStatus, Event, Supervisor
 
 
@@ -62,13 +64,21 @@ class LoopStats:
 
 class LoopRunner:
     """``sup`` stepped on samples, ticked by a watchdog; its torques to ``write(torque)``,
-    which returns the driver's refusal (a 'rejected' event) or None."""
+    which returns the driver's refusal (a 'rejected' event) or None. ``driver_state``: the
+    driver's status where it is at hand (the fast path: polled by each watchdog tick);
+    over topics the node hands on ``motor/state`` instead.
+
+    The node reads and commands the supervisor only through these methods (each takes the
+    lock), so the same calls can reach a runner in another process
+    (:class:`~logspiral_ros.ros.loop_process.RemoteLoop`)."""
 
     def __init__(self, sup: Supervisor, write: Callable[[float], str | None],
                  clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time) -> None:
+                 wall: Callable[[], float] = time.time,
+                 driver_state: Callable[[], DriverStatus] | None = None) -> None:
         self.sup = sup
         self.write = write
+        self.driver_state = driver_state
         self.clock, self.wall = clock, wall
         self.lock = threading.Lock()
         self.stats = LoopStats()
@@ -91,10 +101,20 @@ class LoopRunner:
             start = received if arrival is None else arrival
             self.stats.add(received, decision.gap, self.wall() - stamp, self.clock() - start)
 
+    def feed(self, sample: Any, motor: str, received: float, arrival: float) -> None:
+        """:meth:`sample` with ``motor``'s row of a driver's ``JointSample`` (the fast path:
+        the driver's CAN thread)."""
+        i = sample.names.index(motor)
+        self.sample(sample.stamp, received, sample.position[i], sample.velocity[i],
+                    sample.effort[i], arrival)
+
     def watchdog(self, driver: DriverStatus | None = None) -> tuple[Event, ...]:
         """The periodic tick (every few ms; now: ``clock`` once the lock is held, so no
         sample is newer), with the driver's status when this side polls it (a changed one
-        is handed on); the events since the last call."""
+        is handed on; without it, ``driver_state``'s, if given, polled before the lock is
+        taken: it takes the driver's); the events since the last call."""
+        if driver is None and self.driver_state is not None:
+            driver = self.driver_state()
         with self.lock:
             if driver is not None and driver != self._driver:
                 self._driver = driver
@@ -104,14 +124,55 @@ class LoopRunner:
             self.events.clear()
         return events
 
-    def command(self, method: Callable[..., tuple[Event, ...]], *args: Any
-                ) -> tuple[Event, ...]:
-        """A supervisor method that returns events (a command, a driver state), locked;
-        its events (queued for the node's timers too)."""
+    # supervisor methods that command it and return events
+    COMMANDS = ('command_closure', 'command_diameter', 'open', 'start_homing', 'zero_set',
+                'driver_state')
+
+    def command(self, name: str, *args: Any) -> tuple[Event, ...]:
+        """The supervisor's method ``name`` of :data:`COMMANDS` (a command, a driver state),
+        locked; its events (queued for the node's timers too)."""
+        if name not in self.COMMANDS:
+            raise ValueError(f'{name!r}: not a supervisor command; allowed: '
+                             + ', '.join(self.COMMANDS))
         with self.lock:
-            events = method(*args)
+            events = getattr(self.sup, name)(*args)
             self.events.extend(events)
         return events
+
+    def status(self, changed_only: bool = False) -> dict | None:
+        """``grasp/status``'s content (the supervisor's status and the estimate's kind); with
+        ``changed_only`` None unless it changed since the last call."""
+        with self.lock:
+            if changed_only and not self.sup.status_changed:
+                return None
+            self.sup.status_changed = False
+            return dict(self.sup.status(),
+                        estimate=CONTACT if self.sup.loop.in_contact else FREE_SPACE)
+
+    def report(self) -> tuple[dict[str, Any], str | None]:
+        """The loop's diagnostics values (:meth:`LoopStats.summary`, the supervisor's counts,
+        ``running``) and its reason (None while commanding)."""
+        with self.lock:
+            values = dict(self.stats.summary(), **self.sup.counts,
+                          running=self.sup.mode is not None,
+                          repeated_samples=self.sup.counts['repeated'])
+            return values, self.sup.reason
+
+    def counts(self) -> dict[str, int]:
+        with self.lock:
+            return dict(self.sup.counts)
+
+    def mode(self) -> str | None:
+        return self.sup.mode
+
+    def homing_result(self) -> HomingResult | None:
+        return self.sup.homing_result
+
+    def set_params(self, gains: Gains, feedback_timeout: float) -> None:
+        """Gains and the feedback timeout changed at run time."""
+        with self.lock:
+            self.sup.set_feedback_timeout(feedback_timeout)
+            self.sup.loop.smc.set_gains(gains)
 
     def take_telemetry(self) -> tuple[float, LoopSample] | None:
         """The newest (feedback stamp, loop sample) since the last call, if any."""

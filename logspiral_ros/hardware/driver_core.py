@@ -27,6 +27,7 @@ import can
 from logspiral_ros.hardware import gm6020
 from logspiral_ros.hardware.bus import CanBus, ErrorFrame, SendResult
 from logspiral_ros.hardware.gm6020 import Calibration, Mode
+from logspiral_ros.hardware.realtime import scheduling
 from logspiral_ros.model.motor import GM6020
 
 OK, WARN, ERROR = 0, 1, 2
@@ -579,10 +580,14 @@ class Driver:
                 self._send_locked(self.core.frames(now))
             return reason
 
-    def set_enabled(self, enabled: bool) -> None:
+    def set_enabled(self, enabled: bool) -> bool:
+        """Enable or disable the output; False (nothing changed) once shut down."""
         with self.lock:
+            if self.core.is_shutdown:
+                return False
             self.core.set_enabled(enabled)
             self._send_locked(self.core.frames(time.monotonic()))
+        return True
 
     def set_zero(self, *names: str) -> dict[str, float]:
         """:meth:`DriverCore.set_zero` under the lock."""
@@ -609,6 +614,34 @@ class Driver:
                 'position_valid': 'position_uncertain' not in s.reasons,
                 'turn_gaps': s.turn_gaps}
                 for s in statuses}}
+
+    def diagnostics(self) -> tuple[list[MotorStatus], dict[str, object], bool]:
+        """For ``/diagnostics``: each motor's status, the bus's values (its counters,
+        rejections by kind and in all, invalid frames, faults, stalls, how the CAN thread
+        runs) and whether the output is enabled."""
+        statuses = self.status()
+        faults = sorted(self.core.bus_faults)
+        rejections = dict(self.core.rejections)
+        values = dict(vars(self.canbus.stats), rejected_commands=sum(rejections.values()),
+                      **{f'rejected_{k}': n for k, n in rejections.items()},
+                      invalid_frames=self.core.invalid_frames, bus_faults=','.join(faults),
+                      driver_stalls=self.stalls,
+                      can_thread=scheduling(self.canbus.priority, self.canbus.priority_error),
+                      history_frames=self.history_frames)
+        return statuses, values, self.core.enabled
+
+    @property
+    def priority_error(self) -> str | None:
+        """Why the CAN thread runs at normal priority although asked otherwise, or None."""
+        return self.canbus.priority_error
+
+    @property
+    def command_ids(self) -> list[int]:
+        return list(self.core.command_ids)
+
+    def close(self) -> None:
+        """Stop the receive thread and release the bus (after :meth:`shutdown`)."""
+        self.canbus.close()
 
     def sample(self) -> JointSample:
         with self.lock:

@@ -24,6 +24,7 @@ from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.model.design import default_params_path
 from logspiral_ros.ros.params import ParamError, check_values, resolvable_topic, unknown_error
 from logspiral_ros.ros.runtime import run_nodes, split_args
+from logspiral_ros.sim.child_process import ChildGone
 from logspiral_ros.tools.cli import OneLineParser
 
 
@@ -180,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     return run_nodes(lambda: create_nodes(args, routed), 'bringup',
                      rclpy_args(args, ros_args), on_exit=stop_output,
-                     config_errors=(ConfigError,))
+                     config_errors=(ConfigError, ChildGone))
 
 
 if __name__ == '__main__':

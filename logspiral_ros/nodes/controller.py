@@ -49,7 +49,7 @@ from std_srvs.srv import Trigger
 from logspiral_ros.control.contact import ContactThresholds
 from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import (
-    CONTACT, DEFAULT_GRIP_TENSION, DEFAULT_OBSERVER_BANDWIDTH, DEFAULT_OPENING_VELOCITY,
+    DEFAULT_GRIP_TENSION, DEFAULT_OBSERVER_BANDWIDTH, DEFAULT_OPENING_VELOCITY,
     DEFAULT_TRAJECTORY, FREE_SPACE, GraspLoop)
 from logspiral_ros.control.homing import HomingConfig
 from logspiral_ros.control.loop_runner import LoopRunner
@@ -57,7 +57,6 @@ from logspiral_ros.control.smc import Gains, TensionLimits
 from logspiral_ros.control.supervisor import (
     ON_FAULT, Event, EventThrottle, Supervisor, SupervisorConfig, parse_driver_state)
 from logspiral_ros.control.trajectory import Limits
-from logspiral_ros.hardware.driver_core import JointSample
 from logspiral_ros.ros.local import local_driver
 from logspiral_ros.ros.msgs import point, stamp_from_seconds, stamp_seconds
 from logspiral_ros.ros.params import Param, ParamError, declare, design_from, gripper_table
@@ -206,16 +205,18 @@ class SmcController(Node):
         self._homing_done = None                # Future while grasp/home waits
         self._pubs()
         self._driver = self._local_driver()
-        # the supervisor is shared by the CAN thread (local wiring) and the callbacks
-        self.runner = LoopRunner(self.sup, self._publish if self._driver is None
-                                 else self._write_local)
         if self._driver is None:
+            # the supervisor is shared by the subscription and the timers: the runner's lock
+            self.runner = LoopRunner(self.sup, self._publish)
             self.cmd_pub = self.create_publisher(JointState, 'motor/command', 10)
             self.create_subscription(JointState, 'motor/joint_states', self._on_joint_state,
                                      _FEEDBACK_QOS)
             self.create_subscription(String, 'motor/state', self._on_motor_state, _LATCHED)
         else:
-            self._driver.attach_loop(self.p['motor_name'], self._on_local_sample)
+            self.runner = self._driver.host_loop(self.p['motor_name'], self.sup)
+            if not isinstance(self.runner, LoopRunner):
+                # a copy runs in the driver's loop process: this one would only go stale
+                self.sup = self.loop = None
         self.create_subscription(Float64, 'grasp/closure', self._on_closure, 10)
         self.create_subscription(Float64, 'grasp/diameter', self._on_diameter, 10)
         self.create_service(Trigger, 'grasp/open', self._on_open)
@@ -249,14 +250,11 @@ class SmcController(Node):
         # Ranges were enforced by the descriptors before this runs (bad values are refused).
         # The lock: on the fast path the loop steps in the driver's CAN thread meanwhile.
         changed = False
-        with self.runner.lock:
-            for param in params:
-                if param.name in GAIN_PARAMS or param.name == 'feedback_timeout_s':
-                    self.p[param.name] = float(param.value)
-                    changed = changed or param.name in GAIN_PARAMS
-            self.sup.set_feedback_timeout(self.p['feedback_timeout_s'])
-            if changed:
-                self.loop.smc.set_gains(gains_from(self.p))
+        for param in params:
+            if param.name in GAIN_PARAMS or param.name == 'feedback_timeout_s':
+                self.p[param.name] = float(param.value)
+                changed = changed or param.name in GAIN_PARAMS
+        self.runner.set_params(gains_from(self.p), self.p['feedback_timeout_s'])
         if changed:
             self.get_logger().info(f'gains now {gains_from(self.p)}')
 
@@ -270,16 +268,15 @@ class SmcController(Node):
                             for name in ('error', 'tip_velocity', 'sliding', 'tension')}
         self.estimate_pub = self.create_publisher(Bool, 'grasp/estimate_valid', 10)
 
-    def _publish_status(self) -> None:
-        with self.runner.lock:
-            self.sup.status_changed = False
-            status = dict(self.sup.status(),
-                          estimate=CONTACT if self.loop.in_contact else FREE_SPACE)
+    def _publish_status(self, changed_only: bool = False) -> None:
+        status = self.runner.status(changed_only)
+        if status is None:
+            return
         self.status_pub.publish(String(data=json.dumps(status, sort_keys=True)))
 
     def destroy_node(self) -> None:
         if self._driver is not None:        # no update may run for a controller gone
-            self._driver.detach_loop(self._on_local_sample)
+            self._driver.detach_loop(self.runner)
         super().destroy_node()
 
     def _local_driver(self):
@@ -308,12 +305,10 @@ class SmcController(Node):
         self.estimate_pub.publish(Bool(data=s.estimate == FREE_SPACE))
 
     def _publish_diagnostics(self) -> None:
-        running = self.sup.mode is not None
-        values = dict(self.runner.stats.summary(), **self.sup.counts, running=running,
-                      repeated_samples=self.sup.counts['repeated'])
+        values, reason = self.runner.report()
         status = DiagnosticStatus(
-            level=DiagnosticStatus.OK if running else DiagnosticStatus.WARN,
-            name='smc_controller: loop', message=self.sup.reason or 'commanding',
+            level=DiagnosticStatus.OK if values['running'] else DiagnosticStatus.WARN,
+            name='smc_controller: loop', message=reason or 'commanding',
             hardware_id=self.p['motor_name'],
             values=[KeyValue(key=k, value=f'{v:.6g}' if isinstance(v, float) else str(v))
                     for k, v in values.items()])
@@ -324,20 +319,20 @@ class SmcController(Node):
     # --- commands -------------------------------------------------------------------------
     @property
     def steps(self) -> int:
-        return self.sup.counts['steps']
+        return self.runner.counts()['steps']
 
     @property
     def repeated_samples(self) -> int:
-        return self.sup.counts['repeated']
+        return self.runner.counts()['repeated']
 
     def _on_closure(self, msg: Float64) -> None:
-        self.runner.command(self.sup.command_closure, msg.data)
+        self.runner.command('command_closure', msg.data)
 
     def _on_diameter(self, msg: Float64) -> None:
-        self.runner.command(self.sup.command_diameter, msg.data)
+        self.runner.command('command_diameter', msg.data)
 
     def _on_open(self, request: Trigger.Request, response: Trigger.Response):
-        refused = [e.message for e in self.runner.command(self.sup.open) if e.warning]
+        refused = [e.message for e in self.runner.command('open') if e.warning]
         response.success = not refused
         response.message = refused[0] if refused else 'opening (closure 0)'
         return response
@@ -348,15 +343,15 @@ class SmcController(Node):
             response.success, response.message = False, 'homing is already running'
             return response
         self._homing_done = Future()
-        self.runner.command(self.sup.start_homing)
+        self.runner.command('start_homing')
         try:
             await self._homing_done
-            result = self.sup.homing_result
+            result = self.runner.homing_result()
             if not result.success:
                 response.success, response.message = False, result.message
                 return response
             zero_ok, zero_text = await self._request_zero()
-            self.runner.command(self.sup.zero_set, zero_ok)
+            self.runner.command('zero_set', zero_ok)
             response.success = zero_ok
             response.message = f'{result.message}; motor/set_zero: {zero_text}'
             return response
@@ -377,7 +372,7 @@ class SmcController(Node):
         except (ValueError, AttributeError, TypeError):
             self._log((Event('driver', 'motor/state: not the driver\'s JSON, ignored', True),))
             return
-        self.runner.command(self.sup.driver_state, status)
+        self.runner.command('driver_state', status)
 
     def _on_joint_state(self, msg: JointState) -> None:
         received = time.monotonic()
@@ -389,26 +384,13 @@ class SmcController(Node):
             return
         self.runner.sample(stamp_seconds(msg.header.stamp), received, angle, velocity, effort)
 
-    def _on_local_sample(self, sample: JointSample, received: float, arrival: float) -> None:
-        """The fast path: the driver's CAN receive thread, on each feedback frame (the
-        latency from its arrival: the wait for this thread and the interpreter count)."""
-        i = sample.names.index(self.p['motor_name'])
-        self.runner.sample(sample.stamp, received, sample.position[i], sample.velocity[i],
-                           sample.effort[i], arrival)
-
     def _watchdog(self) -> None:
-        status = None if self._driver is None else \
-            parse_driver_state(self._driver.state(), self.p['motor_name'])   # driver's lock
-        self._log(self.runner.watchdog(status))
-        if self.sup.status_changed:
-            self._publish_status()
-        if self._homing_done is not None and self.sup.mode != 'homing' \
-                and not self._homing_done.done():
+        # on the fast path the runner polls the driver's state itself
+        self._log(self.runner.watchdog())
+        self._publish_status(changed_only=True)
+        if self._homing_done is not None and not self._homing_done.done() \
+                and self.runner.mode() != 'homing':
             self._homing_done.set_result(True)
-
-    def _write_local(self, torque: float) -> str | None:
-        """The fast path's command: the driver's, in this thread (its refusal or None)."""
-        return self._driver.command_local([self.p['motor_name']], [torque])
 
     def _publish(self, torque: float) -> None:
         """Over topics: motor/command at once."""

@@ -31,10 +31,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
+from logspiral_ros.control.loop_runner import LoopRunner
+from logspiral_ros.control.supervisor import Supervisor, parse_driver_state
 from logspiral_ros.hardware import gm6020
-from logspiral_ros.hardware.realtime import DEFAULT_PRIORITY, PRIORITY_RANGE, scheduling
+from logspiral_ros.hardware.realtime import DEFAULT_PRIORITY, PRIORITY_RANGE
 from logspiral_ros.hardware.driver_core import (
     ConfigError, Driver, DriverConfig, JointSample, MotorConfig)
+from logspiral_ros.ros.loop_process import BusSpec, LoopProcess, RemoteLoop
+from logspiral_ros.sim.child_process import ChildGone
 from logspiral_ros.ros.local import register_driver, unregister_driver
 from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.params import Param, declare, gripper_table
@@ -123,43 +127,43 @@ class DriverNode(Node):
                          owner=_owner(interface))
         self.config = driver_config(self.p)
         self.rig = None                               # sim: the rig behind the bus
-        bus = self._open_bus()
+        self._make_publishers()
+        self.driver = None
         try:
-            self._build(bus)
+            self.driver = self._open_driver()
+            self._start()
         except BaseException:
             if self.rig is not None:                  # no plant process may outlive us
                 self.rig.stop()
-            if hasattr(self, 'driver'):               # nor a receive thread or a socket
-                self.driver.canbus.close()
-            else:
-                bus.shutdown()
+            if self.driver is not None:               # nor a receive thread, a socket or
+                self.driver.close()                   # a loop process
             raise
 
-    def _build(self, bus) -> None:
-        self.driver = Driver(self.config, bus, output_rate=self.p['output_rate_hz'],
-                             on_feedback=self._on_feedback,
-                             priority=self.p['thread_priority'])
+    def _make_publishers(self) -> None:
         self.joint_pub = self.create_publisher(JointState, 'motor/joint_states', 10)
         self.state_pub = self.create_publisher(String, 'motor/state', _STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, 'motor/command', self._on_command, 10)
-        self.create_service(SetBool, 'motor/enable', self._on_enable)
-        self.create_service(Trigger, 'motor/set_zero', self._on_set_zero)
-        self.create_timer(1.0, self._publish_diagnostics)
-        self.create_timer(0.05, self._publish_state)
         self._publish_period = 1.0 / self.p['publish_rate_hz']
         self._next_publish = 0.0
         self._updated: set[str] = set()
         self._publish_lock = threading.Lock()
         self._last_state = ''
         self._last_state_time = 0.0
-        self.rejected_commands = 0
-        self._fast: tuple[str, Callable[[JointSample, float], None]] | None = None
+        self.rejected_commands = 0                    # of motor/command, for its warning
+        self._fast: tuple[str, Callable[[JointSample, float, float], None]] | None = None
         self._fast_lock = threading.Lock()      # held while an update runs: see detach_loop
         self._fast_failures = 0
+        self._loop_runner: object | None = None
+
+    def _start(self) -> None:
+        self.create_subscription(JointState, 'motor/command', self._on_command, 10)
+        self.create_service(SetBool, 'motor/enable', self._on_enable)
+        self.create_service(Trigger, 'motor/set_zero', self._on_set_zero)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(0.05, self._publish_state)
         self.driver.start()
-        if self.driver.canbus.priority_error:
-            self.get_logger().warning(self.driver.canbus.priority_error)
+        if self.driver.priority_error:
+            self.get_logger().warning(self.driver.priority_error)
         if self.rig is not None:
             self.rig.start()
             if self.rig.priority_error:
@@ -168,60 +172,82 @@ class DriverNode(Node):
         self.get_logger().info(
             f"{self.p['interface']} {self.p['channel']}: motors "
             f"{[(m.name, m.motor_id) for m in self.config.motors]}, {self.config.mode.value} "
-            f"mode, {'enabled' if self.config.start_enabled else 'disabled'}")
+            f"mode, {'enabled' if self.config.start_enabled else 'disabled'}"
+            + ('' if self.rig is not None else ', the bus and the loop in a process of '
+               'their own'))
 
     # --- setup ---------------------------------------------------------------------
-    def _open_bus(self):
-        ids = [m.motor_id for m in self.config.motors]
+    def _open_driver(self) -> Driver | LoopProcess:
+        """sim: the rig and the driver in this process; rig, socketcan: the driver in its
+        loop process (:mod:`~logspiral_ros.ros.loop_process`)."""
+        ids = tuple(m.motor_id for m in self.config.motors)
         if self.p['interface'] == 'sim':
             self.rig = open_rig(self, self.p, rig_config(
-                self.p, self.p['channel'], tuple(ids), self.config.voltage_full_scale_raw))
-            return self.rig.driver_bus
-        from logspiral_ros.hardware.bus import feedback_filters, open_bus
-        if self.p['interface'] == 'rig':
-            from logspiral_ros.sim.socket_bus import SocketBus
-            # never fails: without a rig it waits for one (one line), as a bus failure
-            return SocketBus(rig_channel(self.get_namespace(), self.p['channel']),
-                             can_filters=feedback_filters(ids))
-        try:
-            return open_bus(self.p['interface'], self.p['channel'], self.p['bitrate'], ids)
-        except (OSError, Exception) as err:  # python-can raises several types here
-            raise ConfigError(f"channel: cannot open {self.p['interface']} "
-                              f"{self.p['channel']!r} ({err})") from None
+                self.p, self.p['channel'], ids, self.config.voltage_full_scale_raw))
+            return Driver(self.config, self.rig.driver_bus, output_rate=self.p['output_rate_hz'],
+                          on_feedback=self._on_feedback, priority=self.p['thread_priority'])
+        channel = rig_channel(self.get_namespace(), self.p['channel']) \
+            if self.p['interface'] == 'rig' else self.p['channel']
+        return LoopProcess(self.config, BusSpec(self.p['interface'], channel,
+                                                self.p['bitrate'], ids),
+                           self.p['output_rate_hz'], self.p['thread_priority'],
+                           on_feedback=self._publish_sample, on_log=self._log_error)
 
     def destroy_node(self) -> None:
         unregister_driver(self.context, self.get_namespace(), self)
         super().destroy_node()
 
-    # --- the in-process fast path ---------------------------------------------------
+    # --- the fast path ----------------------------------------------------------------
+    def host_loop(self, motor: str, sup: Supervisor) -> LoopRunner | RemoteLoop:
+        """A controller's loop on this driver's fast path: ``sup`` steps on every feedback
+        frame of ``motor`` (but those queued behind newer ones: ``Driver.LOOP_WINDOW``) in
+        the CAN receive thread, its command written there; in this process (interface sim)
+        or in the loop process (a copy of ``sup`` runs there). The runner to command and
+        read it through; :meth:`detach_loop` with it before the controller goes."""
+        self._check_motor(motor)
+        with self._fast_lock:
+            if self._loop_runner is not None:
+                raise ConfigError('wiring: a controller already runs on this driver\'s fast '
+                                  'path; allowed here: topics')
+            if isinstance(self.driver, LoopProcess):
+                self._loop_runner = self.driver.host_loop(motor, sup)
+                return self._loop_runner
+        runner = LoopRunner(sup, lambda torque: self.driver.command([motor], [torque]),
+                            driver_state=lambda: parse_driver_state(self.driver.state(), motor))
+        self.attach_loop(motor, lambda sample, received, arrival: runner.feed(
+            sample, motor, received, arrival))
+        self._loop_runner = runner
+        return runner
+
+    def detach_loop(self, runner: object) -> None:
+        """After it returns the loop of ``runner`` (or the update given to
+        :meth:`attach_loop`) runs no more (one in flight is waited for)."""
+        with self._fast_lock:
+            if runner is self._loop_runner and isinstance(self.driver, LoopProcess):
+                self.driver.detach()
+            if runner is self._loop_runner or (self._fast is not None
+                                               and self._fast[1] == runner):
+                self._fast, self._loop_runner = None, None
+
     def attach_loop(self, motor: str,
                     update: Callable[[JointSample, float, float], None]) -> None:
-        """``update(sample, received, arrival)`` runs in the CAN receive thread on every
-        feedback frame of ``motor`` (but those queued behind newer ones:
-        ``Driver.LOOP_WINDOW``), before anything is published (monotonic s: received, its
-        read; arrival, when it entered the receive queue, the read with ``interface: sim``)."""
-        if motor not in [m.name for m in self.config.motors]:
-            raise ConfigError(f'motor_name: the driver has no motor {motor[:64]!r}; allowed: '
-                              + ', '.join(m.name for m in self.config.motors))
+        """In process (interface sim): ``update(sample, received, arrival)`` runs in the CAN
+        receive thread on every feedback frame of ``motor`` (but those queued behind newer
+        ones), before anything is published (monotonic s: received, its read; arrival,
+        when it entered the receive queue, the read with ``interface: sim``)."""
+        self._check_motor(motor)
+        if isinstance(self.driver, LoopProcess):
+            raise ConfigError('attach_loop: the driver runs in its loop process; use host_loop')
         with self._fast_lock:
             if self._fast is not None and self._fast[1] != update:
                 raise ConfigError('wiring: a controller already runs on this driver\'s fast '
                                   'path; allowed here: topics')
             self._fast = (motor, update)
 
-    def detach_loop(self, update: Callable[[JointSample, float, float], None]) -> None:
-        """After it returns ``update`` runs no more (one in flight is waited for): the
-        controller that detaches may then be destroyed."""
-        with self._fast_lock:
-            if self._fast is not None and self._fast[1] == update:
-                self._fast = None
-
-    def command_local(self, names: list[str], efforts: list[float]) -> str | None:
-        """motor/command without the message (the fast path): the rejection, or None."""
-        reason = self.driver.command(names, efforts)
-        if reason is not None:
-            self.rejected_commands += 1
-        return reason
+    def _check_motor(self, motor: str) -> None:
+        if motor not in [m.name for m in self.config.motors]:
+            raise ConfigError(f'motor_name: the driver has no motor {motor[:64]!r}; allowed: '
+                              + ', '.join(m.name for m in self.config.motors))
 
     def state(self) -> dict:
         """What motor/state says (:meth:`Driver.state`)."""
@@ -229,6 +255,7 @@ class DriverNode(Node):
 
     # --- ROS callbacks -------------------------------------------------------------
     def _on_feedback(self, name: str, arrival: float) -> None:
+        """In process: the CAN receive thread, on each feedback frame."""
         now = time.monotonic()
         with self._fast_lock:
             fast = self._fast
@@ -239,9 +266,17 @@ class DriverNode(Node):
                 except Exception:  # noqa: BLE001 - the samples must still go out (logged once)
                     self._fast_failures += 1
                     if self._fast_failures == 1:
-                        self.get_logger().error('the fast-path update raised; detached:\n'
-                                                + traceback.format_exc())
+                        self._log_error('the fast-path update raised; detached:\n'
+                                        + traceback.format_exc())
                     self._fast = None
+        self._publish_sample(name, now, None)
+
+    def _log_error(self, line: str) -> None:
+        self.get_logger().error(line)
+
+    def _publish_sample(self, name: str, now: float, sample: JointSample | None) -> None:
+        """motor/joint_states after a feedback frame of ``name`` (read at ``now``; the
+        sample: None in process, the driver's newest)."""
         # Publish on a fixed schedule (no drift) once every motor has reported, or after
         # two periods, so one silent motor does not stop the others'. Half a feedback
         # period (0.5 ms) of tolerance: at 1 kHz every frame is published.
@@ -254,7 +289,8 @@ class DriverNode(Node):
             self._next_publish = max(self._next_publish + self._publish_period,
                                      now - self._publish_period)
             self._updated.clear()
-        sample = self.driver.sample()
+        if sample is None:
+            sample = self.driver.sample()
         msg = JointState()
         msg.header.stamp = stamp_from_seconds(sample.stamp)
         msg.name = list(sample.names)
@@ -278,10 +314,9 @@ class DriverNode(Node):
                 throttle_duration_sec=1.0)
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response):
-        if self.driver.core.is_shutdown:
+        if not self.driver.set_enabled(request.data):
             response.success, response.message = False, 'shutting down'
             return response
-        self.driver.set_enabled(request.data)
         response.success = True
         response.message = 'enabled' if request.data else 'disabled'
         self.get_logger().info(f'motor/enable: {response.message}')
@@ -310,10 +345,11 @@ class DriverNode(Node):
     def _publish_diagnostics(self) -> None:
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [self._motor_diag(s) for s in self.driver.status()] + [self._bus_diag()]
+        statuses, bus, enabled = self.driver.diagnostics()
+        array.status = [self._motor_diag(s, enabled) for s in statuses] + [self._bus_diag(bus)]
         self.diag_pub.publish(array)
 
-    def _motor_diag(self, s) -> DiagnosticStatus:
+    def _motor_diag(self, s, enabled: bool) -> DiagnosticStatus:
         values = {
             'motor_id': s.motor_id, 'feedback_rate_hz': s.feedback_rate,
             'temperature_c': s.temperature, 'command_age_s': s.command_age,
@@ -321,27 +357,21 @@ class DriverNode(Node):
             'output_raw': s.output_raw, 'position_rad': s.position,
             'velocity_rad_s': s.velocity, 'effort_nm': s.effort,
             'turn_gaps': s.turn_gaps, 'invalid_frames': s.invalid_frames,
-            'enabled': self.driver.core.enabled}
+            'enabled': enabled}
         return DiagnosticStatus(
             level=bytes([s.level]), name=f'gm6020_driver: {s.name}',
             message=s.message,
             hardware_id=f"{self.p['channel']}:0x{gm6020.feedback_id(s.motor_id):03X}",
             values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()])
 
-    def _bus_diag(self) -> DiagnosticStatus:
-        st = self.driver.canbus.stats
-        faults = sorted(self.driver.core.bus_faults)
-        level = 2 if faults else (1 if st.tx_full or st.tx_errors or st.error_frames else 0)
-        values = dict(vars(st), rejected_commands=self.rejected_commands,
-                      **{f'rejected_{k}': n for k, n in self.driver.core.rejections.items()},
-                      invalid_frames=self.driver.core.invalid_frames, bus_faults=','.join(faults),
-                      driver_stalls=self.driver.stalls,
-                      can_thread=scheduling(self.driver.canbus.priority,
-                                            self.driver.canbus.priority_error),
-                      history_frames=self.driver.history_frames)
+    def _bus_diag(self, values: dict) -> DiagnosticStatus:
+        faults = values['bus_faults']
+        level = 2 if faults else (1 if values['tx_full'] or values['tx_errors']
+                                  or values['error_frames'] else 0)
         return DiagnosticStatus(
             level=bytes([level]), name='gm6020_driver: bus',
-            message=', '.join(faults) if faults else 'ok', hardware_id=self.p['channel'],
+            message=faults.replace(',', ', ') if faults else 'ok',
+            hardware_id=self.p['channel'],
             values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()])
 
     # --- shutdown ------------------------------------------------------------------
@@ -351,12 +381,15 @@ class DriverNode(Node):
         # not under _fast_lock: the zeros must go out even if an update never returns (one
         # in flight is harmless: after the core's shutdown every output is zero)
         self._fast = None
-        sent = self.driver.shutdown()
+        try:
+            sent = self.driver.shutdown()
+        except ChildGone:                 # said where it ended the run; "NOT sent" below
+            sent = []
         if self.rig is not None:
             self.rig.stop()
-        self.driver.canbus.bus.shutdown()
+        self.driver.close()
         # The ROS context is usually gone by now (signal): plain stderr, not rosout.
-        missing = sorted(set(self.driver.core.command_ids) - set(sent))
+        missing = sorted(set(self.driver.command_ids) - set(sent))
         line = 'zero frames sent on ' + ', '.join(f'0x{i:03X}' for i in sent)
         if missing:
             line += '; NOT sent on ' + ', '.join(f'0x{i:03X}' for i in missing)
@@ -411,7 +444,7 @@ _HELP_TABLE = DriverNode.parameter_table('socketcan') + tuple(
 def main(args: list[str] | None = None) -> int:
     args = node_args('driver', __doc__.split('\n\n')[0], (_HELP_TABLE,), args)
     return run_nodes(lambda: [DriverNode()], 'gm6020_driver', args,
-                     on_exit=DriverNode.stop_output, config_errors=(ConfigError,))
+                     on_exit=DriverNode.stop_output, config_errors=(ConfigError, ChildGone))
 
 
 if __name__ == '__main__':

@@ -181,10 +181,26 @@ class SocketBus(can.BusABC):
     def fileno(self) -> int:
         return -1 if self._sock is None else self._sock.fileno()
 
+    # s the driver's end waits at its shutdown for the rig to have read what it sent
+    CLOSE_WAIT = 0.5
+
     def shutdown(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        """Our end closed once the rig has read what we sent (the zeros last): a unix
+        socket closed with frames still unread in its own receive queue resets the
+        connection, and the rig's next read then fails before it reads our last frames
+        (the world kept the last torque). So: no more sends (the rig reads that end after
+        our frames), then read until the rig closes its end, at most ``CLOSE_WAIT``."""
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_WR)
+                deadline = time.monotonic() + self.CLOSE_WAIT
+                while (left := deadline - time.monotonic()) > 0 \
+                        and select.select([sock], [], [], left)[0] and sock.recv(_FRAME.size):
+                    pass
+            except OSError:               # the rig is gone already
+                pass
+            sock.close()
         super().shutdown()
 
 
