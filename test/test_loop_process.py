@@ -148,7 +148,7 @@ def test_the_controller_loop_runs_in_the_child_on_every_frame(running):
     sim, process, _, _ = running
     sup = supervisor_from(check_values(SmcController.parameter_table(), {}, 'test'))
     assert isinstance(sup, Supervisor)
-    loop = process.host_loop('m', sup)
+    loop = process.host_loop('m', sup, 200.0)
     assert until(lambda: loop.counts()['steps'] > 300, 20.0), loop.report()
     values, _ = loop.report()
     # the steps ran on the child's frames, at their rate (1 kHz), and wrote commands
@@ -156,6 +156,13 @@ def test_the_controller_loop_runs_in_the_child_on_every_frame(running):
     assert sup.counts['steps'] == 0                 # the parent's copy never ran
     assert sim.emulator.snapshot(1).commands > 300
     assert loop.command('command_closure', 2.0)[0].warning   # refused, as in process
+    loop.command('command_closure', 0.25)
+    # what the child's watchdog found and its status come here unasked
+    events, statuses = [], []
+    assert until(lambda: events.extend(loop.watchdog()) or statuses.append(
+        loop.status(changed_only=True)) or any(
+            s is not None and s['goal_closure'] == 0.25 for s in statuses), 5.0), statuses
+    assert any(e.warning and '2.0' in e.message for e in events), events
     got = []
     assert until(lambda: got.append(loop.take_telemetry()) or got[-1] is not None, 5.0)
     stamp, sample = got[-1]

@@ -463,6 +463,8 @@ class Driver:
     that queued more than ``LOOP_WINDOW`` behind the newest one read (:class:`CanBus`
     batches): those count for the turn count and the timeouts only, so after a stall the
     loop resumes on the present instead of replaying the past frame by frame.
+    ``on_tick(now)`` runs in the same thread after each refresh of the command frames
+    (every ``1 / output_rate`` s, also when no frame comes: a loop's watchdog).
 
     Bus faults (the order matters because the kernel queue cannot be recalled, and on
     recovery it delivers what it holds, oldest first): on bus-off or TX error-passive
@@ -481,10 +483,11 @@ class Driver:
 
     def __init__(self, config: DriverConfig, bus: can.BusABC, output_rate: float = 500.0,
                  on_feedback: Callable[[str, float], None] | None = None,
-                 priority: int = 0) -> None:
+                 priority: int = 0, on_tick: Callable[[float], None] | None = None) -> None:
         self.core = DriverCore(config)
         self.lock = threading.Lock()
         self.on_feedback = on_feedback
+        self.on_tick = on_tick
         self._last_error_time = -math.inf
         self._stamp = 0.0
         self.zero_frames_sent: list[int] = []
@@ -550,6 +553,8 @@ class Driver:
         with self.lock:
             self._awake_locked(now)
             self._send_locked(self.core.frames(now))
+        if self.on_tick is not None:
+            self.on_tick(now)
 
     def _awake_locked(self, now: float) -> None:
         if self.core.awake(now, self._stall_after) > 0:

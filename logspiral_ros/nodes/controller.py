@@ -213,7 +213,8 @@ class SmcController(Node):
                                      _FEEDBACK_QOS)
             self.create_subscription(String, 'motor/state', self._on_motor_state, _LATCHED)
         else:
-            self.runner = self._driver.host_loop(self.p['motor_name'], self.sup)
+            self.runner = self._driver.host_loop(self.p['motor_name'], self.sup,
+                                                 self.p['telemetry_rate_hz'])
             if not isinstance(self.runner, LoopRunner):
                 # a copy runs in the driver's loop process: this one would only go stale
                 self.sup = self.loop = None

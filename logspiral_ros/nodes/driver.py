@@ -198,19 +198,21 @@ class DriverNode(Node):
         super().destroy_node()
 
     # --- the fast path ----------------------------------------------------------------
-    def host_loop(self, motor: str, sup: Supervisor) -> LoopRunner | RemoteLoop:
+    def host_loop(self, motor: str, sup: Supervisor, telemetry_rate: float
+                  ) -> LoopRunner | RemoteLoop:
         """A controller's loop on this driver's fast path: ``sup`` steps on every feedback
         frame of ``motor`` (but those queued behind newer ones: ``Driver.LOOP_WINDOW``) in
         the CAN receive thread, its command written there; in this process (interface sim)
         or in the loop process (a copy of ``sup`` runs there). The runner to command and
-        read it through; :meth:`detach_loop` with it before the controller goes."""
+        read it through (its telemetry wanted at ``telemetry_rate``, Hz); :meth:`detach_loop`
+        with it before the controller goes."""
         self._check_motor(motor)
         with self._fast_lock:
             if self._loop_runner is not None:
                 raise ConfigError('wiring: a controller already runs on this driver\'s fast '
                                   'path; allowed here: topics')
             if isinstance(self.driver, LoopProcess):
-                self._loop_runner = self.driver.host_loop(motor, sup)
+                self._loop_runner = self.driver.host_loop(motor, sup, telemetry_rate)
                 return self._loop_runner
         runner = LoopRunner(sup, lambda torque: self.driver.command([motor], [torque]),
                             driver_state=lambda: parse_driver_state(self.driver.state(), motor))

@@ -15,9 +15,13 @@ The child is ``python -m logspiral_ros.ros.loop_process``
 args)`` on its stdin, each answered ``('ok', value)`` or ``('error', exception)`` on its
 stdout, interleaved with what the CAN thread posts: ``('feedback', motor, received,
 sample)`` for every feedback frame the driver passes on (the parent publishes
-``motor/joint_states`` from it) and ``('log', line)``. The CAN thread never waits for the
-parent: its posts go into a non-blocking pipe whole or not at all (counted in
-``relay_dropped``). At the end of its input (the parent closed the pipe, or died) the
+``motor/joint_states`` from it), once a controller attached its telemetry at its rate,
+``('telemetry', stamp, fields)``, and what its watchdog (every ``WATCHDOG_S``, on the
+driver's refresh tick) found, ``('loop', events, status)`` (the status only when it
+changed), and ``('log', line)``. So the parent asks nothing at the loop's rates: its
+requests, each taking this interpreter's lock from the CAN thread for a while, come a few
+times a second. The CAN thread never waits for the parent: its posts go into a
+non-blocking pipe whole or not at all (counted in ``relay_dropped``). At the end of its input (the parent closed the pipe, or died) the
 child zeroes the motor, releases the bus and ends.
 """
 from __future__ import annotations
@@ -26,6 +30,7 @@ import collections
 import dataclasses
 import fcntl
 import gc
+import math
 import os
 import pickle
 import queue
@@ -50,6 +55,8 @@ _PIPE_BYTES = 1 << 18
 _F_SETPIPE_SZ = 1031
 # s a request may take before the parent gives the child up (a stopped process)
 ANSWER_TIMEOUT_S = 5.0
+# s between the attached loop's watchdog ticks (the controller node's own period)
+WATCHDOG_S = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,8 +140,8 @@ class LoopHost:
     """What the child holds: the :class:`Driver` on its bus and, once a controller attached,
     its :class:`LoopRunner`, run in the CAN thread on each feedback frame of its motor."""
 
-    LOOP_CALLS = ('command', 'watchdog', 'status', 'report', 'counts', 'mode',
-                  'homing_result', 'set_params')
+    LOOP_CALLS = ('command', 'status', 'report', 'counts', 'mode', 'homing_result',
+                  'set_params')
 
     def __init__(self, out: Outbox) -> None:
         self.out = out
@@ -142,11 +149,14 @@ class LoopHost:
         self.runner: LoopRunner | None = None
         self.motor = ''
         self.started = False
+        self._telemetry_period = math.inf
+        self._next_telemetry = self._next_watchdog = 0.0
 
     def open(self, config: DriverConfig, bus: BusSpec, output_rate: float,
              priority: int) -> list[int]:
         self.driver = Driver(config, open_driver_bus(bus), output_rate=output_rate,
-                             on_feedback=self._on_feedback, priority=priority)
+                             on_feedback=self._on_feedback, priority=priority,
+                             on_tick=self._on_tick)
         return self.driver.command_ids
 
     def start(self) -> str | None:
@@ -168,12 +178,36 @@ class LoopHost:
                 self.out.post(('log', 'the fast-path update raised; detached:\n'
                                + traceback.format_exc()))
         self.out.post(('feedback', name, received, sample))
+        if runner is not None and received >= self._next_telemetry:
+            self._next_telemetry = max(self._next_telemetry + self._telemetry_period,
+                                       received)
+            self._post_telemetry(runner)
 
-    def attach(self, motor: str, sup: Supervisor) -> None:
+    def _post_telemetry(self, runner: LoopRunner) -> None:
+        """The newest loop sample without its path: the sample refers to the controller's
+        whole curl path (megabytes of tables), which the parent has."""
+        newest = runner.take_telemetry()
+        if newest is not None:
+            stamp, sample = newest
+            self.out.post(('telemetry', stamp, {f.name: getattr(sample, f.name)
+                                                for f in dataclasses.fields(sample)
+                                                if f.name != 'path'}))
+
+    def _on_tick(self, now: float) -> None:
+        runner = self.runner
+        if runner is None or now < self._next_watchdog:
+            return
+        self._next_watchdog = max(self._next_watchdog + WATCHDOG_S, now)
+        events, status = runner.watchdog(), runner.status(changed_only=True)
+        if events or status is not None:
+            self.out.post(('loop', events, status))
+
+    def attach(self, motor: str, sup: Supervisor, telemetry_rate: float) -> None:
+        self._telemetry_period = 1.0 / telemetry_rate
+        self.motor = motor
         self.runner = LoopRunner(
             sup, lambda torque: self.driver.command([motor], [torque]),
             driver_state=lambda: parse_driver_state(self.driver.state(), motor))
-        self.motor = motor
 
     def detach(self) -> None:
         self.runner = None
@@ -182,16 +216,6 @@ class LoopHost:
         if name not in self.LOOP_CALLS or self.runner is None:
             raise ValueError(f'loop {name!r}: no such call, or no controller attached')
         return getattr(self.runner, name)(*args)
-
-    def telemetry(self) -> tuple[float, dict[str, Any]] | None:
-        """The newest (stamp, loop sample) without its path: the sample refers to the
-        controller's whole curl path (megabytes of tables), which the parent has."""
-        newest = self.runner.take_telemetry() if self.runner is not None else None
-        if newest is None:
-            return None
-        stamp, sample = newest
-        return stamp, {f.name: getattr(sample, f.name) for f in dataclasses.fields(sample)
-                       if f.name != 'path'}
 
     def diagnostics(self) -> tuple[list, dict[str, object], bool]:
         statuses, values, enabled = self.driver.diagnostics()
@@ -213,8 +237,7 @@ def _driver_call(name: str) -> Callable[..., Any]:
 
 _REQUESTS: dict[str, Callable[..., Any]] = {
     'open': LoopHost.open, 'start': LoopHost.start, 'attach': LoopHost.attach,
-    'detach': LoopHost.detach, 'loop': LoopHost.loop, 'telemetry': LoopHost.telemetry,
-    'diagnostics': LoopHost.diagnostics,
+    'detach': LoopHost.detach, 'loop': LoopHost.loop, 'diagnostics': LoopHost.diagnostics,
     **{name: _driver_call(name) for name in
        ('command', 'set_enabled', 'set_zero', 'status', 'state', 'shutdown')}}
 
@@ -253,6 +276,7 @@ class LoopProcess:
         self._lock = threading.Lock()         # one request and its answer at a time
         self._answers: queue.SimpleQueue = queue.SimpleQueue()
         self._gone: ChildGone | None = None
+        self._loop: RemoteLoop | None = None
         self._child = Child('logspiral_ros.ros.loop_process', "driver's loop")
         self._reader = threading.Thread(target=self._read, name='loop-process-reader',
                                         daemon=True)
@@ -274,6 +298,9 @@ class LoopProcess:
             try:
                 if message[0] == 'feedback':
                     self.on_feedback(*message[1:])
+                elif message[0] in ('telemetry', 'loop'):
+                    if self._loop is not None:
+                        self._loop.posted(message)
                 elif message[0] == 'log':
                     self.on_log(message[1])
                 else:
@@ -326,14 +353,20 @@ class LoopProcess:
     def shutdown(self) -> list[int]:
         return self._call('shutdown')
 
-    def host_loop(self, motor: str, sup: Supervisor) -> RemoteLoop:
-        """``sup`` runs in the child from now on (a copy: the parent's stays as it was)."""
-        self._call('attach', motor, sup)
-        return RemoteLoop(self, sup.path)
+    def host_loop(self, motor: str, sup: Supervisor, telemetry_rate: float) -> RemoteLoop:
+        """``sup`` runs in the child from now on (a copy: the parent's stays as it was),
+        its telemetry posted every ``1 / telemetry_rate`` s."""
+        self._loop = RemoteLoop(self, sup.path)
+        self._call('attach', motor, sup, telemetry_rate)
+        return self._loop
 
     def detach(self) -> None:
-        if self._gone is None:
+        """No more loop in the child (nothing to do if it is gone)."""
+        self._loop = None
+        try:
             self._call('detach')
+        except ChildGone:
+            pass
 
     def close(self) -> None:
         """Close its input: it zeroes the motor (unless shut down already), releases the
@@ -344,11 +377,26 @@ class LoopProcess:
 
 class RemoteLoop:
     """:class:`LoopRunner`'s calls the controller node makes, for the runner in the loop
-    process (it polls its driver's state itself)."""
+    process: what the child posts (its watchdog's events and status, the newest
+    telemetry) is kept here for the node's timers; the rest are requests."""
 
     def __init__(self, process: LoopProcess, path: CurlPath) -> None:
         self._process = process
         self._path = path
+        self._lock = threading.Lock()
+        self._events: collections.deque[Event] = collections.deque(maxlen=1000)
+        self._status: dict | None = None
+        self._telemetry: tuple[float, dict[str, Any]] | None = None
+
+    def posted(self, message: tuple) -> None:
+        """A post of the child (the process's reader thread)."""
+        with self._lock:
+            if message[0] == 'telemetry':
+                self._telemetry = message[1], message[2]
+            else:
+                self._events.extend(message[1])
+                if message[2] is not None:
+                    self._status = message[2]
 
     def _call(self, name: str, *args: Any) -> Any:
         return self._process._call('loop', name, *args)
@@ -357,16 +405,29 @@ class RemoteLoop:
         return self._call('command', name, *args)
 
     def watchdog(self, driver: DriverStatus | None = None) -> tuple[Event, ...]:
-        return self._call('watchdog', driver)
+        """The events the child's watchdog posted since the last call (it polls its
+        driver itself: ``driver`` is not used)."""
+        with self._lock:
+            events = tuple(self._events)
+            self._events.clear()
+        return events
 
     def take_telemetry(self) -> tuple[float, LoopSample] | None:
-        newest = self._process._call('telemetry')
+        with self._lock:
+            newest, self._telemetry = self._telemetry, None
         if newest is None:
             return None
         return newest[0], LoopSample(**newest[1], path=self._path)
 
     def status(self, changed_only: bool = False) -> dict | None:
-        return self._call('status', changed_only)
+        """As :meth:`LoopRunner.status`: changed, the newest the child posted."""
+        if not changed_only:
+            with self._lock:
+                self._status = None
+            return self._call('status', False)
+        with self._lock:
+            status, self._status = self._status, None
+        return status
 
     def report(self) -> tuple[dict[str, Any], str | None]:
         return self._call('report')
