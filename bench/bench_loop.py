@@ -8,12 +8,12 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 - fast path: ``sim_rig`` + ``bringup --rig --nodes driver controller`` (simulated gripper,
   no object; as the launch file and the demo start it, with their defaults): the
   controller's update runs on each feedback frame in the CAN thread of the driver's loop
-  process (a child without ROS that owns the bus; normal scheduling, the simulated
-  suite's default);
+  process (a child without ROS that owns the bus; SCHED_FIFO 50 where allowed, the
+  default, the world at normal priority);
+- normal: the same with the CAN thread at normal priority (``thread_priority`` 0);
 - object: the same with the movable 40 mm object laid on the level-mounted gripper;
-- fifo: the fast path with the CAN thread under SCHED_FIFO 50 (``thread_priority``, the
-  default with a real motor) and the rig's motors at 49 (``sim.thread_priority``), where
-  the OS allows it;
+- fifo: the fast path with the rig's motors at SCHED_FIFO 49 too (``sim.thread_priority``),
+  where the OS allows it;
 - inproc: the fast path with the rig inside the driver's process (``bringup --sim``);
 - topics: driver and controller as two processes (motor/joint_states -> motor/command);
 - noros: the fast path's code (the driver's ``Driver`` and the controller's
@@ -39,8 +39,8 @@ nothing; topics: the message's receipt) to the command written, the sample's age
 update from the wall clock less its stamp (the world's lag plus the time the frame waited
 in the socket).
 
-    python bench/bench_loop.py [--seconds 60] [--rows floor fast object fifo inproc topics noros
-                                                  norosfifo]
+    python bench/bench_loop.py [--seconds 60] [--rows floor fast normal object fifo inproc
+                                                  topics noros norosfifo]
 """
 from __future__ import annotations
 
@@ -257,9 +257,9 @@ def _suite(row: str, channel: str) -> list[subprocess.Popen]:
         return rig + [_spawn(*mod, 'driver', '--ros-args', '-p', 'interface:=rig',
                              '-p', f'channel:={channel}'),
                       _spawn(*mod, 'controller')]
-    fifo = ['-p', 'thread_priority:=50'] if row == 'fifo' else []
+    normal = ['-p', 'thread_priority:=0'] if row == 'normal' else []
     return rig + [_spawn(*mod, 'bringup', '--nodes', 'driver', 'controller', '--rig',
-                         '--can-channel', channel, '--ros-args', *fifo)]
+                         '--can-channel', channel, '--ros-args', *normal)]
 
 
 def measure_suite(node, executor, row: str, seconds: float) -> dict:
@@ -367,9 +367,10 @@ def _spin_until(executor, done, timeout: float) -> None:
 
 NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
          'fast': 'fast path: driver + controller nodes in one process, the loop in the '
-                 "driver's loop process, the rig in its own",
+                 "driver's loop process, the rig in its own (defaults)",
+         'normal': 'fast path, CAN thread at normal priority (thread_priority 0)',
          'object': 'fast path, movable 40 mm object held',
-         'fifo': 'fast path, CAN thread SCHED_FIFO 50, rig 49 (thread_priority)',
+         'fifo': 'fast path, rig SCHED_FIFO 49 too (sim.thread_priority)',
          'inproc': "fast path, the rig and the loop inside the nodes' process (interface sim)",
          'topics': 'topics: driver and controller as 2 processes',
          'noros': "the fast path's code in a process without ROS, the rig in its own",

@@ -11,9 +11,9 @@
 #     directions: [1, -1]
 #     zero_offsets_rad: [0.0, 0.0]
 #   thread_priority: 0    # the CAN thread (the fast path) at normal scheduling; on
-#                         # socketcan the default 50 runs it under SCHED_FIFO where an
-#                         # rtprio limit allows it (README, "Real-time priority"); this
-#                         # file is read in simulation too, where the default is 0
+#                         # socketcan and rig the default 50 runs it under SCHED_FIFO where
+#                         # an rtprio limit allows it (README, "Real-time priority"); with
+#                         # interface sim the default is 0
 # For the emulator use config/driver_sim.yaml.
 /**/gm6020_driver:   # any namespace
   ros__parameters: {}

@@ -34,16 +34,17 @@ def test_diagnostics_say_how_the_thread_runs():
     assert realtime.scheduling(49, 'refused') == 'normal (SCHED_FIFO 49 refused)'
 
 
-def test_the_can_thread_is_fifo_by_default_on_hardware_only():
-    """controller_manager's 50 with a real motor; normal with the simulated rig, which
-    shares the CPUs with the loop (and, under test, with the test's own processes)."""
+def test_the_can_thread_is_fifo_by_default_in_the_loop_process_only():
+    """controller_manager's 50 where the CAN thread is in the driver's loop process (a real
+    motor, the rig of a sim_rig process); normal with the rig in the driver's own process,
+    whose world would wait behind it."""
     from logspiral_ros.nodes.driver import DriverNode
 
     def default(interface: str) -> int:
         (param,) = [p for p in DriverNode.parameter_table(interface)
                     if p.name == 'thread_priority']
         return param.default
-    assert (default('socketcan'), default('rig'), default('sim')) == (50, 0, 0)
+    assert (default('socketcan'), default('rig'), default('sim')) == (50, 50, 0)
 
 
 def test_a_refused_rig_names_its_own_parameter(monkeypatch):

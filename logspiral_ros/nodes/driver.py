@@ -91,14 +91,16 @@ PARAMS = (
           'once)', range=(10.0, 1000.0)),
     Param('start_enabled', False, 'hardware: start with output enabled'),
 )
-# The CAN receive thread's scheduling: on hardware controller_manager's default; with the
-# simulated rig (interface rig or sim) normal, as the simulator shares the CPUs (README,
-# "Real-time priority").
+# The CAN receive thread's scheduling: controller_manager's default where the thread is in
+# the loop process (socketcan, rig: it blocks in recv between frames and the simulated
+# world keeps its own sim.thread_priority); normal with the rig in the driver's process
+# (sim), whose world would wait behind it (README, "Real-time priority").
 THREAD_PRIORITY = Param(
     'thread_priority', DEFAULT_PRIORITY, "SCHED_FIFO priority of the CAN receive thread, "
     "where the fast path's read -> update -> write runs (default: controller_manager's on "
-    'socketcan, normal scheduling with the simulated rig); 0 = normal scheduling; refused '
-    'by the OS (no rtprio limit): one warning, normal priority', range=PRIORITY_RANGE)
+    'socketcan and rig, normal scheduling with interface sim); 0 = normal scheduling; '
+    'refused by the OS (no rtprio limit): one warning, normal priority',
+    range=PRIORITY_RANGE)
 SIM_THREAD_PRIORITY = dataclasses.replace(THREAD_PRIORITY, default=0)
 
 
@@ -109,9 +111,9 @@ class DriverNode(Node):
     def parameter_table(interface: str = 'sim') -> tuple[Param, ...]:
         """Every parameter; the TEST-ONLY fault injection exists only in sim; with rig
         the simulated world's parameters are the sim_rig node's; thread_priority's
-        default is the interface's (SCHED_FIFO on hardware, normal with the rig)."""
+        default is the interface's (SCHED_FIFO in the loop process, normal with sim)."""
         if interface == 'rig':
-            return PARAMS + (SIM_THREAD_PRIORITY, SIM_START_ENABLED) + tuple(gripper_table())
+            return PARAMS + (THREAD_PRIORITY, SIM_START_ENABLED) + tuple(gripper_table())
         if interface == 'sim':
             return PARAMS + (SIM_THREAD_PRIORITY,) + SIM_PARAMS + tuple(gripper_table()) \
                 + SIM_FAULT_PARAMS
