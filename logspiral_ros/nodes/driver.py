@@ -9,9 +9,11 @@ rotor angle, clears position_uncertain). The bus comes from a factory: SocketCAN
 ``sim_rig`` executable, ``nodes/sim_rig.py``: emulated GM6020, gripper plant, object,
 ``sim/*`` ground truth); with ``interface: sim`` the same rig built in this process, on a
 virtual bus (one process, and the kernel-queue faults for tests). The driver code path is
-the one used on hardware. A controller built in the same process attaches to :meth:`attach_loop` and
-runs in the CAN thread on each feedback frame (the fast path; after a stall not on the frames
-that queued behind newer ones: ``Driver.LOOP_WINDOW``).
+the one used on hardware. With socketcan and rig the bus and the :class:`Driver` live in
+the driver's loop process (:mod:`~logspiral_ros.ros.loop_process`, a child without ROS);
+this node relays to it. A controller built in the same process hands its supervisor to
+:meth:`host_loop`, which runs it in the CAN thread on each feedback frame (the fast path;
+after a stall not on the frames that queued behind newer ones: ``Driver.LOOP_WINDOW``).
 """
 from __future__ import annotations
 
