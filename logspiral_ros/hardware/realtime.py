@@ -3,8 +3,9 @@
 ros2_control's controller_manager runs its read -> update -> write thread under SCHED_FIFO
 at ``thread_priority`` 50 when the user may (an ``rtprio`` limit), else at normal priority
 with a warning; the driver's CAN receive thread (the fast path) does the same here, by
-default with a real motor. With the simulated rig the default is normal scheduling (the
-simulator shares the CPUs; the README has what each setting measured). On a
+default where it runs in the driver's loop process (a real motor, the rig of a sim_rig
+process); with the rig in the driver's own process normal scheduling (its world would
+wait behind it; the README has what each setting measured). On a
 busy 2-core machine a normal-priority loop waits behind whatever else runs (tens of ms);
 a FIFO thread runs as soon as its frame arrives, and it blocks in ``recv`` between frames,
 so it cannot starve the machine (by default the kernel also keeps 5 % for others:

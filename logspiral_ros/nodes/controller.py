@@ -249,7 +249,7 @@ class SmcController(Node):
 
     def _on_params_set(self, params) -> None:
         # Ranges were enforced by the descriptors before this runs (bad values are refused).
-        # The lock: on the fast path the loop steps in the driver's CAN thread meanwhile.
+        # set_params takes the runner's lock: the loop steps in the CAN thread meanwhile.
         changed = False
         for param in params:
             if param.name in GAIN_PARAMS or param.name == 'feedback_timeout_s':

@@ -229,11 +229,12 @@ class DriverNode(Node):
         """After it returns the loop of ``runner`` (or the update given to
         :meth:`attach_loop`) runs no more (one in flight is waited for)."""
         with self._fast_lock:
-            if runner is self._loop_runner and isinstance(self.driver, LoopProcess):
-                self.driver.detach()
-            if runner is self._loop_runner or (self._fast is not None
-                                               and self._fast[1] == runner):
+            if runner is self._loop_runner:
+                if isinstance(self.driver, LoopProcess):
+                    self.driver.detach()
                 self._fast, self._loop_runner = None, None
+            elif self._fast is not None and self._fast[1] == runner:
+                self._fast = None
 
     def attach_loop(self, motor: str,
                     update: Callable[[JointSample, float, float], None]) -> None:

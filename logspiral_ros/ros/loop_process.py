@@ -45,7 +45,7 @@ from logspiral_ros.control.curl_path import CurlPath
 from logspiral_ros.control.grasp_loop import LoopSample
 from logspiral_ros.control.loop_runner import LoopRunner
 from logspiral_ros.control.smc import Gains
-from logspiral_ros.control.supervisor import DriverStatus, Event, Supervisor, parse_driver_state
+from logspiral_ros.control.supervisor import Event, Supervisor, parse_driver_state
 from logspiral_ros.hardware.driver_core import ConfigError, Driver, DriverConfig, JointSample
 from logspiral_ros.sim.child_process import Child, ChildGone, child_main
 
@@ -53,8 +53,10 @@ from logspiral_ros.sim.child_process import Child, ChildGone, child_main
 # limit by default): about a second of feedback posts while the parent is stalled
 _PIPE_BYTES = 1 << 18
 _F_SETPIPE_SZ = 1031
-# s a request may take before the parent gives the child up (a stopped process)
+# s a request may take before the parent gives the child up (a stopped process); the
+# first one (the bus opened) also waits for the child's imports, seconds on a slow machine
 ANSWER_TIMEOUT_S = 5.0
+OPEN_TIMEOUT_S = 60.0
 # s between the attached loop's watchdog ticks (the controller node's own period)
 WATCHDOG_S = 0.01
 
@@ -123,9 +125,15 @@ class Outbox:
         while self.pending:
             data = self.pending.popleft()
             try:
-                os.write(self.fd, data)
+                written = os.write(self.fd, data)
             except BlockingIOError:
                 self.dropped += 1
+                continue
+            except OSError:          # the parent is gone: its end of the pipe closed
+                self.dropped += 1
+                continue
+            if written < len(data):  # only a post over PIPE_BUF (a traceback): finish it
+                self._write_all(data[written:])
 
     def _write_all(self, data: bytes) -> None:
         view = memoryview(data)
@@ -134,6 +142,8 @@ class Outbox:
                 view = view[os.write(self.fd, view):]
             except BlockingIOError:
                 select.select([], [self.fd], [])
+            except OSError:          # the parent is gone
+                return
 
 
 class LoopHost:
@@ -149,8 +159,9 @@ class LoopHost:
         self.runner: LoopRunner | None = None
         self.motor = ''
         self.started = False
+        self.failed = False          # the update or the watchdog raised: no more steps
         self._telemetry_period = math.inf
-        self._next_telemetry = self._next_watchdog = 0.0
+        self._next_telemetry = self._next_watchdog = self._next_status = 0.0
 
     def open(self, config: DriverConfig, bus: BusSpec, output_rate: float,
              priority: int) -> list[int]:
@@ -170,13 +181,11 @@ class LoopHost:
     def _on_feedback(self, name: str, arrival: float) -> None:
         received = time.monotonic()
         runner, sample = self.runner, self.driver.sample()
-        if runner is not None and name == self.motor:
+        if runner is not None and name == self.motor and not self.failed:
             try:
                 runner.feed(sample, name, received, arrival)
             except Exception:  # noqa: BLE001 - the samples must still go out (logged once)
-                self.runner = None
-                self.out.post(('log', 'the fast-path update raised; detached:\n'
-                               + traceback.format_exc()))
+                self._fail('update')
         self.out.post(('feedback', name, received, sample))
         if runner is not None and received >= self._next_telemetry:
             self._next_telemetry = max(self._next_telemetry + self._telemetry_period,
@@ -193,12 +202,27 @@ class LoopHost:
                                                 for f in dataclasses.fields(sample)
                                                 if f.name != 'path'}))
 
+    def _fail(self, what: str) -> None:
+        """As in process: one error line, the loop detached (the runner still answers;
+        without its commands the driver's command_timeout zeroes the output)."""
+        self.failed = True
+        self.out.post(('log', f'the fast-path {what} raised; detached:\n'
+                       + traceback.format_exc()))
+
     def _on_tick(self, now: float) -> None:
         runner = self.runner
-        if runner is None or now < self._next_watchdog:
+        if runner is None or self.failed or now < self._next_watchdog:
             return
         self._next_watchdog = max(self._next_watchdog + WATCHDOG_S, now)
-        events, status = runner.watchdog(), runner.status(changed_only=True)
+        # the status also once a second unchanged: a post the full pipe refused heals
+        refresh = now >= self._next_status
+        try:
+            events, status = runner.watchdog(), runner.status(changed_only=not refresh)
+        except Exception:  # noqa: BLE001 - the bus's callback guard would hide it
+            self._fail('watchdog')
+            return
+        if refresh:
+            self._next_status = now + 1.0
         if events or status is not None:
             self.out.post(('loop', events, status))
 
@@ -208,8 +232,10 @@ class LoopHost:
         self.runner = LoopRunner(
             sup, lambda torque: self.driver.command([motor], [torque]),
             driver_state=lambda: parse_driver_state(self.driver.state(), motor))
+        gc.freeze()                   # the supervisor's tables too
 
     def detach(self) -> None:
+        """No more steps (one in flight finishes on this copy, which nothing else uses)."""
         self.runner = None
 
     def loop(self, name: str, *args: Any) -> Any:
@@ -250,13 +276,13 @@ def serve(inp: BinaryIO, out: BinaryIO) -> None:
         while True:
             try:
                 name, args = pickle.load(inp)
-            except EOFError:
-                return
+            except (EOFError, OSError, ValueError, pickle.UnpicklingError):
+                return               # the parent closed the pipe, died, or cut a request
             try:
                 reply = ('ok', _REQUESTS[name](host, *args))
             except Exception as err:  # noqa: BLE001 - raised in the parent
                 reply = ('error', err)
-            host.out.answer(reply)
+            host.out.answer(reply)  # the parent gone: its writes fail quietly, EOF next
     finally:
         host.stop()
 
@@ -282,8 +308,8 @@ class LoopProcess:
                                         daemon=True)
         self._reader.start()
         try:
-            self.command_ids: list[int] = self._call('open', config, bus, output_rate,
-                                                     priority)
+            self.command_ids: list[int] = self._call_within(
+                OPEN_TIMEOUT_S, 'open', config, bus, output_rate, priority)
         except BaseException:
             self.close()
             raise
@@ -293,7 +319,7 @@ class LoopProcess:
         while True:
             try:
                 message = pickle.load(stream)
-            except (EOFError, OSError, ValueError, pickle.UnpicklingError):
+            except Exception:  # noqa: BLE001 - EOF, or a stream no longer to be trusted
                 break
             try:
                 if message[0] == 'feedback':
@@ -307,18 +333,24 @@ class LoopProcess:
                     self._answers.put(message)
             except Exception:  # noqa: BLE001 - answers must still reach their callers
                 traceback.print_exc()
-        self._child.proc.wait()
+        # ended, or a stream that cannot be read on: its input closed, so a child still
+        # running zeroes the motor and ends
+        self._child.close(timeout=2.0)
         self._answers.put(('gone', None))
 
     def _call(self, name: str, *args: Any) -> Any:
+        return self._call_within(ANSWER_TIMEOUT_S, name, *args)
+
+    def _call_within(self, timeout: float, name: str, *args: Any) -> Any:
         with self._lock:
             if self._gone is not None:
                 raise self._gone
             try:
                 self._child.send((name, args))
-                kind, value = self._answers.get(timeout=ANSWER_TIMEOUT_S)
+                kind, value = self._answers.get(timeout=timeout)
             except queue.Empty:
-                self._child.proc.kill()
+                # its input closed first: a child that is only slow still zeroes the motor
+                self._child.close(timeout=2.0)
                 kind, value = 'gone', None
             except ChildGone:
                 kind, value = 'gone', None
@@ -386,6 +418,7 @@ class RemoteLoop:
         self._lock = threading.Lock()
         self._events: collections.deque[Event] = collections.deque(maxlen=1000)
         self._status: dict | None = None
+        self._last_status: dict | None = None     # the newest posted, changed or not
         self._telemetry: tuple[float, dict[str, Any]] | None = None
 
     def posted(self, message: tuple) -> None:
@@ -395,8 +428,8 @@ class RemoteLoop:
                 self._telemetry = message[1], message[2]
             else:
                 self._events.extend(message[1])
-                if message[2] is not None:
-                    self._status = message[2]
+                if message[2] is not None and message[2] != self._last_status:
+                    self._status = self._last_status = message[2]
 
     def _call(self, name: str, *args: Any) -> Any:
         return self._process._call('loop', name, *args)
@@ -404,9 +437,9 @@ class RemoteLoop:
     def command(self, name: str, *args: Any) -> tuple[Event, ...]:
         return self._call('command', name, *args)
 
-    def watchdog(self, driver: DriverStatus | None = None) -> tuple[Event, ...]:
+    def watchdog(self) -> tuple[Event, ...]:
         """The events the child's watchdog posted since the last call (it polls its
-        driver itself: ``driver`` is not used)."""
+        driver itself)."""
         with self._lock:
             events = tuple(self._events)
             self._events.clear()
@@ -422,9 +455,10 @@ class RemoteLoop:
     def status(self, changed_only: bool = False) -> dict | None:
         """As :meth:`LoopRunner.status`: changed, the newest the child posted."""
         if not changed_only:
+            status = self._call('status', False)
             with self._lock:
-                self._status = None
-            return self._call('status', False)
+                self._status, self._last_status = None, status
+            return status
         with self._lock:
             status, self._status = self._status, None
         return status

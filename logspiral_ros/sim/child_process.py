@@ -40,7 +40,10 @@ class Child:
             start_new_session=True)
 
     def _gone(self) -> ChildGone:
-        code = self.proc.poll()
+        try:      # not poll(): it answers None while another thread waits for the child
+            code = self.proc.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            code = None
         return ChildGone(f'the {self.what} process ended' +
                          (f' (exit code {code})' if code is not None else ''))
 
