@@ -8,8 +8,9 @@ Commands: ``grasp/closure`` (Float64, 0..1), ``grasp/diameter`` (Float64, m), se
 The supervision is :class:`~logspiral_ros.control.supervisor.Supervisor` (pure, injected
 time); this node feeds it and publishes what it decides. Two wirings (``wiring``): next to the
 driver in one process (``local``, the fast path) the update runs in the driver's CAN receive
-thread (in the driver's loop process with socketcan and rig) on each feedback frame (after a stall, not on the frames that queued more than the
-driver's ``LOOP_WINDOW`` behind the newest) and the command is written there; in another process
+thread (in the driver's loop process with socketcan and rig) on each feedback frame (after
+a stall, not on the frames that queued more than the driver's ``LOOP_WINDOW`` behind the
+newest) and the command is written there; in another process
 (``topics``) it runs on every new ``motor/joint_states`` sample and publishes
 ``motor/command`` at once. Repeated or out-of-line stamps are skipped, h = the stamp
 difference; ``control_rate_hz`` below the 1 kHz feedback rate decimates. It holds (no

@@ -17,11 +17,12 @@ stdout, interleaved with what the CAN thread posts: ``('feedback', motor, receiv
 sample)`` for every feedback frame the driver passes on (the parent publishes
 ``motor/joint_states`` from it), once a controller attached its telemetry at its rate,
 ``('telemetry', stamp, fields)``, and what its watchdog (every ``WATCHDOG_S``, on the
-driver's refresh tick) found, ``('loop', events, status)`` (the status only when it
-changed), and ``('log', line)``. So the parent asks nothing at the loop's rates: its
-requests, each taking this interpreter's lock from the CAN thread for a while, come a few
-times a second. The CAN thread never waits for the parent: its posts go into a
-non-blocking pipe whole or not at all (counted in ``relay_dropped``). At the end of its input (the parent closed the pipe, or died) the
+driver's refresh tick) found, ``('loop', events, status)`` (the status when it changed
+and once a second), and ``('log', line)``. So the parent asks nothing at the loop's rates
+(but the loop's mode while homing): its requests, each taking this interpreter's lock
+from the CAN thread for a while, come a few times a second. The CAN thread never waits
+for the parent: its posts go into a non-blocking pipe whole or not at all (counted in
+``relay_dropped``). At the end of its input (the parent closed the pipe, or died) the
 child zeroes the motor, releases the bus and ends.
 """
 from __future__ import annotations
