@@ -1,6 +1,6 @@
 """Quasi-static solver: equilibrium conditions, an independent energy minimisation,
-coverage of the whole displacement range, curl order, errors and speed."""
-import time
+coverage of the whole displacement range, curl order and errors (its speed is a benchmark,
+bench/bench_dynamics.py, not a timed test)."""
 
 import numpy as np
 import pytest
@@ -117,14 +117,3 @@ def test_non_convergence_raises_instead_of_answering():
     with pytest.raises(StaticsError, match='no equilibrium'):
         crippled.solve_tension(2.0, warm_start=False)
     assert isinstance(StaticsError('x'), RuntimeError)
-
-
-def test_fast_enough_for_a_500_hz_estimator():
-    solver = QuasiStatic(DESIGN)
-    xs = solver.max_displacement * (0.5 + 0.45 * np.sin(np.linspace(0, 6 * np.pi, 300)))
-    times = []
-    for x in xs:
-        start = time.perf_counter()
-        solver.solve_displacement(float(x))
-        times.append(time.perf_counter() - start)
-    assert np.median(times) < 2e-3
