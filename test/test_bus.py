@@ -63,11 +63,14 @@ def step(emu):
     return lambda: (emu.advance(1), time.sleep(0.0005))
 
 
-def command_reaches_motor(driver, emu, effort=0.5):
+def command_reaches_motor(driver, emu, effort=0.5) -> float:
+    """The monotonic time just before the command was given."""
     assert wait_for(lambda: driver.status()[0].feedback_age < 1.0, step=step(emu))
+    sent = time.monotonic()
     assert driver.command(['m'], [effort]) is None
     raw = round(effort / 0.741 / 3 * 16384)
     assert wait_for(lambda: emu.snapshot(1).command_raw == raw, step=step(emu))
+    return sent
 
 
 def test_feedback_and_commands_flow(rig):
@@ -362,15 +365,18 @@ def test_timeouts_act_in_real_time():
     drv.start()
     try:
         emu2.start()
-        command_reaches_motor(drv, emu2)
-        t0 = time.monotonic()
+        # The command's timeout counts from after t0, the feedback's from the last frame
+        # (at most a period before t0): neither can act sooner. The upper bound only says
+        # "in real time, not never" (a shared machine stalls a thread for tens of ms; the
+        # timing itself is DriverCore's, tested with injected time).
+        t0 = command_reaches_motor(drv, emu2)
         assert wait_for(lambda: emu2.snapshot(1).command_raw == 0, timeout=1.0)
-        assert 0.04 < time.monotonic() - t0 < 0.05 + 0.05        # command timeout + margin
+        assert 0.05 <= time.monotonic() - t0 < 0.5                 # command timeout
         command_reaches_motor(drv, emu2)
-        emu2.faults.drop_feedback = True
         t0 = time.monotonic()
+        emu2.faults.drop_feedback = True
         assert wait_for(lambda: 'feedback_timeout' in drv.status()[0].reasons, timeout=1.0)
-        assert 0.04 < time.monotonic() - t0 < 0.05 + 0.05
+        assert 0.045 < time.monotonic() - t0 < 0.5
         assert drv.status()[0].output_raw == 0
     finally:
         emu2.stop()
