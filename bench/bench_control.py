@@ -11,8 +11,8 @@ queue between the motor and the loop does to it.
 
 Part 2 (cross-process, this machine): the closure steps through the real nodes on the fast
 path (sim_rig, driver + controller in one process, kinematics; a fresh suite per step; the
-rig's world under SCHED_FIFO 50 where allowed, as a real motor keeps its rate; the nodes at
-normal priority; commanded once the world reports real time):
+defaults: the world under SCHED_FIFO 49 and the loop at 50 where allowed, as a real motor
+keeps its rate; commanded once the world reports real time):
 true tip = FK of sim/joint_states at 200 Hz (stamped when the plant state was computed),
 reference = grasp/reference_tip at 200 Hz (stamped with its motor sample), interpolated at
 the truth's stamps; the same metrics beside the in-process ones, the controller's longest
@@ -116,11 +116,9 @@ def delay_table() -> None:
 
 
 # --- part 2: the same steps through the real nodes on the fast path ------------------------
-# The simulated world (emulated motor + plant) under SCHED_FIFO, as a motor keeps its 1 kHz
-# whatever the host does; the nodes measured (driver, controller, kinematics) at normal
-# priority, their default. Without the rtprio to allow it the rig warns and runs at normal
-# priority: the table's "world lag lost" column says what that cost.
-WORLD_PRIORITY = ['-p', 'sim.thread_priority:=50']
+# Everything at its defaults: the simulated world (emulated motor + plant) under SCHED_FIFO
+# 49 and the loop's CAN thread at 50 where allowed. Without the rtprio to allow it both
+# warn and run at normal priority: the table's "world lag lost" column says what that cost.
 
 
 def _truth_and_reference(node, executor, design, closure: float, settle: float,
@@ -195,7 +193,7 @@ def node_step(node, executor, path: CurlPath, closure: float) -> dict[str, float
     a fresh suite (the in-process step starts from the plant's initial rest too)."""
     from logspiral_ros.tools import demo
     end, _ = closed_loop.step_response(path, closure, h=H)
-    suite = demo.spawn_suite(['-p', 'sim.joint_states_rate_hz:=200.0', *WORLD_PRIORITY],
+    suite = demo.spawn_suite(['-p', 'sim.joint_states_rate_hz:=200.0'],
                              ['-p', 'telemetry_rate_hz:=200.0'], 'local')
     try:
         # 0.5 s to spare: the reference may start a few tenths after the first truth sample

@@ -9,18 +9,15 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
   no object; as the launch file and the demo start it, with their defaults): the
   controller's update runs on each feedback frame in the CAN thread of the driver's loop
   process (a child without ROS that owns the bus; SCHED_FIFO 50 where allowed, the
-  default, the world at normal priority);
+  default; the world's motors at 49, sim_rig's default);
 - normal: the same with the CAN thread at normal priority (``thread_priority`` 0);
 - object: the same with the movable 40 mm object laid on the level-mounted gripper;
-- fifo: the fast path with the rig's motors at SCHED_FIFO 49 too (``sim.thread_priority``),
-  where the OS allows it;
+- worldnormal: the fast path with the world at normal priority (``sim.thread_priority`` 0);
 - inproc: the fast path with the rig inside the driver's process (``bringup --sim``);
 - topics: driver and controller as two processes (motor/joint_states -> motor/command);
-- noros: the fast path's code (the driver's ``Driver`` and the controller's
-  ``LoopRunner``, their defaults) in a process that starts no ROS, against the fast row's
-  rig: the loop process without the parent that relays to it (its reports, the same
-  values, come as JSON lines on its stdout);
-- norosfifo: the same with its CAN thread under SCHED_FIFO 50 and the rig's motors at 49.
+- timer: one thread of the bench under SCHED_FIFO 49 keeping a 1 ms grid by sleeping, as
+  the emulated motors do, and nothing else (its periods: this machine's floor for the
+  world's stamps; only the period columns).
 
 Figures over the whole run, from the controller's and the driver's /diagnostics (1 Hz, each
 a summary of the controller's last 4000 steps): updates and feedback frames per second of the
@@ -39,8 +36,8 @@ nothing; topics: the message's receipt) to the command written, the sample's age
 update from the wall clock less its stamp (the world's lag plus the time the frame waited
 in the socket).
 
-    python bench/bench_loop.py [--seconds 60] [--rows floor fast normal object fifo inproc
-                                                  topics noros norosfifo]
+    python bench/bench_loop.py [--seconds 60] [--rows floor fast normal object worldnormal
+                                                  inproc topics timer]
 """
 from __future__ import annotations
 
@@ -136,105 +133,33 @@ def measure_floor(node, executor, seconds: float) -> dict:
             'age50': math.nan, 'age99': math.nan, 'threads': 'normal', 'windows': len(wins)}
 
 
-# --- the fast path's code in a process that runs no ROS ---------------------------------------
-def noros_role(channel: str, seconds: float, priority: int = 0) -> None:
-    """The fast path without ROS in its process: the driver node's ``Driver`` (its defaults)
-    on the rig's socket bus, the controller's ``LoopRunner`` around its supervisor
-    (``supervisor_from``, its defaults) on each feedback frame in the CAN thread, its
-    watchdog every 10 ms with the driver's state, as the node runs them; the closure 0.6 /
-    0.1 every 3 s, the switch interval and the frozen start-up heap of ``run_nodes``; rclpy
-    is imported (the tables) but never started, so nothing publishes. ``priority``: the CAN
-    thread's SCHED_FIFO (0: normal). Every second one JSON line: the controller's and the
-    driver's report values (``LoopStats.summary``, ``steps``, ``rx_frames``) and how the CAN
-    thread ran."""
-    import gc
-    import json
-    from logspiral_ros.control.loop_runner import LoopRunner
-    from logspiral_ros.control.supervisor import parse_driver_state
-    from logspiral_ros.hardware.bus import feedback_filters
-    from logspiral_ros.hardware.driver_core import Driver
-    from logspiral_ros.hardware.realtime import SWITCH_INTERVAL_S, scheduling
-    from logspiral_ros.nodes.controller import SmcController, supervisor_from
-    from logspiral_ros.nodes.driver import DriverNode, driver_config
-    from logspiral_ros.ros.params import check_values
-    from logspiral_ros.ros.rig import rig_channel
-    from logspiral_ros.sim.socket_bus import SocketBus
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-    dp = check_values(DriverNode.parameter_table('rig'), {'interface': 'rig'}, 'bench')
-    config = driver_config(dp)
-    name = config.motors[0].name
-    runner = LoopRunner(supervisor_from(check_values(SmcController.parameter_table(), {},
-                                                     'bench')),
-                        lambda torque: driver.command([name], [torque]))
+# --- this machine's own floor for a 1 kHz thread ----------------------------------------------
+def measure_timer(seconds: float, priority: int = 49) -> dict:
+    """A lone thread of this process under SCHED_FIFO ``priority`` (the world's default)
+    keeping a 1 ms grid by sleeping, as the emulated motors do, with nothing else to do and
+    no GIL to wait for: the periods between its wake-ups are the least a simulated world's
+    stamps can jitter on this machine (a longest period here bounds the fast rows' from
+    below)."""
+    from logspiral_ros.hardware.realtime import exact_timers, fifo, scheduling
+    woke: list[float] = []
+    error: list[str | None] = []
 
-    def update(_motor: str, arrival: float) -> None:   # the nodes' _on_feedback + update
-        received = time.monotonic()
-        s = driver.sample()
-        i = s.names.index(name)
-        runner.sample(s.stamp, received, s.position[i], s.velocity[i], s.effort[i], arrival)
-    bus = SocketBus(rig_channel('/', channel), can_filters=feedback_filters(
-        [m.motor_id for m in config.motors]))
-    driver = Driver(config, bus, output_rate=dp['output_rate_hz'], on_feedback=update,
-                    priority=priority)
-    gc.freeze()
-    driver.start()
-    start = time.monotonic()
-    next_report, next_closure, k = start + 1.0, math.inf, 0
-    try:
-        while (now := time.monotonic()) < start + seconds:
-            if next_closure == math.inf and runner.sup.counts['steps'] > 200:
-                next_closure = now            # the parent measures from here, as the suite's
-            if now >= next_closure:
-                runner.command('command_closure', (0.6, 0.1)[k % 2])
-                next_closure, k = next_closure + 3.0, k + 1
-            runner.watchdog(parse_driver_state(driver.state(), name))
-            if now >= next_report:
-                report = dict(runner.stats.summary(), steps=runner.sup.counts['steps'], t=now)
-                thread = scheduling(priority, driver.canbus.priority_error)
-                print(json.dumps([report, {'rx_frames': driver.canbus.stats.rx_frames},
-                                  thread]), flush=True)
-                next_report += 1.0
-            time.sleep(0.01)
-    finally:
-        driver.shutdown()
-
-
-def measure_noros(seconds: float, priority: int = 0) -> dict:
-    """``noros_role`` against a ``sim_rig`` as the fast row's (with ``priority``, the CAN
-    thread's SCHED_FIFO, the rig's motors one below, as the fifo row), its reports from its
-    200th step on for ``seconds``, figured as the suite's (``run_figures``)."""
-    import json
-    channel = f'bench-loop-{os.getpid()}-noros'
-    rig = _spawn('-m', 'logspiral_ros', 'sim_rig', '--ros-args', '-p', f'channel:={channel}',
-                 *(['-p', f'sim.thread_priority:={priority - 1}'] if priority else []))
-    role = subprocess.Popen(   # its stderr is the bench's: why it failed, if it does
-        [sys.executable, __file__, '--role', 'noros', '--channel', channel,
-         '--seconds', str(seconds + 60), '--priority', str(priority)],
-        cwd=ROOT, env=_env(), text=True, stdout=subprocess.PIPE)
-    loop: list[tuple[float, dict]] = []
-    bus: list[tuple[float, dict]] = []
-    first, thread = time.monotonic(), '?'
-    try:
-        for line in role.stdout:          # one a second while the role lives
-            report, counters, thread = json.loads(line)
-            if loop or report['steps'] > 200:
-                loop.append((report['t'], report))
-                bus.append((report['t'], counters))
-            elif time.monotonic() - first > 60.0:
-                raise RuntimeError('the measured processes did not start')
-            if loop and report['t'] - loop[0][0] >= seconds:
-                break
-    finally:
-        role.stdout.close()
-        for p in (role, rig):
-            p.terminate()
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-    rig_thread = f'SCHED_FIFO {priority - 1} asked' if priority else 'normal'
-    return dict(run_figures(loop, bus), threads=f'{thread} / {rig_thread}')
+    def tick() -> None:
+        error.append(fifo(priority, 'bench'))
+        exact_timers()
+        t = time.monotonic()
+        end = t + seconds
+        while t < end:
+            t += 1e-3
+            time.sleep(max(0.0, t - time.monotonic()))
+            woke.append(time.monotonic())
+    thread = threading.Thread(target=tick)
+    thread.start()
+    thread.join()
+    period = 1e3 * np.diff(woke)
+    return dict(NO_FIGURES, rate=len(period) / (woke[-1] - woke[0]), frames=1000.0,
+                p50=float(np.median(period)), p99=float(np.percentile(period, 99)),
+                max=float(period.max()), threads=scheduling(priority, error[0]))
 
 
 # --- the suite ------------------------------------------------------------------------------
@@ -252,7 +177,7 @@ def _suite(row: str, channel: str) -> list[subprocess.Popen]:
                        '-p', f'channel:={channel}', '-p', 'sim.load:=gripper')]
     rig = [_spawn(*mod, 'sim_rig', '--ros-args', '-p', f'channel:={channel}',
                   *(_object_args() if row == 'object' else []),
-                  *(['-p', 'sim.thread_priority:=49'] if row == 'fifo' else []))]
+                  *(['-p', 'sim.thread_priority:=0'] if row == 'worldnormal' else []))]
     if row == 'topics':
         return rig + [_spawn(*mod, 'driver', '--ros-args', '-p', 'interface:=rig',
                              '-p', f'channel:={channel}'),
@@ -370,26 +295,20 @@ NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
                  "driver's loop process, the rig in its own (defaults)",
          'normal': 'fast path, CAN thread at normal priority (thread_priority 0)',
          'object': 'fast path, movable 40 mm object held',
-         'fifo': 'fast path, rig SCHED_FIFO 49 too (sim.thread_priority)',
+         'worldnormal': 'fast path, the world at normal priority (sim.thread_priority 0)',
          'inproc': "fast path, the rig and the loop inside the nodes' process (interface sim)",
          'topics': 'topics: driver and controller as 2 processes',
-         'noros': "the fast path's code in a process without ROS, the rig in its own",
-         'norosfifo': 'the same, CAN thread SCHED_FIFO 50, rig 49'}
+         'timer': 'a lone SCHED_FIFO 49 thread keeping a 1 ms grid (no ROS, no GIL shared)'}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seconds', type=float, default=60.0)
     ap.add_argument('--rows', nargs='+', choices=list(NAMES), default=list(NAMES))
-    ap.add_argument('--role', choices=('pub', 'echo', 'noros'), help=argparse.SUPPRESS)
-    ap.add_argument('--channel', help=argparse.SUPPRESS)
-    ap.add_argument('--priority', type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument('--role', choices=('pub', 'echo'), help=argparse.SUPPRESS)
     args = ap.parse_args()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
-    if args.role == 'noros':
-        noros_role(args.channel, args.seconds, args.priority)
-        return
     if args.role:
         floor_role(args.role, args.seconds)
         return
@@ -403,8 +322,7 @@ def main() -> None:
     try:
         for row in args.rows:
             results[row] = measure_floor(node, executor, args.seconds) if row == 'floor' \
-                else measure_noros(args.seconds) if row == 'noros' \
-                else measure_noros(args.seconds, 50) if row == 'norosfifo' \
+                else measure_timer(args.seconds) if row == 'timer' \
                 else measure_suite(node, executor, row, args.seconds)
             print(f'{row}: {results[row]}', file=sys.stderr, flush=True)
     finally:

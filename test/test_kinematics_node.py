@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 from logspiral_ros.model.design import load_design
 from logspiral_ros.model.kinematics import PinocchioFK, batch_tip
 from logspiral_ros.nodes.kinematics import KinematicsNode
-from ros_helpers import ROOT, Recorder, fifo_allowed, spinning, start_node, stop_nodes
+from ros_helpers import ROOT, Recorder, spinning, start_node, stop_nodes
 
 pytestmark = pytest.mark.ros
 
@@ -157,12 +157,11 @@ def test_motor_estimate_against_ground_truth():
     # the world in its own process, as bringup runs it: the driver's process would also
     # carry it, and a world that falls behind the wall clock loses the lag (its stamps
     # jump while the plant stands), which the estimator integrates as time that passed
-    # and its motors under SCHED_FIFO where allowed: a real motor keeps its time whatever
-    # the host does, and the estimator is compared with one
+    # and its motors under SCHED_FIFO where allowed (sim_rig's default): a real motor
+    # keeps its time whatever the host does, and the estimator is compared with one
     channel = f'estimator-{os.getpid()}'
-    fifo = ('-p', 'sim.thread_priority:=50') if fifo_allowed() else ()
     procs = [start_node('sim_rig', ROOT / 'config/gripper.yaml',
-                        args=('-p', f'channel:={channel}', *fifo)),
+                        args=('-p', f'channel:={channel}')),
              start_node('driver', ROOT / 'config/gripper.yaml',
                         args=('-p', 'interface:=rig', '-p', f'channel:={channel}')),
              start_node('kinematics', ROOT / 'config/kinematics.yaml')]

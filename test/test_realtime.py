@@ -47,6 +47,19 @@ def test_the_can_thread_is_fifo_by_default_in_the_loop_process_only():
     assert (default('socketcan'), default('rig'), default('sim')) == (50, 50, 0)
 
 
+def test_the_served_world_is_fifo_one_below_the_loop_by_default():
+    """sim_rig's world under FIFO one below the loop's 50 (a motor keeps its rate whatever
+    the host runs); the driver's in-process rig at normal priority, as its CAN thread."""
+    from logspiral_ros.nodes.driver import DriverNode
+    from logspiral_ros.nodes.sim_rig import SimRigNode
+
+    def default(table) -> int:
+        (param,) = [p for p in table if p.name == 'sim.thread_priority']
+        return param.default
+    assert default(SimRigNode.parameter_table()) == realtime.DEFAULT_PRIORITY - 1 == 49
+    assert default(DriverNode.parameter_table('sim')) == 0
+
+
 def test_a_refused_rig_names_its_own_parameter(monkeypatch):
     """The simulated rig's line names sim.thread_priority (what a user sets for it), which
     the rig's ROS side hands down; the emulator itself knows no ROS parameter."""

@@ -69,18 +69,19 @@ def test_the_world_outlives_a_killed_driver_and_a_new_driver_takes_over():
         assert set(values) == {'real_time_factor', 'lag_ms', 'lag_lost_ms', 'overruns',
                                'motors_thread'}
         assert float(values['real_time_factor']) > 0.0
-        # the world at normal priority by default, the driver's CAN thread (in its loop
-        # process) under SCHED_FIFO 50 where allowed; each says so
+        # by default the world's motors under SCHED_FIFO 49 and the driver's CAN thread (in
+        # its loop process) under 50 where allowed, only those threads; each says so
         bus = 'gm6020_driver: bus'
         assert probe.wait(lambda: any(bus in d for _, d in probe.rows['diagnostics']), 30)
         can_thread = next(d[bus][1] for _, d in probe.snapshot('diagnostics')
                           if bus in d)['can_thread']
         fifo = fifo_allowed()
         assert (values['motors_thread'], can_thread) == (
-            'normal', 'SCHED_FIFO 50' if fifo else 'normal (SCHED_FIFO 50 refused)')
+            ('SCHED_FIFO 49', 'SCHED_FIFO 50') if fifo else
+            ('normal (SCHED_FIFO 49 refused)', 'normal (SCHED_FIFO 50 refused)'))
         (loop_pid,) = children(driver.pid)     # the driver's loop process: its CAN thread
-        assert _fifo_threads(rig.pid) == _fifo_threads(world_pid) \
-            == _fifo_threads(driver.pid) == []
+        assert _fifo_threads(rig.pid) == _fifo_threads(driver.pid) == []
+        assert _fifo_threads(world_pid) == ([49] if fifo else [])
         assert _fifo_threads(loop_pid) == ([50] if fifo else [])
     finally:
         probe.close()

@@ -19,7 +19,8 @@ from rclpy.node import Node
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.ros.params import Param, declare, gripper_table
 from logspiral_ros.ros.rig import (
-    RIG_FAULT_PARAMS, RIG_PARAMS, SHARED_DRIVER_PARAMS, open_rig, rig_channel, rig_config)
+    RIG_FAULT_PARAMS, SERVED_RIG_PARAMS, SHARED_DRIVER_PARAMS, open_rig, rig_channel,
+    rig_config)
 from logspiral_ros.ros.runtime import node_args, run_nodes
 from logspiral_ros.sim.child_process import ChildGone
 
@@ -29,7 +30,7 @@ class SimRigNode(Node):
 
     @staticmethod
     def parameter_table() -> tuple[Param, ...]:
-        return SHARED_DRIVER_PARAMS + RIG_PARAMS + RIG_FAULT_PARAMS + tuple(gripper_table())
+        return SHARED_DRIVER_PARAMS + SERVED_RIG_PARAMS + RIG_FAULT_PARAMS + tuple(gripper_table())
 
     def __init__(self, **kwargs) -> None:
         super().__init__('sim_rig', automatically_declare_parameters_from_overrides=True,

@@ -19,7 +19,7 @@ from std_msgs.msg import String
 
 from logspiral_ros.hardware.driver_core import ConfigError
 from logspiral_ros.hardware.emulator import RealTime, real_time
-from logspiral_ros.hardware.realtime import PRIORITY_RANGE
+from logspiral_ros.hardware.realtime import DEFAULT_PRIORITY, PRIORITY_RANGE
 from logspiral_ros.ros.msgs import stamp_from_seconds
 from logspiral_ros.ros.params import Param, ParamError, design_from
 from logspiral_ros.sim.plant import PLANT_OPTION_KEYS, PlantOptions, plant_options_from_dict
@@ -60,15 +60,22 @@ RIG_PARAMS = (
     Param('sim.mount_pitch_rad', 0.0, 'sim: mount tilted tip-up by this angle (gravity '
           'rotated); half the taper angle levels the curl-side face', range=(-1.5708, 1.5708)),
     Param('sim.thread_priority', 0, "sim: SCHED_FIFO priority of the emulated motors' thread "
-          "(and of the driver's plant process); 0 (default) = normal scheduling; one below the "
-          "driver's thread_priority keeps the loop first (README); refused by the OS: one "
-          'warning, normal priority', range=PRIORITY_RANGE),
+          "(and of the driver's plant process); 0 = normal scheduling (the default of the "
+          "driver's in-process rig; sim_rig's is 49, one below the driver's thread_priority: "
+          'the loop first, README); refused by the OS: one warning, normal priority',
+          range=PRIORITY_RANGE),
     Param('sim.joint_states_rate_hz', 100.0, "sim, load gripper: rate of sim/joint_states "
           "(the plant's true joints, URDF names); 0 = off", range=(0.0, 1000.0)),
 ) + tuple(
     Param(f'plant.{key}', getattr(PlantOptions, field), f'sim: plant option {field}',
           range=(0.0, 1e12)) for key, field in PLANT_OPTION_KEYS.items())
 SIM_PARAMS = (SIM_START_ENABLED, PLANT_PROCESS, *RIG_PARAMS)
+# sim_rig's world in its process of its own under SCHED_FIFO, as a motor keeps its 1 kHz
+# whatever the host runs (at normal priority the loop's FIFO thread and the nodes took the
+# cores from it: it fell behind real time; README, "Real-time priority"); the driver's
+# in-process rig keeps 0, its world would share the nodes' process with the loop.
+SERVED_RIG_PARAMS = tuple(dataclasses.replace(p, default=DEFAULT_PRIORITY - 1)
+                          if p.name == 'sim.thread_priority' else p for p in RIG_PARAMS)
 # TEST-ONLY fault injection, declared only with interface sim (settable at run time).
 SIM_FAULT_PARAMS = (
     Param('sim_fault.drop_feedback', False, 'TEST ONLY: the emulated motors stop answering',
