@@ -71,6 +71,33 @@ def test_a_post_while_an_answer_is_written_goes_out_with_the_next_write():
         os.close(write_end)
 
 
+def test_a_post_over_pipe_buf_written_partly_is_finished_whole(monkeypatch):
+    """A post over PIPE_BUF (a traceback's log line) may be written partly by a
+    non-blocking write: the rest follows before anything else, so the stream stays
+    whole (the kernel's short write injected)."""
+    import types
+    from logspiral_ros.ros import loop_process
+    short = []
+
+    def write(fd: int, data) -> int:
+        if len(data) > 4096 and not short:       # the first big write: half of it
+            short.append(len(data))
+            return os.write(fd, bytes(data[:len(data) // 2]))
+        return os.write(fd, data)
+    monkeypatch.setattr(loop_process, 'os', types.SimpleNamespace(
+        write=write, set_blocking=os.set_blocking))
+    read_end, write_end = os.pipe()
+    try:
+        out = Outbox(write_end)
+        out.post(('log', 'x' * 10000))
+        out.post(('feedback', 'm', 1.0, None))
+        assert short and out.dropped == 0
+        assert _drain(read_end) == [('log', 'x' * 10000), ('feedback', 'm', 1.0, None)]
+    finally:
+        os.close(read_end)
+        os.close(write_end)
+
+
 def test_the_child_imports_no_rclpy():
     code = ('import sys, logspiral_ros.ros.loop_process; '
             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'rclpy'))")
