@@ -139,7 +139,7 @@ def measure_timer(seconds: float, priority: int = 49) -> dict:
     keeping a 1 ms grid by sleeping, as the emulated motors do, with nothing else to do and
     no GIL to wait for: the periods between its wake-ups are the least a simulated world's
     stamps can jitter on this machine (a longest period here bounds the fast rows' from
-    below)."""
+    below). Its p99 is over the whole run, not the worst window."""
     from logspiral_ros.hardware.realtime import exact_timers, fifo, scheduling
     woke: list[float] = []
     error: list[str | None] = []
@@ -151,13 +151,15 @@ def measure_timer(seconds: float, priority: int = 49) -> dict:
         end = t + seconds
         while t < end:
             t += 1e-3
+            if t < time.monotonic() - 2e-3:   # as the emulator: a new grid, no burst
+                t = time.monotonic()
             time.sleep(max(0.0, t - time.monotonic()))
             woke.append(time.monotonic())
     thread = threading.Thread(target=tick)
     thread.start()
     thread.join()
     period = 1e3 * np.diff(woke)
-    return dict(NO_FIGURES, rate=len(period) / (woke[-1] - woke[0]), frames=1000.0,
+    return dict(NO_FIGURES, rate=len(period) / (woke[-1] - woke[0]),
                 p50=float(np.median(period)), p99=float(np.percentile(period, 99)),
                 max=float(period.max()), threads=scheduling(priority, error[0]))
 

@@ -366,17 +366,18 @@ def test_timeouts_act_in_real_time():
     try:
         emu2.start()
         # The command's timeout counts from after t0, the feedback's from the last frame
-        # (at most a period before t0): neither can act sooner. The upper bound only says
-        # "in real time, not never" (a shared machine stalls a thread for tens of ms; the
-        # timing itself is DriverCore's, tested with injected time).
+        # read (t0 then: a frame still on its way only moves it later): neither can act
+        # sooner. The upper bound only says "in real time, not never" (a shared machine
+        # stalls a thread for tens of ms; the timing itself is DriverCore's, tested with
+        # injected time).
         t0 = command_reaches_motor(drv, emu2)
         assert wait_for(lambda: emu2.snapshot(1).command_raw == 0, timeout=1.0)
         assert 0.05 <= time.monotonic() - t0 < 0.5                 # command timeout
         command_reaches_motor(drv, emu2)
-        t0 = time.monotonic()
         emu2.faults.drop_feedback = True
+        t0 = time.monotonic() - drv.status()[0].feedback_age
         assert wait_for(lambda: 'feedback_timeout' in drv.status()[0].reasons, timeout=1.0)
-        assert 0.045 < time.monotonic() - t0 < 0.5
+        assert 0.049 < time.monotonic() - t0 < 0.5
         assert drv.status()[0].output_raw == 0
     finally:
         emu2.stop()

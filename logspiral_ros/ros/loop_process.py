@@ -106,8 +106,9 @@ class Outbox:
         self.dropped = 0
 
     def post(self, message: Any) -> None:
-        # a post is at most a few hundred bytes, under PIPE_BUF (4096): a non-blocking
-        # write of it is whole or refused, never partial
+        # a post is mostly a few hundred bytes, under PIPE_BUF (4096): a non-blocking write
+        # of it is whole or refused; a longer one (a traceback) may go partly, and its rest
+        # is written at once (_flush)
         self.pending.append(pickle.dumps(message, pickle.HIGHEST_PROTOCOL))
         if self.lock.acquire(blocking=False):
             try:
