@@ -197,6 +197,24 @@ def test_the_controller_loop_runs_in_the_child_on_every_frame(running):
 
 
 @pytest.mark.slow
+def test_an_update_that_raises_in_the_child_is_one_line_and_no_more_steps(running):
+    """As in process: the child's update raising is one log line and no step after it; the
+    samples still come and the runner still answers."""
+    from logspiral_ros.nodes.controller import SmcController, supervisor_from
+    from logspiral_ros.ros.params import check_values
+    sim, process, samples, logs = running
+    sup = supervisor_from(check_values(SmcController.parameter_table(), {}, 'test'))
+    sup._decide = None               # injected: every sample's update raises (TypeError)
+    loop = process.host_loop('m', sup, 200.0)
+    assert until(lambda: logs, 20.0), 'no log line from the child'
+    assert 'the fast-path update raised; detached' in logs[0] and 'TypeError' in logs[0]
+    seen = len(samples)
+    assert until(lambda: len(samples) > seen + 100, 10.0)        # the child runs on
+    assert len(logs) == 1 and loop.counts()['steps'] == 0          # once; no step ran
+    assert sim.emulator.snapshot(1).command_raw == 0
+
+
+@pytest.mark.slow
 def test_a_bad_bus_is_the_one_line_config_error():
     with pytest.raises(ConfigError, match="channel: cannot open socketcan 'nosuch0'"):
         LoopProcess(_config(), BusSpec('socketcan', 'nosuch0', 1000000, (1,)), 500.0, 0,
