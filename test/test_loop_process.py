@@ -268,6 +268,23 @@ def test_a_killed_child_is_childgone_on_the_next_call(running):
         process.command(['m'], [0.0])
 
 
+@pytest.mark.slow
+def test_a_child_that_stops_answering_is_killed_and_childgone(running, monkeypatch):
+    """A request not answered within its timeout (the child stopped: SIGSTOP) gives the
+    child up: killed, ChildGone with its exit code, and on every call after it."""
+    from logspiral_ros.ros import loop_process
+    _, process, _, _ = running
+    assert process.state()['enabled'] is True
+    monkeypatch.setattr(loop_process, 'ANSWER_TIMEOUT_S', 0.5)
+    pid = process._child.proc.pid
+    os.kill(pid, signal.SIGSTOP)
+    with pytest.raises(ChildGone, match=r"the driver.s loop process ended \(exit code -9\)"):
+        process.state()
+    assert ended(pid)
+    with pytest.raises(ChildGone):
+        process.command(['m'], [0.0])
+
+
 _PARENT = textwrap.dedent('''
     import sys
     from logspiral_ros.hardware import gm6020
