@@ -120,6 +120,13 @@ def _process(channel: str, on_feedback=lambda *msg: None, on_log=print) -> LoopP
                        on_feedback=on_feedback, on_log=on_log)
 
 
+def _supervisor():
+    """The controller node's supervisor of its default parameters (ROS not running)."""
+    from logspiral_ros.nodes.controller import SmcController, supervisor_from
+    from logspiral_ros.ros.params import check_values
+    return supervisor_from(check_values(SmcController.parameter_table(), {}, 'test'))
+
+
 @pytest.fixture
 def rig():
     from logspiral_ros.sim.rig import RigConfig, SimRig
@@ -170,10 +177,8 @@ def test_commands_reach_the_motor_and_samples_come_back(running):
 @pytest.mark.slow
 def test_the_controller_loop_runs_in_the_child_on_every_frame(running):
     from logspiral_ros.control.supervisor import Supervisor
-    from logspiral_ros.nodes.controller import SmcController, supervisor_from
-    from logspiral_ros.ros.params import check_values
     sim, process, _, _ = running
-    sup = supervisor_from(check_values(SmcController.parameter_table(), {}, 'test'))
+    sup = _supervisor()
     assert isinstance(sup, Supervisor)
     loop = process.host_loop('m', sup, 200.0)
     assert until(lambda: loop.counts()['steps'] > 300, 20.0), loop.report()
@@ -200,10 +205,8 @@ def test_the_controller_loop_runs_in_the_child_on_every_frame(running):
 def test_an_update_that_raises_in_the_child_is_one_line_and_no_more_steps(running):
     """As in process: the child's update raising is one log line and no step after it; the
     samples still come and the runner still answers."""
-    from logspiral_ros.nodes.controller import SmcController, supervisor_from
-    from logspiral_ros.ros.params import check_values
     sim, process, samples, logs = running
-    sup = supervisor_from(check_values(SmcController.parameter_table(), {}, 'test'))
+    sup = _supervisor()
     sup._decide = None               # injected: every sample's update raises (TypeError)
     loop = process.host_loop('m', sup, 200.0)
     assert until(lambda: logs, 20.0), 'no log line from the child'
