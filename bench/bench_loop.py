@@ -18,6 +18,17 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 - timer: one thread of the bench under SCHED_FIFO 49 keeping a 1 ms grid by sleeping, as
   the emulated motors do, and nothing else (its periods: this machine's floor for the
   world's stamps; only the period columns).
+- vcpu: one thread of the bench under SCHED_FIFO 99 spinning on one CPU while the others
+  are kept busy: the time the host (a hypervisor) takes a busy machine's CPU away, which no
+  priority inside it can prevent (only the longest gap).
+
+Every row also reports ``host took``: the steal time the kernel counted on all CPUs during
+it (the hypervisor running something else; 10 ms resolution, 0 on bare metal), and the
+suite's rows the world's steps begun more than a period late (its ``overruns``, summed over
+its reports: the world's own lateness, a frame sent late and the steps after it up to
+1.25 periods long while it catches up) and the frames the driver read more than its
+``LOOP_WINDOW`` (4 ms) behind a newer one (its ``history_frames``: no update on them, so
+each run of them is one update gap over a period; the loop's thread was held that long).
 
 Figures over the whole run, from the controller's and the driver's /diagnostics (1 Hz, each
 a summary of the controller's last 4000 steps): updates and feedback frames per second of the
@@ -37,7 +48,7 @@ update from the wall clock less its stamp (the world's lag plus the time the fra
 in the socket).
 
     python bench/bench_loop.py [--seconds 60] [--rows floor fast normal object worldnormal
-                                                  inproc topics timer]
+                                                  inproc topics timer vcpu]
 """
 from __future__ import annotations
 
@@ -164,6 +175,61 @@ def measure_timer(seconds: float, priority: int = 49) -> dict:
                 max=float(period.max()), threads=scheduling(priority, error[0]))
 
 
+def measure_vcpu(seconds: float) -> dict:
+    """What the host takes from a busy machine: a thread of this process under SCHED_FIFO
+    99 spinning on CPU 0 (reading the clock; in 0.9 s slices with 0.1 s rests, so the
+    kernel's own threads on that CPU get their turn) while a child process spins on every
+    other CPU at normal priority. Nothing in this machine can preempt that thread, so a gap
+    between two of its clock reads is time the hypervisor ran something else on this virtual
+    CPU (the ``host`` column counts the same from the kernel's side: steal time); a 1 kHz
+    thread here cannot keep a period shorter than its longest gap. Only ``max`` (the longest
+    gap, ms) and ``threads`` (with the gaps over 1 and 3 ms) mean anything."""
+    from logspiral_ros.hardware.realtime import fifo, scheduling
+    cpus = sorted(os.sched_getaffinity(0))
+    others = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in cpus[1:]]
+    gaps: list[int] = []
+    error: list[str | None] = []
+
+    def spin() -> None:
+        os.sched_setaffinity(0, {cpus[0]})
+        error.append(fifo(99, 'bench'))
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            last = time.monotonic_ns()
+            stop = last + 900_000_000
+            while last < stop:
+                now = time.monotonic_ns()
+                if now - last > 100_000:
+                    gaps.append(now - last)
+                last = now
+            time.sleep(0.1)
+    try:
+        for proc, cpu in zip(others, cpus[1:]):
+            os.sched_setaffinity(proc.pid, {cpu})
+        thread = threading.Thread(target=spin)
+        thread.start()
+        thread.join()
+    finally:
+        for proc in others:
+            proc.kill()
+            proc.wait()
+    g = np.array(gaps, dtype=float) / 1e6
+    return dict(NO_FIGURES, max=float(g.max()) if len(g) else 0.0,
+                threads=f'{scheduling(99, error[0])}: {int(np.sum(g > 1))} gaps > 1 ms, '
+                        f'{int(np.sum(g > 3))} > 3 ms')
+
+
+def host_ms() -> float:
+    """ms the hypervisor has run something else on this machine's CPUs so far (steal time,
+    all CPUs; /proc/stat counts it in USER_HZ ticks, 100 per second); 0 on bare metal,
+    NaN where /proc/stat is not to be had."""
+    try:
+        with open('/proc/stat') as f:
+            return 10.0 * float(f.readline().split()[8])
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
 # --- the suite ------------------------------------------------------------------------------
 def _object_args() -> list[str]:
     from logspiral_ros.model.design import load_design
@@ -196,13 +262,15 @@ def measure_suite(node, executor, row: str, seconds: float) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64
     diags: dict[str, dict] = {}
-    snaps: dict[str, list[tuple[float, dict]]] = {LOOP: [], BUS: []}   # (received, values)
+    # (received, values); the world's under WORLD whatever its node's name
+    snaps: dict[str, list[tuple[float, dict]]] = {LOOP: [], BUS: [], WORLD: []}
 
     def on_diag(msg) -> None:
         for s in msg.status:
             diags[s.name] = {kv.key: kv.value for kv in s.values}
-            if s.name in snaps:
-                snaps[s.name].append((time.monotonic(), diags[s.name]))
+            name = WORLD if s.name.endswith(WORLD) else s.name
+            if name in snaps:
+                snaps[name].append((time.monotonic(), diags[s.name]))
     sub = node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
     closure = node.create_publisher(Float64, 'grasp/closure', 10)
     procs = _suite(row, f'bench-loop-{os.getpid()}-{row}')
@@ -220,7 +288,7 @@ def measure_suite(node, executor, row: str, seconds: float) -> dict:
             for i in range(int(seconds // 3) + 1):
                 closure.publish(Float64(data=(0.6, 0.1)[i % 2]))
                 _spin_for(executor, min(3.0, max(0.0, end - time.monotonic())))
-        world = next((v for k, v in diags.items() if k.endswith(': simulated world')), {})
+        world = snaps[WORLD][-1][1] if snaps[WORLD] else {}
         threads = (f"{diags.get('gm6020_driver: bus', {}).get('can_thread', '?')} / "
                    f"{world.get('motors_thread', '?')}")
     finally:
@@ -229,15 +297,18 @@ def measure_suite(node, executor, row: str, seconds: float) -> dict:
         for p in procs:
             p.terminate()
             p.wait(timeout=20)
-    return dict(run_figures(snaps[LOOP], snaps[BUS]), threads=threads)
+    # each world report counts the steps begun late since the one before
+    late = sum(int(v.get('overruns', 0)) for _, v in snaps[WORLD][1:])
+    return dict(run_figures(snaps[LOOP], snaps[BUS]), threads=threads,
+                world_late=late if len(snaps[WORLD]) > 1 else math.nan)
 
 
-LOOP, BUS = 'smc_controller: loop', 'gm6020_driver: bus'
+LOOP, BUS, WORLD = 'smc_controller: loop', 'gm6020_driver: bus', ': simulated world'
 
 
 NO_FIGURES = dict(dict.fromkeys(('rate', 'frames', 'late', 'p50', 'p99', 'max', 'lat50',
                                  'lat99', 'lat99_median_window', 'age50', 'age99'), math.nan),
-                  windows=0)
+                  windows=0, world_late=math.nan, history=math.nan)
 
 
 def _rate(snaps: list[tuple[float, dict]], key: str) -> float:
@@ -249,7 +320,7 @@ def _rate(snaps: list[tuple[float, dict]], key: str) -> float:
 def _window_s() -> float:
     """s: the controller's summary window (its LoopStats) at 1 kHz."""
     from logspiral_ros.control.loop_runner import LoopStats
-    return LoopStats().rows.maxlen / 1000.0
+    return LoopStats().size / 1000.0
 
 
 def run_figures(loop: list[tuple[float, dict]], bus: list[tuple[float, dict]]) -> dict:
@@ -266,7 +337,9 @@ def run_figures(loop: list[tuple[float, dict]], bus: list[tuple[float, dict]]) -
         return dict(NO_FIGURES)
     col = lambda k: np.array([float(v.get(k, 'nan')) for v in inside])  # noqa: E731
     rate = _rate(loop, 'steps')                 # > 0: a whole window's steps came since
-    return {'rate': rate, 'frames': _rate(bus, 'rx_frames'),
+    history = float(bus[-1][1].get('history_frames', 'nan')) - \
+        float(bus[0][1].get('history_frames', 'nan'))
+    return {'rate': rate, 'frames': _rate(bus, 'rx_frames'), 'history': history,
             'late': _rate(loop, 'late_updates') / rate,
             'p50': float(np.nanmedian(col('period_p50_ms'))),
             'p99': float(np.nanmax(col('period_p99_ms'))),
@@ -300,7 +373,9 @@ NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
          'worldnormal': 'fast path, the world at normal priority (sim.thread_priority 0)',
          'inproc': "fast path, the rig and the loop inside the nodes' process (interface sim)",
          'topics': 'topics: driver and controller as 2 processes',
-         'timer': 'a lone SCHED_FIFO 49 thread keeping a 1 ms grid (no ROS, no GIL shared)'}
+         'timer': 'a lone SCHED_FIFO 49 thread keeping a 1 ms grid (no ROS, no GIL shared)',
+         'vcpu': 'a SCHED_FIFO 99 thread spinning on CPU 0, the other CPUs busy: its longest '
+                 'gap (the host\'s)'}
 
 
 def main() -> None:
@@ -323,25 +398,35 @@ def main() -> None:
     results = {}
     try:
         for row in args.rows:
+            host = host_ms()
             results[row] = measure_floor(node, executor, args.seconds) if row == 'floor' \
                 else measure_timer(args.seconds) if row == 'timer' \
+                else measure_vcpu(args.seconds) if row == 'vcpu' \
                 else measure_suite(node, executor, row, args.seconds)
+            results[row]['host'] = host_ms() - host
             print(f'{row}: {results[row]}', file=sys.stderr, flush=True)
     finally:
         rclpy.try_shutdown()
+    print_table(results, args.seconds)
+
+
+def print_table(results: dict[str, dict], seconds: float) -> None:
+    """The rows measured (row -> figures), as the README's markdown table."""
     floor = results.get('floor', {}).get('rate', float('nan'))
-    print(f'\n## Control loop, {args.seconds:g} s each, one run\n')
+    print(f'\n## Control loop, {seconds:g} s each, one run\n')
     print('| wiring | updates/s | vs floor | feedback frames/s | frames updated | period p50 / '
           'p99 / max (ms) | latency p50 / p99 median window / p99 worst window (ms) | updates '
-          'later than 0.5 ms | sample age p50 / p99 (ms) | CAN thread / motors thread |')
-    print('|---|---|---|---|---|---|---|---|---|---|')
+          'later than 0.5 ms | sample age p50 / p99 (ms) | CAN thread / motors thread | '
+          'host took (ms) / world steps begun late / frames read too late to update |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|')
     for row, m in results.items():
         share = m['rate'] / m['frames'] if m['frames'] > 0 else float('nan')
         print(f"| {NAMES[row]} | {m['rate']:.0f} | {m['rate'] / floor:.2f}x | {m['frames']:.0f} "
               f"| {100 * share:.1f} % | {m['p50']:.2f} / {m['p99']:.2f} / {m['max']:.1f} | "
               f"{m['lat50']:.3f} / {m['lat99_median_window']:.3f} / {m['lat99']:.3f} | "
               f"{100 * m['late']:.2f} % | "
-              f"{m['age50']:.1f} / {m['age99']:.1f} | {m['threads']} |")
+              f"{m['age50']:.1f} / {m['age99']:.1f} | {m['threads']} | {m['host']:.0f} / "
+              f"{m.get('world_late', math.nan):.0f} / {m.get('history', math.nan):.0f} |")
 
 
 if __name__ == '__main__':

@@ -1,5 +1,7 @@
 """LoopRunner (pure, injected clocks): each sample's torque written, refusals and driver
 states as events, telemetry handed over once, the loop's statistics on the given clocks."""
+import threading
+
 import pytest
 
 from logspiral_ros.control.grasp_loop import GraspLoop
@@ -72,6 +74,33 @@ def test_late_updates_count_the_steps_over_half_a_period_since_the_start():
     for latency in (4e-4, 6e-4, 5e-4, 5.1e-4, 1e-4):
         stats.add(0.0, 1e-3, 0.0, latency)
     assert LATE_S == 5e-4 and stats.late == 2 and stats.summary()['late_updates'] == 2
+
+
+def test_the_diagnostics_summary_does_not_hold_up_a_sample(path, monkeypatch):
+    """The report's summary (milliseconds of numpy over the window) runs outside the
+    runner's lock: a sample arriving meanwhile is stepped and written at once (under the
+    lock, the frames of that time queued behind it: once a second, with the diagnostics)."""
+    runner, clocks, written = rig(path)
+    feed(runner, clocks, 5)
+    inside, release = threading.Event(), threading.Event()
+    summary = runner.stats.summary
+
+    def slow_summary():
+        inside.set()
+        release.wait(10.0)
+        return summary()
+    monkeypatch.setattr(runner.stats, 'summary', slow_summary)
+    reporter = threading.Thread(target=runner.report)
+    reporter.start()
+    try:
+        assert inside.wait(10.0)
+        sampler = threading.Thread(target=feed, args=(runner, clocks, 1))
+        sampler.start()
+        sampler.join(5.0)
+        assert not sampler.is_alive() and len(written) == 6
+    finally:
+        release.set()
+        reporter.join(10.0)
 
 
 def test_a_refused_command_is_an_event_of_the_next_watchdog(path):

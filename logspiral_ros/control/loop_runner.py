@@ -30,29 +30,49 @@ LATE_S = 5e-4
 
 
 class LoopStats:
-    """The last few thousand control steps: when each sample arrived (the rate is per second
+    """The last ``size`` control steps: when each sample arrived (the rate is per second
     of this clock), period (feedback stamps: the data's own time), feedback age at the
     update (now - stamp), latency from the sample's arrival (on the fast path the frame's
     entry into the receive queue, over topics the message's receipt) to the command
     written. In s.
     And since the start, ``late``: the steps whose latency exceeded ``LATE_S`` (with the
-    step count, a run's share over the budget, which no window's percentile gives)."""
+    step count, a run's share over the budget, which no window's percentile gives).
+
+    The rows live in a preallocated array: ``add`` (each step, in the update's thread)
+    writes one row, ``summary`` (the diagnostics, in another thread) copies the array and
+    computes on the copy. A window kept as Python tuples cost ``summary`` milliseconds in
+    one C call converting them (the interpreter's lock held throughout: the update waited
+    that long, once a second); their own lock is held for a row or a copy only."""
 
     def __init__(self, size: int = 4000) -> None:
-        self.rows: collections.deque[tuple[float, float, float, float]] = \
-            collections.deque(maxlen=size)
+        self.size = size
+        self._rows = np.zeros((size, 4))
+        self._added = 0
+        self._lock = threading.Lock()
         self.late = 0
 
     def add(self, received: float, period: float, age: float, latency: float) -> None:
-        self.rows.append((received, period, age, latency))
-        if latency > LATE_S:
-            self.late += 1
+        with self._lock:
+            self._rows[self._added % self.size] = (received, period, age, latency)
+            self._added += 1
+            if latency > LATE_S:
+                self.late += 1
+
+    @property
+    def rows(self) -> np.ndarray:
+        """The window's rows, oldest first (a copy)."""
+        with self._lock:
+            rows, added = self._rows.copy(), self._added
+        if added < self.size:
+            return rows[:added]
+        return np.roll(rows, -(added % self.size), axis=0)
 
     def summary(self) -> dict[str, float]:
+        """The window's figures (ms, Hz; ``late_updates`` since the start)."""
         out: dict[str, float] = {'late_updates': self.late}
-        if len(self.rows) < 3:
+        a = self.rows
+        if len(a) < 3:
             return out
-        a = np.array(self.rows)
         span = a[-1, 0] - a[0, 0]
         out['rate_hz'] = (len(a) - 1) / span if span > 0 else 0.0
         out['period_max_ms'] = 1e3 * float(a[1:, 1].max())
@@ -151,12 +171,13 @@ class LoopRunner:
 
     def report(self) -> tuple[dict[str, Any], str | None]:
         """The loop's diagnostics values (:meth:`LoopStats.summary`, the supervisor's counts,
-        ``running``) and its reason (None while commanding)."""
+        ``running``) and its reason (None while commanding). The summary runs outside the
+        lock: a sample need not wait for it."""
         with self.lock:
-            values = dict(self.stats.summary(), **self.sup.counts,
-                          running=self.sup.mode is not None,
+            values = dict(**self.sup.counts, running=self.sup.mode is not None,
                           repeated_samples=self.sup.counts['repeated'])
-            return values, self.sup.reason
+            reason = self.sup.reason
+        return dict(self.stats.summary(), **values), reason
 
     def counts(self) -> dict[str, int]:
         with self.lock:
