@@ -18,9 +18,6 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
 - timer: one thread of the bench under SCHED_FIFO 49 keeping a 1 ms grid by sleeping, as
   the emulated motors do, and nothing else (its periods: this machine's floor for the
   world's stamps; only the period columns).
-- vcpu: one thread of the bench under SCHED_FIFO 99 spinning on one CPU while the others
-  are kept busy: the time the host (a hypervisor) takes a busy machine's CPU away, which no
-  priority inside it can prevent (only the longest gap).
 
 Every row also reports ``host took``: the steal time the kernel counted on all CPUs during
 it (the hypervisor running something else; 10 ms resolution, 0 on bare metal), and the
@@ -48,7 +45,7 @@ update from the wall clock less its stamp (the world's lag plus the time the fra
 in the socket).
 
     python bench/bench_loop.py [--seconds 60] [--rows floor fast normal object worldnormal
-                                                  inproc topics timer vcpu]
+                                                  inproc topics timer]
 """
 from __future__ import annotations
 
@@ -173,50 +170,6 @@ def measure_timer(seconds: float, priority: int = 49) -> dict:
     return dict(NO_FIGURES, rate=len(period) / (woke[-1] - woke[0]),
                 p50=float(np.median(period)), p99=float(np.percentile(period, 99)),
                 max=float(period.max()), threads=scheduling(priority, error[0]))
-
-
-def measure_vcpu(seconds: float) -> dict:
-    """What the host takes from a busy machine: a thread of this process under SCHED_FIFO
-    99 spinning on CPU 0 (reading the clock; in 0.9 s slices with 0.1 s rests, so the
-    kernel's own threads on that CPU get their turn) while a child process spins on every
-    other CPU at normal priority. Nothing in this machine can preempt that thread, so a gap
-    between two of its clock reads is time the hypervisor ran something else on this virtual
-    CPU (the ``host`` column counts the same from the kernel's side: steal time); a 1 kHz
-    thread here cannot keep a period shorter than its longest gap. Only ``max`` (the longest
-    gap, ms) and ``threads`` (with the gaps over 1 and 3 ms) mean anything."""
-    from logspiral_ros.hardware.realtime import fifo, scheduling
-    cpus = sorted(os.sched_getaffinity(0))
-    others = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in cpus[1:]]
-    gaps: list[int] = []
-    error: list[str | None] = []
-
-    def spin() -> None:
-        os.sched_setaffinity(0, {cpus[0]})
-        error.append(fifo(99, 'bench'))
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            last = time.monotonic_ns()
-            stop = last + 900_000_000
-            while last < stop:
-                now = time.monotonic_ns()
-                if now - last > 100_000:
-                    gaps.append(now - last)
-                last = now
-            time.sleep(0.1)
-    try:
-        for proc, cpu in zip(others, cpus[1:]):
-            os.sched_setaffinity(proc.pid, {cpu})
-        thread = threading.Thread(target=spin)
-        thread.start()
-        thread.join()
-    finally:
-        for proc in others:
-            proc.kill()
-            proc.wait()
-    g = np.array(gaps, dtype=float) / 1e6
-    return dict(NO_FIGURES, max=float(g.max()) if len(g) else 0.0,
-                threads=f'{scheduling(99, error[0])}: {int(np.sum(g > 1))} gaps > 1 ms, '
-                        f'{int(np.sum(g > 3))} > 3 ms')
 
 
 def host_ms() -> float:
@@ -373,9 +326,7 @@ NAMES = {'floor': 'floor: 2 bare rclpy processes (1 kHz timer + echo)',
          'worldnormal': 'fast path, the world at normal priority (sim.thread_priority 0)',
          'inproc': "fast path, the rig and the loop inside the nodes' process (interface sim)",
          'topics': 'topics: driver and controller as 2 processes',
-         'timer': 'a lone SCHED_FIFO 49 thread keeping a 1 ms grid (no ROS, no GIL shared)',
-         'vcpu': 'a SCHED_FIFO 99 thread spinning on CPU 0, the other CPUs busy: its longest '
-                 'gap (the host\'s)'}
+         'timer': 'a lone SCHED_FIFO 49 thread keeping a 1 ms grid (no ROS, no GIL shared)'}
 
 
 def main() -> None:
@@ -401,7 +352,6 @@ def main() -> None:
             host = host_ms()
             results[row] = measure_floor(node, executor, args.seconds) if row == 'floor' \
                 else measure_timer(args.seconds) if row == 'timer' \
-                else measure_vcpu(args.seconds) if row == 'vcpu' \
                 else measure_suite(node, executor, row, args.seconds)
             results[row]['host'] = host_ms() - host
             print(f'{row}: {results[row]}', file=sys.stderr, flush=True)
