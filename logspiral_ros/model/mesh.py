@@ -31,8 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import manifold3d
@@ -40,6 +38,7 @@ import numpy as np
 import trimesh
 
 from logspiral_ros.model.design import Design
+from logspiral_ros.model.files import write_atomic
 from logspiral_ros.model.segment import _offset_inward, outline, polygon
 
 MM = 1e3   # the meshes are in millimetres
@@ -263,18 +262,6 @@ def part_meshes(design: Design, options: PrintOptions = PrintOptions()
     return meshes
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write to a temporary file beside path, then rename: never a half-written file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.name}.', suffix='.tmp')
-    try:
-        with os.fdopen(fd, 'wb') as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def export_stl(design: Design, directory: str | Path, options: PrintOptions = PrintOptions()
                ) -> list[Path]:
     """Write every part as binary STL (mm) into directory; meshes are built first, so a
@@ -285,6 +272,6 @@ def export_stl(design: Design, directory: str | Path, options: PrintOptions = Pr
     paths = []
     for name, mesh in meshes.items():
         path = directory / f'{name}.stl'
-        write_atomic(path, mesh.export(file_type='stl'))
+        write_atomic(path, lambda tmp, mesh=mesh: tmp.write_bytes(mesh.export(file_type='stl')))
         paths.append(path)
     return paths

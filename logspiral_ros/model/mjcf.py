@@ -206,7 +206,8 @@ def generate_mjcf(design: Design, timestep: float | None = None, drum: Drum | No
 def write_mjcf(design: Design, path: str | Path, timestep: float | None = None,
                drum: Drum | None = None) -> list[Path]:
     """Write the MJCF and its meshes beside it (all built before any file is written)."""
-    from logspiral_ros.model.mesh import part_meshes, write_atomic
+    from logspiral_ros.model.files import write_atomic
+    from logspiral_ros.model.mesh import part_meshes
     path = Path(path)
     text = generate_mjcf(design, timestep, drum)
     meshes = part_meshes(design)
@@ -216,7 +217,7 @@ def write_mjcf(design: Design, path: str | Path, timestep: float | None = None,
         if stem == 'body':
             continue
         target = path.parent / f'{stem}.stl'
-        write_atomic(target, mesh.export(file_type='stl'))
+        write_atomic(target, lambda tmp, mesh=mesh: tmp.write_bytes(mesh.export(file_type='stl')))
         written.append(target)
-    write_atomic(path, text.encode())
+    write_atomic(path, lambda tmp: tmp.write_text(text))
     return [path] + written

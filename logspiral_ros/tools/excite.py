@@ -19,7 +19,7 @@ from logspiral_ros.model.design import (
 from logspiral_ros.sim.excite import Record
 from logspiral_ros.sim.plant import plant_options_from_dict
 from logspiral_ros.tools.bag import BagWriter, jazzy_typestore, read_messages
-from logspiral_ros.tools.outputs import write_atomic
+from logspiral_ros.model.files import write_atomic
 
 MOTOR_TOPIC, COMMAND_TOPIC, PROFILE_TOPIC = 'motor/joint_states', 'motor/command', \
     'excitation/profile'

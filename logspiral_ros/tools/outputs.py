@@ -1,8 +1,9 @@
-"""Output files of the offline tools: checked before any work, written atomically."""
+"""Output files of the offline tools: checked before any work (written whole by
+:func:`logspiral_ros.model.files.write_atomic`)."""
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Collection
+from collections.abc import Collection
 from pathlib import Path
 
 
@@ -52,19 +53,4 @@ def check_output_dir(option: str, path: str | Path) -> Path:
             raise OutputError(f'{what}: is not writable')
         return path
     _writable_ancestor(path, what)
-    return path
-
-
-def write_atomic(path: str | Path, write: Callable[[Path], object]) -> Path:
-    """``write(tmp)`` then rename tmp onto path: readers never see half a file.
-    The temporary name keeps the extension (matplotlib picks the format from it)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f'.{path.stem}.tmp{os.getpid()}{path.suffix}')
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path

@@ -20,7 +20,7 @@ import numpy as np
 from logspiral_ros.model.design import Design
 from logspiral_ros.model.kinematics import batch_tip, segment_outlines
 from logspiral_ros.tools.bag import read_messages
-from logspiral_ros.tools.outputs import write_atomic
+from logspiral_ros.model.files import write_atomic
 
 # topic suffix -> series name; the suite's topics under any namespace
 _SCALARS = {'grasp/error': 'error', 'grasp/tip_velocity': 'tip_velocity',
