@@ -53,14 +53,19 @@ def ended(pid: int) -> bool:
         return True
 
 
-def until(done: Callable[[], bool], timeout: float, poll: float = 0.005) -> bool:
-    """Poll ``done`` until it holds or ``timeout`` s pass; whether it held (the sleep only
-    paces the polls: nothing waits on it)."""
+def until(done: Callable[[], bool], timeout: float, poll: float = 0.005,
+          step: Callable[[], object] | None = None) -> bool:
+    """Poll ``done`` until it holds or ``timeout`` s pass; whether it held. Between polls
+    ``step()`` (e.g. an emulator advanced by hand), else a sleep of ``poll`` s that only
+    paces the polls (nothing waits on it)."""
     end = time.monotonic() + timeout
     while not done():
         if time.monotonic() > end:
             return done()
-        time.sleep(poll)
+        if step is not None:
+            step()
+        else:
+            time.sleep(poll)
     return True
 
 

@@ -17,22 +17,10 @@ from logspiral_ros.hardware.driver_core import (
 from logspiral_ros.hardware.emulator import GM6020Emulator, RotorLoad, sim_bus_pair
 from logspiral_ros.hardware.gm6020 import Mode
 from logspiral_ros.model.motor import GM6020
+from ros_helpers import until
 
 _counter = iter(range(10**6))
 RAW_05 = round(0.5 / 0.741 / 3 * 16384)
-
-
-def wait_for(predicate, timeout=2.0, step=None):
-    """Poll a condition until it holds (step: called between polls, e.g. advance the emulator)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        if step is not None:
-            step()
-        else:
-            time.sleep(0.001)
-    return predicate()
 
 
 @contextlib.contextmanager
@@ -65,18 +53,18 @@ def step(emu):
 
 def command_reaches_motor(driver, emu, effort=0.5) -> float:
     """The monotonic time just before the command was given."""
-    assert wait_for(lambda: driver.status()[0].feedback_age < 1.0, step=step(emu))
+    assert until(lambda: driver.status()[0].feedback_age < 1.0, timeout=2.0, step=step(emu))
     sent = time.monotonic()
     assert driver.command(['m'], [effort]) is None
     raw = round(effort / 0.741 / 3 * 16384)
-    assert wait_for(lambda: emu.snapshot(1).command_raw == raw, step=step(emu))
+    assert until(lambda: emu.snapshot(1).command_raw == raw, timeout=2.0, step=step(emu))
     return sent
 
 
 def test_feedback_and_commands_flow(rig):
     driver, emu = rig
     command_reaches_motor(driver, emu)
-    assert wait_for(lambda: driver.status()[0].velocity > 0.1, step=step(emu))
+    assert until(lambda: driver.status()[0].velocity > 0.1, timeout=2.0, step=step(emu))
     assert driver.canbus.stats.rx_frames > 0 and driver.canbus.stats.tx_frames > 0
 
 
@@ -84,12 +72,12 @@ def test_enobufs_never_raises_and_restarts_from_zero(rig):
     driver, emu = rig
     command_reaches_motor(driver, emu)
     emu.faults.enobufs = True
-    assert wait_for(lambda: driver.canbus.stats.tx_full > 0, step=step(emu))
+    assert until(lambda: driver.canbus.stats.tx_full > 0, timeout=2.0, step=step(emu))
     assert 'tx_failed' in driver.core.bus_faults
     assert driver.command(['m'], [0.5]) is not None        # discarded during the fault
     emu.faults.enobufs = False
-    assert wait_for(lambda: not driver.core.bus_faults, step=step(emu))
-    assert wait_for(lambda: emu.snapshot(1).command_raw == 0, step=step(emu))
+    assert until(lambda: not driver.core.bus_faults, timeout=2.0, step=step(emu))
+    assert until(lambda: emu.snapshot(1).command_raw == 0, timeout=2.0, step=step(emu))
     command_reaches_motor(driver, emu, 0.3)
 
 
@@ -97,11 +85,11 @@ def test_bus_off_detected_and_last_frame_after_recovery_is_zero(rig):
     driver, emu = rig
     command_reaches_motor(driver, emu)
     emu.faults.set_bus_off(True)
-    assert wait_for(lambda: 'bus_off' in driver.core.bus_faults, step=step(emu))
-    assert wait_for(lambda: driver.canbus.stats.tx_full > 0)    # the queue filled with zeros
+    assert until(lambda: 'bus_off' in driver.core.bus_faults, timeout=2.0, step=step(emu))
+    assert until(lambda: driver.canbus.stats.tx_full > 0, timeout=2.0)    # the queue filled with zeros
     assert driver.canbus.stats.bus_off_events == 1
     emu.faults.set_bus_off(False)                                 # old frames flushed first
-    assert wait_for(lambda: not driver.core.bus_faults, step=step(emu))
+    assert until(lambda: not driver.core.bus_faults, timeout=2.0, step=step(emu))
     emu.advance(5)
     assert emu.snapshot(1).command_raw == 0
     assert driver.canbus.stats.restarted_events == 1
@@ -136,13 +124,13 @@ def test_tx_stall_zeros_queue_right_behind_the_old_frames(quiet_rig):
     for _ in range(3):
         assert driver.command(['m'], [0.5]) is None           # queued: not known yet
     emu.advance(1)                                            # the controller: TX passive
-    assert wait_for(lambda: 'tx_passive' in driver.core.bus_faults)
+    assert until(lambda: 'tx_passive' in driver.core.bus_faults, timeout=2.0)
     assert driver.command(['m'], [0.5]) is not None           # rejected during the fault
     emu.faults.set_stall_tx(False)                            # the queue drains, in order
     emu.advance(1)
     assert emu.snapshot(1).command_raw == 0                   # the stale frames held 0 steps
     assert delivered_slot1(bus, since)[:4] == [RAW_05] * 3 + [0]
-    assert wait_for(lambda: not driver.core.bus_faults, step=step(emu))
+    assert until(lambda: not driver.core.bus_faults, timeout=2.0, step=step(emu))
     command_reaches_motor(driver, emu, 0.2)
     values = delivered_slot1(bus, since)
     assert set(values[3:-1]) == {0}                           # zeros until the new command
@@ -161,12 +149,12 @@ def test_bus_off_with_a_queue_full_of_old_frames_zeros_at_once_on_restart(quiet_
         driver.command(['m'], [0.5])
     assert 'tx_failed' in driver.core.bus_faults and len(bus.tx_queue) == bus.tx_queue_len
     emu.advance(1)                                            # bus-off error frame
-    assert wait_for(lambda: 'bus_off' in driver.core.bus_faults)
+    assert until(lambda: 'bus_off' in driver.core.bus_faults, timeout=2.0)
     emu.faults.set_bus_off(False)                             # the old frames go out
     emu.advance(1)                                            # ... and the restart frame
     assert emu.snapshot(1).command_raw == RAW_05
-    assert wait_for(lambda: emu.snapshot(1).command_raw == 0, step=step(emu))
-    assert wait_for(lambda: not driver.core.bus_faults, step=step(emu))
+    assert until(lambda: emu.snapshot(1).command_raw == 0, timeout=2.0, step=step(emu))
+    assert until(lambda: not driver.core.bus_faults, timeout=2.0, step=step(emu))
     command_reaches_motor(driver, emu, 0.2)
     values = delivered_slot1(bus, since)
     n = bus.tx_queue_len
@@ -295,7 +283,7 @@ def test_frames_that_queued_count_for_the_turns_and_the_loop_resumes_on_the_newe
                     on_feedback=lambda name, _: seen.append(driver.sample().position[0]))
     try:
         driver.start(check_window=0)
-        assert wait_for(lambda: driver.canbus.stats.rx_frames == 300)
+        assert until(lambda: driver.canbus.stats.rx_frames == 300, timeout=2.0)
         window = int(Driver.LOOP_WINDOW / 1e-3)
         to_rad = 2 * math.pi / 8192
         assert 1 <= len(seen) <= window + 1
@@ -346,7 +334,7 @@ def test_a_loop_slower_than_the_frames_runs_on_fresh_samples_not_on_a_growing_qu
         driver.on_feedback = slow_loop
         emu.start()
         try:
-            assert wait_for(lambda: emu.time > 1.0, timeout=30.0)
+            assert until(lambda: emu.time > 1.0, timeout=30.0)
         finally:
             emu.stop()
         late = sorted(age for t, age in ages if t > 0.5)
@@ -371,12 +359,12 @@ def test_timeouts_act_in_real_time():
         # stalls a thread for tens of ms; the timing itself is DriverCore's, tested with
         # injected time).
         t0 = command_reaches_motor(drv, emu2)
-        assert wait_for(lambda: emu2.snapshot(1).command_raw == 0, timeout=1.0)
+        assert until(lambda: emu2.snapshot(1).command_raw == 0, timeout=1.0)
         assert 0.05 <= time.monotonic() - t0 < 0.5                 # command timeout
         command_reaches_motor(drv, emu2)
         emu2.faults.drop_feedback = True
         t0 = time.monotonic() - drv.status()[0].feedback_age
-        assert wait_for(lambda: 'feedback_timeout' in drv.status()[0].reasons, timeout=1.0)
+        assert until(lambda: 'feedback_timeout' in drv.status()[0].reasons, timeout=1.0)
         assert 0.049 < time.monotonic() - t0 < 0.5
         assert drv.status()[0].output_raw == 0
     finally:
@@ -397,9 +385,9 @@ def test_voltage_mode_at_stall_cannot_exceed_the_continuous_rating(effort_limit)
         return
     with driver_on_emulator(load=RotorLoad(inertia=1e6), mode=Mode.VOLTAGE,   # held: stall
                             effort_limit=effort_limit, clamp_commands=True) as (driver, emu, _):
-        assert wait_for(lambda: driver.status()[0].feedback_age < 1.0, step=step(emu))
+        assert until(lambda: driver.status()[0].feedback_age < 1.0, timeout=2.0, step=step(emu))
         assert driver.command(['m'], [25.0]) is None                  # clamped to the limit
-        assert wait_for(lambda: emu.snapshot(1).command_raw != 0, step=step(emu))
+        assert until(lambda: emu.snapshot(1).command_raw != 0, timeout=2.0, step=step(emu))
         emu.advance(50)                                               # 0.3 ms current lag
         torque = emu.snapshot(1).current * GM6020.torque_constant
         assert 1.15 < torque <= GM6020.continuous_torque * 1.002
@@ -461,7 +449,7 @@ def test_send_error_and_callback_error_do_not_stop_the_thread():
     assert bus.send(0x1FE, bytes(8)) is SendResult.ERROR and bus.stats.tx_errors == 1
     bus.start()
     try:
-        assert wait_for(lambda: len(ticks) >= 5)
+        assert until(lambda: len(ticks) >= 5, timeout=2.0)
         assert bus.stats.callback_errors >= 5
     finally:
         bus.close()
