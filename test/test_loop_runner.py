@@ -76,6 +76,20 @@ def test_late_updates_count_the_steps_over_half_a_period_since_the_start():
     assert LATE_S == 5e-4 and stats.late == 2 and stats.summary()['late_updates'] == 2
 
 
+def test_the_window_keeps_the_newest_rows_oldest_first():
+    stats = LoopStats(size=3)
+    for i in range(2):
+        stats.add(float(i), 1e-3, 0.0, 0.0)
+    assert stats.rows[:, 0].tolist() == [0.0, 1.0]          # not yet full
+    for i in range(2, 7):
+        stats.add(float(i), 1e-3 * i, 0.0, 0.0)
+    assert stats.rows[:, 0].tolist() == [4.0, 5.0, 6.0]     # wrapped twice over
+    # the rate over the window's span, the periods of all but its oldest row
+    summary = stats.summary()
+    assert summary['rate_hz'] == pytest.approx(1.0)
+    assert summary['period_max_ms'] == pytest.approx(6.0)
+
+
 def test_the_diagnostics_summary_does_not_hold_up_a_sample(path, monkeypatch):
     """The report's summary (milliseconds of numpy over the window) runs outside the
     runner's lock: a sample arriving meanwhile is stepped and written at once (under the
