@@ -20,7 +20,8 @@ Rows, each for ``--seconds`` on this machine, while the gripper closes and opens
   world's stamps; only the period columns).
 
 Every row also reports ``host took``: the steal time the kernel counted on all CPUs during
-it (the hypervisor running something else; 10 ms resolution, 0 on bare metal), and the
+it, its start-up and end included (the hypervisor running something else; 10 ms
+resolution, 0 on bare metal), and the
 suite's rows the world's steps begun more than a period late (its ``overruns``, summed over
 its reports: the world's own lateness, a frame sent late and the steps after it up to
 1.25 periods long while it catches up) and the frames the driver read more than its

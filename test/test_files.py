@@ -39,7 +39,11 @@ def test_a_writer_that_fails_halfway_leaves_the_old_file_whole(tmp_path, error):
 def test_the_file_gets_the_usual_permissions(tmp_path):
     """Created by the writer under the umask, as a plain write would be (mkstemp's 0600
     would hide a URDF or an STL from every other user)."""
-    plain = tmp_path / 'plain.txt'
-    plain.write_text('x')
-    path = write_atomic(tmp_path / 'atomic.txt', lambda tmp: tmp.write_text('x'))
-    assert stat.S_IMODE(os.stat(path).st_mode) == stat.S_IMODE(os.stat(plain).st_mode)
+    old = os.umask(0o022)               # a umask that lets others read (077 would hide both)
+    try:
+        plain = tmp_path / 'plain.txt'
+        plain.write_text('x')
+        path = write_atomic(tmp_path / 'atomic.txt', lambda tmp: tmp.write_text('x'))
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(os.stat(path).st_mode) == stat.S_IMODE(os.stat(plain).st_mode) == 0o644

@@ -84,15 +84,14 @@ def test_the_window_keeps_the_newest_rows_oldest_first():
     for i in range(2, 7):
         stats.add(float(i), 1e-3 * i, 0.0, 0.0)
     assert stats.rows[:, 0].tolist() == [4.0, 5.0, 6.0]     # wrapped twice over
-    # the rate over the window's span, the periods of all but its oldest row
+    # the rate over the window's span (its oldest row's receipt to its newest)
     summary = stats.summary()
     assert summary['rate_hz'] == pytest.approx(1.0)
     assert summary['period_max_ms'] == pytest.approx(6.0)
 
 
 def test_the_diagnostics_summary_does_not_hold_up_a_sample(path, monkeypatch):
-    """The report's summary (milliseconds of numpy over the window) runs outside the
-    runner's lock: a sample arriving meanwhile is stepped and written at once (under the
+    """The report's summary (numpy over the window) runs outside the runner's lock: a sample arriving meanwhile is stepped and written at once (under the
     lock, the frames of that time queued behind it: once a second, with the diagnostics)."""
     runner, clocks, written = rig(path)
     feed(runner, clocks, 5)

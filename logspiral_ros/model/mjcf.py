@@ -219,5 +219,5 @@ def write_mjcf(design: Design, path: str | Path, timestep: float | None = None,
         target = path.parent / f'{stem}.stl'
         write_atomic(target, lambda tmp, mesh=mesh: tmp.write_bytes(mesh.export(file_type='stl')))
         written.append(target)
-    write_atomic(path, lambda tmp: tmp.write_text(text))
+    write_atomic(path, lambda tmp: tmp.write_bytes(text.encode()))
     return [path] + written

@@ -48,8 +48,8 @@ from rosbags.typesys.store import Typestore
 from ruamel.yaml import YAML
 from ruamel.yaml.error import YAMLError
 
-from logspiral_ros.tools.bag_salvage import MCAP_MAGIC, Salvage, salvage_mcap, salvage_sqlite
 from logspiral_ros.model.files import write_atomic
+from logspiral_ros.tools.bag_salvage import MCAP_MAGIC, Salvage, salvage_mcap, salvage_sqlite
 
 _DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)   # libyaml where PyYAML has it
 

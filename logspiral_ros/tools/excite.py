@@ -16,10 +16,10 @@ import yaml
 from logspiral_ros.control.excitation import Excitation
 from logspiral_ros.model.design import (
     Design, DesignError, derive, load_params, load_values, params_from_dict)
+from logspiral_ros.model.files import write_atomic
 from logspiral_ros.sim.excite import Record
 from logspiral_ros.sim.plant import plant_options_from_dict
 from logspiral_ros.tools.bag import BagWriter, jazzy_typestore, read_messages
-from logspiral_ros.model.files import write_atomic
 
 MOTOR_TOPIC, COMMAND_TOPIC, PROFILE_TOPIC = 'motor/joint_states', 'motor/command', \
     'excitation/profile'

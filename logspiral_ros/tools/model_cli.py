@@ -24,9 +24,9 @@ import sys
 import numpy as np
 
 from logspiral_ros.model.design import Design, DesignError, load_design
+from logspiral_ros.model.files import write_atomic
 from logspiral_ros.model.kinematics import METHODS, fk, segment_outlines
 from logspiral_ros.model.urdf import URDF_PATH, generate_urdf, same_urdf
-from logspiral_ros.model.files import write_atomic
 from logspiral_ros.tools.outputs import (
     OutputError, check_output_dir, check_output_file, plot_formats)
 
