@@ -262,6 +262,11 @@ def part_meshes(design: Design, options: PrintOptions = PrintOptions()
     return meshes
 
 
+def write_stl(path: Path, mesh: trimesh.Trimesh) -> Path:
+    """One mesh as binary STL at path, written whole."""
+    return write_atomic(path, lambda tmp: tmp.write_bytes(mesh.export(file_type='stl')))
+
+
 def export_stl(design: Design, directory: str | Path, options: PrintOptions = PrintOptions()
                ) -> list[Path]:
     """Write every part as binary STL (mm) into directory; meshes are built first, so a
@@ -269,9 +274,4 @@ def export_stl(design: Design, directory: str | Path, options: PrintOptions = Pr
     directory = Path(directory)
     meshes = part_meshes(design, options)
     directory.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, mesh in meshes.items():
-        path = directory / f'{name}.stl'
-        write_atomic(path, lambda tmp, mesh=mesh: tmp.write_bytes(mesh.export(file_type='stl')))
-        paths.append(path)
-    return paths
+    return [write_stl(directory / f'{name}.stl', mesh) for name, mesh in meshes.items()]

@@ -207,7 +207,7 @@ def write_mjcf(design: Design, path: str | Path, timestep: float | None = None,
                drum: Drum | None = None) -> list[Path]:
     """Write the MJCF and its meshes beside it (all built before any file is written)."""
     from logspiral_ros.model.files import write_atomic
-    from logspiral_ros.model.mesh import part_meshes
+    from logspiral_ros.model.mesh import part_meshes, write_stl
     path = Path(path)
     text = generate_mjcf(design, timestep, drum)
     meshes = part_meshes(design)
@@ -216,8 +216,6 @@ def write_mjcf(design: Design, path: str | Path, timestep: float | None = None,
     for stem, mesh in meshes.items():
         if stem == 'body':
             continue
-        target = path.parent / f'{stem}.stl'
-        write_atomic(target, lambda tmp, mesh=mesh: tmp.write_bytes(mesh.export(file_type='stl')))
-        written.append(target)
+        written.append(write_stl(path.parent / f'{stem}.stl', mesh))
     write_atomic(path, lambda tmp: tmp.write_bytes(text.encode()))
     return [path] + written
